@@ -1,0 +1,276 @@
+//! BVH construction with `obvhs` (PLOC + reinsertion) and conversion into our node layout.
+
+use glam::{Vec3, Vec3A};
+use obvhs::{bvh2::builder::build_bvh2_from_tris, triangle::Triangle, BvhBuildParams};
+use std::time::{Duration, Instant};
+
+use super::triangles::TriangleSoa;
+
+/// Deepest tree the fixed-size traversal stacks accept.
+pub const MAX_DEPTH: usize = 250;
+
+/// A BVH2 node, 32 bytes. Inner nodes (`count == 0`) have their two children at `first` and
+/// `first + 1`; leaves cover SoA rows `first .. first + count`.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(32))]
+pub struct Node {
+    pub min: [f32; 3],
+    pub first: u32,
+    pub max: [f32; 3],
+    pub count: u32,
+}
+
+impl Node {
+    #[inline(always)]
+    pub fn is_leaf(&self) -> bool {
+        self.count > 0
+    }
+}
+
+/// Build quality presets of obvhs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+pub enum BuildQuality {
+    Fast,
+    #[default]
+    Medium,
+    High,
+}
+
+impl BuildQuality {
+    fn params(self) -> BvhBuildParams {
+        match self {
+            BuildQuality::Fast => BvhBuildParams::fast_build(),
+            BuildQuality::Medium => BvhBuildParams::medium_build(),
+            BuildQuality::High => BvhBuildParams::slow_build(),
+        }
+    }
+}
+
+/// The acceleration structure: nodes, and the triangles in leaf order.
+#[derive(Clone, Debug)]
+pub struct Bvh {
+    pub nodes: Vec<Node>,
+    pub tris: TriangleSoa,
+    pub depth: usize,
+    /// Wall time of the obvhs build proper.
+    pub build_time: Duration,
+}
+
+/// Errors of the build.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error("BVH is {0} levels deep, more than the traversal stack holds ({MAX_DEPTH}); the mesh is likely degenerate (many coincident triangles)")]
+    TooDeep(usize),
+}
+
+impl Bvh {
+    /// Builds over `tris`. Triangles with a non-finite coordinate can never be hit and are
+    /// left out of the tree (their prim ids are never reported).
+    pub fn build(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Bvh, BuildError> {
+        let start = Instant::now();
+        let keep: Vec<u32> = (0..tris.len() as u32)
+            .filter(|&i| tris[i as usize].iter().all(|p| p.is_finite()))
+            .collect();
+        if keep.is_empty() {
+            return Ok(Bvh {
+                nodes: vec![Node {
+                    min: [f32::INFINITY; 3],
+                    max: [f32::NEG_INFINITY; 3],
+                    first: 0,
+                    count: 0,
+                }],
+                tris: TriangleSoa::gather(tris, std::iter::empty()),
+                depth: 1,
+                build_time: start.elapsed(),
+            });
+        }
+        let input: Vec<Triangle> = keep
+            .iter()
+            .map(|&i| {
+                let t = &tris[i as usize];
+                Triangle {
+                    v0: Vec3A::from(t[0]),
+                    v1: Vec3A::from(t[1]),
+                    v2: Vec3A::from(t[2]),
+                }
+            })
+            .collect();
+        let mut core = Duration::ZERO;
+        let b = build_bvh2_from_tris(&input, quality.params(), &mut core);
+        let mut order: Vec<u32> = b
+            .primitive_indices
+            .iter()
+            .map(|&p| keep[p as usize])
+            .collect();
+        let mut nodes: Vec<Node> = b
+            .nodes
+            .iter()
+            .map(|n| Node {
+                min: n.aabb.min.to_array(),
+                max: n.aabb.max.to_array(),
+                first: n.first_index,
+                count: n.prim_count,
+            })
+            .collect();
+        let mut depth = tree_depth(&nodes);
+        if depth > MAX_DEPTH {
+            // PLOC chains coincident primitives; a median split bounds the depth by log2 n.
+            order = keep.clone();
+            nodes = median_build(tris, &mut order);
+            depth = tree_depth(&nodes);
+            if depth > MAX_DEPTH {
+                return Err(BuildError::TooDeep(depth));
+            }
+        }
+        let soa = TriangleSoa::gather(tris, order.into_iter());
+        Ok(Bvh {
+            nodes,
+            tris: soa,
+            depth,
+            build_time: start.elapsed(),
+        })
+    }
+
+    /// Sum over nodes of their surface area relative to the root's, weighted as a SAH cost
+    /// (1 per inner node visit, 1 per triangle test): a build-quality figure for reports.
+    pub fn sah_cost(&self) -> f64 {
+        let area = |n: &Node| {
+            let d = Vec3::from(n.max) - Vec3::from(n.min);
+            (d.x * d.y + d.y * d.z + d.z * d.x).max(0.0) as f64
+        };
+        let root = area(&self.nodes[0]).max(f64::MIN_POSITIVE);
+        self.nodes
+            .iter()
+            .map(|n| {
+                if n.is_leaf() {
+                    area(n) * n.count as f64
+                } else {
+                    area(n)
+                }
+            })
+            .sum::<f64>()
+            / root
+    }
+}
+
+/// Top-down build splitting at the centroid median of the widest axis (ties broken by
+/// index), leaves of at most 4. Used only when the PLOC tree is too deep.
+fn median_build(tris: &[[Vec3; 3]], order: &mut [u32]) -> Vec<Node> {
+    let mut nodes = vec![Node::default()];
+    let mut work = vec![(0usize, 0usize, order.len())];
+    while let Some((ni, lo, hi)) = work.pop() {
+        let mut mn = Vec3::INFINITY;
+        let mut mx = Vec3::NEG_INFINITY;
+        let (mut cmn, mut cmx) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for &i in &order[lo..hi] {
+            let t = &tris[i as usize];
+            for p in t {
+                mn = mn.min(*p);
+                mx = mx.max(*p);
+            }
+            let c = (t[0] + t[1] + t[2]) / 3.0;
+            cmn = cmn.min(c);
+            cmx = cmx.max(c);
+        }
+        if hi - lo <= 4 {
+            nodes[ni] = Node {
+                min: mn.to_array(),
+                max: mx.to_array(),
+                first: lo as u32,
+                count: (hi - lo) as u32,
+            };
+            continue;
+        }
+        let axis = (cmx - cmn).max_position();
+        let key = |i: &u32| {
+            let t = &tris[*i as usize];
+            (t[0][axis] + t[1][axis] + t[2][axis], *i)
+        };
+        order[lo..hi].sort_by(|a, b| {
+            key(a)
+                .partial_cmp(&key(b))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        let mid = (lo + hi) / 2;
+        let first = nodes.len();
+        nodes.push(Node::default());
+        nodes.push(Node::default());
+        nodes[ni] = Node {
+            min: mn.to_array(),
+            max: mx.to_array(),
+            first: first as u32,
+            count: 0,
+        };
+        work.push((first, lo, mid));
+        work.push((first + 1, mid, hi));
+    }
+    nodes
+}
+
+fn tree_depth(nodes: &[Node]) -> usize {
+    let mut max = 0;
+    let mut stack = vec![(0usize, 1usize)];
+    while let Some((i, d)) = stack.pop() {
+        max = max.max(d);
+        let n = &nodes[i];
+        if !n.is_leaf() && d <= MAX_DEPTH {
+            stack.push((n.first as usize, d + 1));
+            stack.push((n.first as usize + 1, d + 1));
+        }
+    }
+    max
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn soup(n: usize) -> Vec<[Vec3; 3]> {
+        let mut r = crate::math::rng::SplitMix(3);
+        (0..n)
+            .map(|_| {
+                let c = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 10.0;
+                let mut p = || c + Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 0.3;
+                [p(), p(), p()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_triangle_is_in_exactly_one_leaf_inside_its_box() {
+        let tris = soup(3000);
+        let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+        let mut seen = vec![0u32; tris.len()];
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let n = bvh.nodes[i];
+            if n.is_leaf() {
+                for r in n.first..n.first + n.count {
+                    let id = bvh.tris.prim[r as usize] as usize;
+                    seen[id] += 1;
+                    for p in tris[id] {
+                        for a in 0..3 {
+                            assert!(n.min[a] <= p[a] && p[a] <= n.max[a]);
+                        }
+                    }
+                }
+            } else {
+                stack.push(n.first as usize);
+                stack.push(n.first as usize + 1);
+            }
+        }
+        assert!(seen.iter().all(|&c| c == 1));
+        assert!(bvh.depth < 64, "depth {}", bvh.depth);
+    }
+
+    #[test]
+    fn non_finite_and_degenerate_triangles_do_not_break_the_build() {
+        let mut tris = soup(100);
+        tris.push([Vec3::splat(f32::NAN), Vec3::ZERO, Vec3::ONE]);
+        tris.push([Vec3::ONE; 3]);
+        tris.extend(std::iter::repeat_n([Vec3::ZERO, Vec3::X, Vec3::Y], 500));
+        let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+        assert_eq!(bvh.tris.len(), tris.len() - 1);
+        assert!(!bvh.tris.prim[..bvh.tris.len()].contains(&100));
+    }
+}

@@ -1,0 +1,1 @@
+//! Embree 4 backend (feature "embree").

@@ -1,0 +1,249 @@
+//! Acceleration: triangles in structure-of-arrays layout under a BVH, and the
+//! [`Intersector`] trait that the renderer and the ray-file commands trace through.
+//!
+//! This layer knows nothing of shading or scene files: it sees positions and rays only.
+//! Hits follow Embree's conventions: the nearest hit with `tnear <= t <= tfar`, barycentrics
+//! `(u, v)` with hit point `(1-u-v) p0 + u p1 + v p2`, prim = index of the input triangle.
+
+pub mod bvh;
+#[cfg(feature = "embree")]
+pub mod embree;
+pub mod native;
+pub mod packet;
+pub mod single;
+pub mod stats;
+pub mod triangles;
+
+use glam::Vec3;
+
+pub use native::NativeIntersector;
+pub use triangles::TriangleSoa;
+
+/// One ray: origin, direction (need not be unit length; t is in units of it) and interval.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    pub org: Vec3,
+    pub dir: Vec3,
+    pub tnear: f32,
+    pub tfar: f32,
+}
+
+impl Ray {
+    pub fn new(org: Vec3, dir: Vec3, tnear: f32, tfar: f32) -> Self {
+        Self {
+            org,
+            dir,
+            tnear,
+            tfar,
+        }
+    }
+
+    /// A ray the tracers accept: finite origin and direction, a non-zero direction and
+    /// `0 <= tnear <= tfar` (tfar may be +inf). Any other ray is a miss, as in Embree.
+    #[inline]
+    pub fn is_valid(&self) -> bool {
+        self.org.is_finite()
+            && self.dir.is_finite()
+            && self.dir != Vec3::ZERO
+            && self.tnear >= 0.0
+            && self.tnear <= self.tfar
+            && !self.tfar.is_nan()
+    }
+}
+
+/// The record of one traced ray. A miss is `t = +inf, u = v = 0, prim = -1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    pub t: f32,
+    pub u: f32,
+    pub v: f32,
+    pub prim: i32,
+}
+
+impl Hit {
+    pub const MISS: Hit = Hit {
+        t: f32::INFINITY,
+        u: 0.0,
+        v: 0.0,
+        prim: -1,
+    };
+    #[inline]
+    pub fn is_hit(&self) -> bool {
+        self.prim >= 0
+    }
+}
+
+/// Rays in structure-of-arrays layout, the unit that queues hand to an [`Intersector`].
+#[derive(Clone, Debug, Default)]
+pub struct RayBatch {
+    pub ox: Vec<f32>,
+    pub oy: Vec<f32>,
+    pub oz: Vec<f32>,
+    pub dx: Vec<f32>,
+    pub dy: Vec<f32>,
+    pub dz: Vec<f32>,
+    pub tnear: Vec<f32>,
+    pub tfar: Vec<f32>,
+}
+
+impl RayBatch {
+    pub fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        Self {
+            ox: v(),
+            oy: v(),
+            oz: v(),
+            dx: v(),
+            dy: v(),
+            dz: v(),
+            tnear: v(),
+            tfar: v(),
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.ox.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.ox.is_empty()
+    }
+    pub fn clear(&mut self) {
+        for v in self.columns_mut() {
+            v.clear();
+        }
+    }
+    pub fn push(&mut self, r: Ray) {
+        self.ox.push(r.org.x);
+        self.oy.push(r.org.y);
+        self.oz.push(r.org.z);
+        self.dx.push(r.dir.x);
+        self.dy.push(r.dir.y);
+        self.dz.push(r.dir.z);
+        self.tnear.push(r.tnear);
+        self.tfar.push(r.tfar);
+    }
+    #[inline]
+    pub fn get(&self, i: usize) -> Ray {
+        Ray {
+            org: Vec3::new(self.ox[i], self.oy[i], self.oz[i]),
+            dir: Vec3::new(self.dx[i], self.dy[i], self.dz[i]),
+            tnear: self.tnear[i],
+            tfar: self.tfar[i],
+        }
+    }
+    fn columns_mut(&mut self) -> [&mut Vec<f32>; 8] {
+        [
+            &mut self.ox,
+            &mut self.oy,
+            &mut self.oz,
+            &mut self.dx,
+            &mut self.dy,
+            &mut self.dz,
+            &mut self.tnear,
+            &mut self.tfar,
+        ]
+    }
+    /// The rays in the order `perm` gives (`out[i] = self[perm[i]]`).
+    pub fn permuted(&self, perm: &[u32]) -> RayBatch {
+        let mut out = RayBatch::with_capacity(perm.len());
+        for &p in perm {
+            out.push(self.get(p as usize));
+        }
+        out
+    }
+    pub fn from_rays(rays: &[Ray]) -> Self {
+        let mut b = Self::with_capacity(rays.len());
+        for r in rays {
+            b.push(*r);
+        }
+        b
+    }
+}
+
+/// Hits in structure-of-arrays layout, parallel to a [`RayBatch`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct HitBatch {
+    pub t: Vec<f32>,
+    pub u: Vec<f32>,
+    pub v: Vec<f32>,
+    pub prim: Vec<i32>,
+}
+
+impl HitBatch {
+    /// `n` misses.
+    pub fn misses(n: usize) -> Self {
+        Self {
+            t: vec![f32::INFINITY; n],
+            u: vec![0.0; n],
+            v: vec![0.0; n],
+            prim: vec![-1; n],
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+    /// Resizes to `n` misses, keeping the allocation.
+    pub fn reset(&mut self, n: usize) {
+        self.t.clear();
+        self.t.resize(n, f32::INFINITY);
+        self.u.clear();
+        self.u.resize(n, 0.0);
+        self.v.clear();
+        self.v.resize(n, 0.0);
+        self.prim.clear();
+        self.prim.resize(n, -1);
+    }
+    #[inline]
+    pub fn get(&self, i: usize) -> Hit {
+        Hit {
+            t: self.t[i],
+            u: self.u[i],
+            v: self.v[i],
+            prim: self.prim[i],
+        }
+    }
+    #[inline]
+    pub fn set(&mut self, i: usize, h: Hit) {
+        self.t[i] = h.t;
+        self.u[i] = h.u;
+        self.v[i] = h.v;
+        self.prim[i] = h.prim;
+    }
+}
+
+/// How a batch is traced: as SIMD packets of [`crate::math::lanes::LANES`] rays, or ray by
+/// ray (the single-ray kernel). Both give the same hits up to ties.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum TraceMode {
+    #[default]
+    Packets,
+    Single,
+}
+
+/// Hint about the batch's coherence (Embree's ray-query flags follow it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Coherence {
+    Coherent,
+    #[default]
+    Incoherent,
+}
+
+/// A ray tracer over a fixed triangle set: nearest hit and occlusion, for single rays and
+/// for batches. Dispatch is per batch, never per ray: callers hold `&dyn Intersector` and
+/// hand it whole queues.
+pub trait Intersector: Sync {
+    /// Backend name, as the CLI spells it.
+    fn name(&self) -> &'static str;
+    /// Number of triangles.
+    fn triangle_count(&self) -> usize;
+    /// Nearest hit of one ray.
+    fn intersect1(&self, ray: &Ray) -> Hit;
+    /// Whether anything lies in `[tnear, tfar]` along the ray.
+    fn occluded1(&self, ray: &Ray) -> bool;
+    /// Nearest hits of a batch (hits is resized to the batch).
+    fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence);
+    /// Occlusion of a batch (out is resized to the batch).
+    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence);
+}

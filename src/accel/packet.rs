@@ -1,0 +1,242 @@
+//! Packet traversal: `LANES` rays walk the BVH2 together. Box tests run across the rays'
+//! lanes; a node is entered while any lane hits it, and each stack entry carries the mask
+//! of the lanes that hit it, so leaves only test rays that reached them.
+
+use super::bvh::{Bvh, Node, MAX_DEPTH};
+use super::single::{safe_inv, ROBUST_SCALE};
+use super::stats::Stats;
+use super::triangles::intersect_lanes;
+use super::{Ray, RayBatch};
+use crate::math::lanes::{bits, mask_from_bits, F32s, Mask, Vec3s, LANES};
+
+/// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
+/// `valid` and never report a hit.
+pub struct Packet {
+    pub o: Vec3s,
+    pub d: Vec3s,
+    inv: Vec3s,
+    pub tnear: F32s,
+    pub tfar: F32s,
+    /// Bit i set: lane i holds a valid ray.
+    pub valid: u32,
+}
+
+impl Packet {
+    /// Loads rays `start .. start + n` of the batch (`n <= LANES`).
+    pub fn load(rays: &RayBatch, start: usize, n: usize) -> Packet {
+        let mut a = [[0f32; LANES]; 8];
+        let mut valid = 0u32;
+        for l in 0..LANES {
+            let r = if l < n {
+                rays.get(start + l)
+            } else {
+                Ray::new(glam::Vec3::ZERO, glam::Vec3::ONE, 0.0, -1.0)
+            };
+            let ok = r.is_valid();
+            let r = if ok {
+                valid |= 1 << l;
+                r
+            } else {
+                Ray::new(glam::Vec3::ZERO, glam::Vec3::ONE, 1.0, 0.0)
+            };
+            let vals = [
+                r.org.x, r.org.y, r.org.z, r.dir.x, r.dir.y, r.dir.z, r.tnear, r.tfar,
+            ];
+            for (c, v) in vals.into_iter().enumerate() {
+                a[c][l] = v;
+            }
+        }
+        let f = F32s::new;
+        let inv = |c: &[f32; LANES]| F32s::new(c.map(safe_inv));
+        Packet {
+            o: Vec3s::new(f(a[0]), f(a[1]), f(a[2])),
+            d: Vec3s::new(f(a[3]), f(a[4]), f(a[5])),
+            inv: Vec3s::new(inv(&a[3]), inv(&a[4]), inv(&a[5])),
+            tnear: f(a[6]),
+            tfar: f(a[7]),
+            valid,
+        }
+    }
+
+    /// Lanes that meet the node's box before their current `tfar`, and their entry distance.
+    #[inline(always)]
+    fn slab(&self, n: &Node, tfar: F32s) -> (Mask, F32s) {
+        let s = F32s::splat;
+        let tx0 = (s(n.min[0]) - self.o.x) * self.inv.x;
+        let tx1 = (s(n.max[0]) - self.o.x) * self.inv.x;
+        let ty0 = (s(n.min[1]) - self.o.y) * self.inv.y;
+        let ty1 = (s(n.max[1]) - self.o.y) * self.inv.y;
+        let tz0 = (s(n.min[2]) - self.o.z) * self.inv.z;
+        let tz1 = (s(n.max[2]) - self.o.z) * self.inv.z;
+        let tmin = tx0
+            .min(tx1)
+            .max(ty0.min(ty1))
+            .max(tz0.min(tz1).max(self.tnear));
+        let tmax = tx0.max(tx1).min(ty0.max(ty1)).min(tz0.max(tz1)) * s(ROBUST_SCALE);
+        let tmax = tmax.min(tfar);
+        (tmin.simd_le(tmax), tmin)
+    }
+}
+
+/// Per-lane nearest hit of a packet: t, barycentrics and SoA row (-1: miss).
+pub struct PacketHits {
+    pub t: F32s,
+    pub u: F32s,
+    pub v: F32s,
+    pub row: [i32; LANES],
+}
+
+/// Smallest entry distance among the lanes in `m`.
+#[inline(always)]
+fn min_lane(t: F32s, m: u32) -> f32 {
+    let a = t.as_array();
+    let mut best = f32::INFINITY;
+    let mut b = m;
+    while b != 0 {
+        let l = b.trailing_zeros() as usize;
+        b &= b - 1;
+        best = best.min(a[l]);
+    }
+    best
+}
+
+/// Nearest hits of the packet.
+pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
+    let mut u = F32s::splat(0.0);
+    let mut v = F32s::splat(0.0);
+    let mut row = [-1i32; LANES];
+    let mut tfar = p.tfar;
+    walk(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
+        let am = mask_from_bits(active);
+        for r in first..first + count {
+            let tri = bvh.tris.splat_row(r);
+            let h = intersect_lanes(&p.o, &p.d, &tri, p.tnear, *tfar);
+            let m = h.mask & am;
+            let mut b = bits(m);
+            if b != 0 {
+                *tfar = m.select(h.t, *tfar);
+                u = m.select(h.u, u);
+                v = m.select(h.v, v);
+                while b != 0 {
+                    let l = b.trailing_zeros() as usize;
+                    b &= b - 1;
+                    row[l] = r as i32;
+                }
+            }
+        }
+        0
+    });
+    PacketHits { t: tfar, u, v, row }
+}
+
+/// Occlusion of the packet: bit i set when lane i's segment is blocked.
+pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
+    let mut blocked = 0u32;
+    let mut tfar = p.tfar;
+    walk(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
+        let mut am = active & !blocked;
+        for r in first..first + count {
+            if am == 0 {
+                break;
+            }
+            let tri = bvh.tris.splat_row(r);
+            let h = intersect_lanes(&p.o, &p.d, &tri, p.tnear, *tfar);
+            let b = bits(h.mask) & am;
+            if b != 0 {
+                blocked |= b;
+                am &= !b;
+                // Blocked lanes get an empty interval: they drop out of every later box test.
+                *tfar = mask_from_bits(b).select(F32s::splat(f32::NEG_INFINITY), *tfar);
+            }
+        }
+        blocked
+    });
+    blocked
+}
+
+/// Packet walk. `leaf(first, count, active_lanes, &mut tfar)` tests a leaf and returns the
+/// lanes that are finished (occlusion); the walk ends when every valid lane is finished.
+#[inline(always)]
+fn walk<S: Stats>(
+    bvh: &Bvh,
+    p: &Packet,
+    tfar: &mut F32s,
+    stats: &mut S,
+    mut leaf: impl FnMut(usize, usize, u32, &mut F32s) -> u32,
+) {
+    let nodes = &bvh.nodes;
+    let (m, t) = p.slab(&nodes[0], *tfar);
+    let root = bits(m) & p.valid;
+    if root == 0 {
+        return;
+    }
+    let mut stack = [(0u32, 0u32, 0f32); MAX_DEPTH + 2];
+    stack[0] = (0, root, min_lane(t, root));
+    let mut sp = 1usize;
+    let mut done = 0u32;
+    while sp > 0 {
+        sp -= 1;
+        let (mut node, mut active, tmin) = stack[sp];
+        active &= !done;
+        // Skip when every lane that reached it already has a nearer hit.
+        if active == 0 || tmin > max_lane(*tfar, active) {
+            continue;
+        }
+        loop {
+            let n = &nodes[node as usize];
+            stats.node(active.count_ones());
+            if n.is_leaf() {
+                stats.tris(n.count, active.count_ones());
+                done |= leaf(n.first as usize, n.count as usize, active, tfar);
+                if done & p.valid == p.valid {
+                    return;
+                }
+                break;
+            }
+            let l = n.first as usize;
+            let (ml, tl) = p.slab(&nodes[l], *tfar);
+            let (mr, tr) = p.slab(&nodes[l + 1], *tfar);
+            let bl = bits(ml) & active;
+            let br = bits(mr) & active;
+            match (bl != 0, br != 0) {
+                (true, true) => {
+                    let both = bl & br;
+                    let left_nearer = bits(tl.simd_le(tr)) & both;
+                    let (near, far, fm, ft, nm) =
+                        if left_nearer.count_ones() * 2 >= both.count_ones() {
+                            (l, l + 1, br, tr, bl)
+                        } else {
+                            (l + 1, l, bl, tl, br)
+                        };
+                    stack[sp] = (far as u32, fm, min_lane(ft, fm));
+                    sp += 1;
+                    node = near as u32;
+                    active = nm;
+                }
+                (true, false) => {
+                    node = l as u32;
+                    active = bl;
+                }
+                (false, true) => {
+                    node = l as u32 + 1;
+                    active = br;
+                }
+                (false, false) => break,
+            }
+        }
+    }
+}
+
+/// Largest current tfar among the lanes in `m`.
+#[inline(always)]
+fn max_lane(t: F32s, m: u32) -> f32 {
+    let a = t.as_array();
+    let mut best = f32::NEG_INFINITY;
+    let mut b = m;
+    while b != 0 {
+        let l = b.trailing_zeros() as usize;
+        b &= b - 1;
+        best = best.max(a[l]);
+    }
+    best
+}

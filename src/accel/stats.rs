@@ -1,0 +1,48 @@
+//! Traversal counters (nodes visited, triangles tested, active lanes), compiled to nothing
+//! unless the tracer is instantiated with counting on: the counting traversal is a separate
+//! monomorphised copy, so the normal path pays no branch and no store.
+
+/// Counter sink; [`NoStats`] is the zero-cost one.
+pub trait Stats: Default {
+    const ON: bool;
+    fn node(&mut self, _active_lanes: u32) {}
+    fn tris(&mut self, _n: u32, _active_lanes: u32) {}
+}
+
+/// Counting switched off: every call inlines to nothing.
+#[derive(Default)]
+pub struct NoStats;
+impl Stats for NoStats {
+    const ON: bool = false;
+}
+
+/// Counts per traversal step.
+#[derive(Default, Clone, Copy, Debug, serde::Serialize)]
+pub struct Counters {
+    /// Node visits (box tests of a node against a ray or a packet).
+    pub nodes: u64,
+    /// Triangle tests (one triangle against one ray or one packet).
+    pub tris: u64,
+    /// Sum of active lanes over node visits (divide by `nodes` for mean packet occupancy).
+    pub active_lanes: u64,
+}
+impl Stats for Counters {
+    const ON: bool = true;
+    #[inline(always)]
+    fn node(&mut self, active: u32) {
+        self.nodes += 1;
+        self.active_lanes += active as u64;
+    }
+    #[inline(always)]
+    fn tris(&mut self, n: u32, _active: u32) {
+        self.tris += n as u64;
+    }
+}
+
+impl Counters {
+    pub fn add(&mut self, o: &Counters) {
+        self.nodes += o.nodes;
+        self.tris += o.tris;
+        self.active_lanes += o.active_lanes;
+    }
+}

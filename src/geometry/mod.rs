@@ -1,0 +1,1 @@
+//! Geometry: Bézier patches, meshes, tessellation. Knows nothing of the BVH.

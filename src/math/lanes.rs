@@ -1,0 +1,145 @@
+//! SIMD lane width and 3-vectors of lanes.
+//!
+//! The lane count follows the enabled target features (`.cargo/config.toml` builds for the
+//! native CPU): 16 lanes where AVX-512F is on, 8 otherwise. Without AVX a `f32x8` is two SSE
+//! halves, which is still correct, only slower.
+
+use std::ops::{Add, Mul, Neg, Sub};
+
+#[cfg(target_feature = "avx512f")]
+mod width {
+    /// One SIMD register of `f32` lanes.
+    pub type F32s = wide::f32x16;
+    /// Number of lanes in [`F32s`].
+    pub const LANES: usize = 16;
+}
+#[cfg(not(target_feature = "avx512f"))]
+mod width {
+    /// One SIMD register of `f32` lanes.
+    pub type F32s = wide::f32x8;
+    /// Number of lanes in [`F32s`].
+    pub const LANES: usize = 8;
+}
+pub use width::{F32s, LANES};
+
+/// A lane mask: all bits set in a lane that is true (the result of a `simd_*` comparison).
+pub type Mask = F32s;
+
+/// Bit set of the true lanes of a mask (bit i = lane i).
+#[inline(always)]
+pub fn bits(m: Mask) -> u32 {
+    m.to_bitmask()
+}
+
+/// The all-true or all-false mask.
+#[inline(always)]
+pub fn mask_from_bits(b: u32) -> Mask {
+    let mut a = [0.0f32; LANES];
+    for (i, x) in a.iter_mut().enumerate() {
+        if b >> i & 1 == 1 {
+            *x = f32::from_bits(u32::MAX);
+        }
+    }
+    F32s::new(a)
+}
+
+/// Loads `LANES` floats starting at `i`; the slice must hold `i + LANES` values.
+#[inline(always)]
+pub fn load(s: &[f32], i: usize) -> F32s {
+    let a: [f32; LANES] = s[i..i + LANES].try_into().expect("padded SoA array");
+    F32s::new(a)
+}
+
+/// A 3-vector whose components are SIMD lanes (one vector per lane).
+#[derive(Clone, Copy, Debug)]
+pub struct Vec3s {
+    pub x: F32s,
+    pub y: F32s,
+    pub z: F32s,
+}
+
+impl Vec3s {
+    #[inline(always)]
+    pub fn new(x: F32s, y: F32s, z: F32s) -> Self {
+        Self { x, y, z }
+    }
+    /// The same vector in every lane.
+    #[inline(always)]
+    pub fn splat(v: glam::Vec3) -> Self {
+        Self::new(F32s::splat(v.x), F32s::splat(v.y), F32s::splat(v.z))
+    }
+    #[inline(always)]
+    pub fn dot(self, o: Self) -> F32s {
+        self.x.mul_add(o.x, self.y.mul_add(o.y, self.z * o.z))
+    }
+    #[inline(always)]
+    pub fn cross(self, o: Self) -> Self {
+        Self::new(
+            self.y * o.z - self.z * o.y,
+            self.z * o.x - self.x * o.z,
+            self.x * o.y - self.y * o.x,
+        )
+    }
+    /// Lane `i` as a scalar vector.
+    #[inline(always)]
+    pub fn lane(&self, i: usize) -> glam::Vec3 {
+        glam::Vec3::new(
+            self.x.as_array()[i],
+            self.y.as_array()[i],
+            self.z.as_array()[i],
+        )
+    }
+}
+
+impl Add for Vec3s {
+    type Output = Self;
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        Self::new(self.x + o.x, self.y + o.y, self.z + o.z)
+    }
+}
+impl Sub for Vec3s {
+    type Output = Self;
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        Self::new(self.x - o.x, self.y - o.y, self.z - o.z)
+    }
+}
+impl Mul<F32s> for Vec3s {
+    type Output = Self;
+    #[inline(always)]
+    fn mul(self, s: F32s) -> Self {
+        Self::new(self.x * s, self.y * s, self.z * s)
+    }
+}
+impl Neg for Vec3s {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        Self::new(-self.x, -self.y, -self.z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cross_and_dot_match_glam_per_lane() {
+        let a = glam::Vec3::new(1.0, -2.0, 0.5);
+        let b = glam::Vec3::new(0.25, 3.0, -1.0);
+        let c = Vec3s::splat(a).cross(Vec3s::splat(b));
+        let d = Vec3s::splat(a).dot(Vec3s::splat(b));
+        for i in 0..LANES {
+            assert_eq!(c.lane(i), a.cross(b));
+            assert!((d.as_array()[i] - a.dot(b)).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn mask_round_trips_through_bits() {
+        for b in [0u32, 1, 0b1010, (1u32 << LANES) - 1] {
+            assert_eq!(bits(mask_from_bits(b)), b);
+        }
+    }
+}

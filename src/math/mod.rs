@@ -1,0 +1,7 @@
+//! Numeric floor of the project: SIMD lanes and the optics formulas of the seed paper.
+
+pub mod lanes;
+pub mod optics;
+pub mod rng;
+
+pub use glam::Vec3;
