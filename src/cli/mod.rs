@@ -1,1 +1,493 @@
-//! cli
+//! Command line: `render`, `export`, `trace`, `rays`, `check`, `bench`.
+//!
+//! Exit statuses: 0 success; 1 a runtime failure (cannot write the output, `check` below its
+//! thresholds); 2 bad input (command line, scene, mesh, ray file).
+
+pub mod bench;
+pub mod check;
+pub mod npy;
+pub mod raygen;
+
+use crate::accel::bvh::BuildQuality;
+use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::render::{render, RenderOptions};
+use crate::scene::{self, Limits, Scene};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use rayon::prelude::*;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// An error that ends the command, with its exit status.
+#[derive(Debug)]
+pub struct CliError {
+    pub code: u8,
+    pub msg: String,
+}
+
+impl CliError {
+    /// Bad input: exit 2.
+    pub fn input(msg: impl std::fmt::Display) -> Self {
+        Self {
+            code: 2,
+            msg: msg.to_string(),
+        }
+    }
+    /// Runtime failure: exit 1.
+    pub fn runtime(msg: impl std::fmt::Display) -> Self {
+        Self {
+            code: 1,
+            msg: msg.to_string(),
+        }
+    }
+}
+
+type Result<T> = std::result::Result<T, CliError>;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "packtrace",
+    version,
+    about = "A data-oriented Whitted ray tracer for Bézier-patch scenes, cross-checked against Embree 4",
+    long_about = "A data-oriented Whitted ray tracer for bicubic Bézier-patch scenes (the Utah teapot and friends): Phong shading, shadows, reflection, refraction with total internal reflection, solid textures. Triangles in SoA layout under an obvhs BVH, traced as SIMD packets; secondary rays as sorted wavefronts. With the `embree` feature every hit can be cross-checked against Intel Embree 4.\n\nExit status: 0 success, 1 runtime failure (output not writable, check below thresholds), 2 bad input."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Render a scene to PNG (sRGB) or EXR (linear, when the name ends in .exr).
+    Render(RenderArgs),
+    /// Write the exact triangles that render and trace use as OBJ (prim id = f-line order).
+    Export(ExportArgs),
+    /// Trace a NumPy ray file and write the hits as a NumPy file.
+    Trace(TraceArgs),
+    /// Write a ray set in the RAYS .npy format.
+    Rays(RaysArgs),
+    /// Trace with both backends (native and Embree) and report their agreement.
+    Check(check::CheckArgs),
+    /// Measure tracing speed per ray kind and backend.
+    Bench(bench::BenchArgs),
+}
+
+/// Backends of the [`Intersector`] trait.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    Native,
+    Embree,
+}
+
+/// Options shared by every command that loads a scene.
+#[derive(Args, Debug, Clone)]
+pub struct LoadArgs {
+    /// Refuse scenes that tessellate to more triangles than this (a memory budget).
+    #[arg(long, default_value_t = Limits::default().max_triangles, value_name = "N")]
+    pub max_triangles: u64,
+}
+
+impl LoadArgs {
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_triangles: self.max_triangles,
+        }
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// Scene file (.toml).
+    pub scene: PathBuf,
+    /// Output image (.png or .exr).
+    #[arg(short, long, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Image width (overrides the scene).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
+    pub width: Option<u32>,
+    /// Image height (overrides the scene).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
+    pub height: Option<u32>,
+    /// Samples per pixel (overrides the scene).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub spp: Option<u32>,
+    /// Maximum bounce depth (overrides the scene).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(0..=64))]
+    pub depth: Option<u32>,
+    /// Worker threads (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Intersector backend.
+    #[arg(long, value_enum, default_value_t = Backend::Native)]
+    pub backend: Backend,
+    /// Trace rays singly instead of as packets (for comparison).
+    #[arg(long)]
+    pub single: bool,
+    /// No progress bar and no summary line.
+    #[arg(short, long)]
+    pub quiet: bool,
+    #[command(flatten)]
+    pub load: LoadArgs,
+}
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// Scene file (.toml) or mesh (.obj).
+    pub scene: PathBuf,
+    /// Output mesh (.obj).
+    #[arg(short, long, value_name = "MESH.obj")]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub load: LoadArgs,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Order {
+    /// Trace in file order.
+    Given,
+    /// Sort by the wavefront key first; hits come back in file order.
+    Sorted,
+}
+
+#[derive(Args, Debug)]
+pub struct TraceArgs {
+    /// Scene file (.toml) or mesh (.obj).
+    pub input: PathBuf,
+    /// Rays: .npy, float32 (N, 8): ox oy oz dx dy dz tnear tfar.
+    #[arg(long, value_name = "RAYS.npy")]
+    pub rays: PathBuf,
+    /// Hits: .npy, structured (t, u, v, prim); a miss is t = inf, prim = -1.
+    #[arg(short, long, value_name = "HITS.npy")]
+    pub output: PathBuf,
+    #[arg(long, value_enum, default_value_t = Backend::Native)]
+    pub backend: Backend,
+    #[arg(long, value_enum, default_value_t = Order::Given)]
+    pub order: Order,
+    /// Worker threads (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Trace rays singly instead of as packets.
+    #[arg(long)]
+    pub single: bool,
+    /// Print one JSON object: rays, triangles, build_seconds, trace_seconds, mrays_per_s.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub load: LoadArgs,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RayKind {
+    /// Camera rays of the scene (row-major, spp per pixel).
+    Primary,
+    /// Uniform origins in the scene bounds, uniform directions.
+    Random,
+    /// Aimed exactly at interior edges and vertices, from outside the bounds.
+    Edges,
+    /// Shadow rays from the first hits of the camera rays to the first light.
+    Shadow,
+    /// Mirror rays from the first hits of the camera rays.
+    Reflection,
+    /// Refracted rays from the first hits of the camera rays.
+    Refraction,
+}
+
+#[derive(Args, Debug)]
+pub struct RaysArgs {
+    /// What rays to make.
+    #[arg(value_enum)]
+    pub kind: RayKind,
+    /// Scene file (.toml) or mesh (.obj).
+    pub input: PathBuf,
+    /// Output ray file (.npy).
+    #[arg(short, long, value_name = "RAYS.npy")]
+    pub output: PathBuf,
+    /// Number of rays (random, edges).
+    #[arg(short = 'n', long, default_value_t = 100_000)]
+    pub count: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Image width for camera-based kinds (default: the scene's).
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Image height for camera-based kinds (default: the scene's).
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Bounce generation for shadow/reflection/refraction (1 = from the primary hits).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub generation: u32,
+    #[command(flatten)]
+    pub load: LoadArgs,
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Command::Render(a) => cmd_render(a),
+        Command::Export(a) => cmd_export(a),
+        Command::Trace(a) => cmd_trace(a),
+        Command::Rays(a) => cmd_rays(a),
+        Command::Check(a) => check::run(a),
+        Command::Bench(a) => bench::run(a),
+    }
+}
+
+/// Loads a scene or mesh; errors are bad input.
+pub fn load_scene(path: &Path, load: &LoadArgs) -> Result<Scene> {
+    scene::load(path, &load.limits()).map_err(CliError::input)
+}
+
+/// Builds the chosen backend over the scene's triangles.
+pub fn build_backend(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Box<dyn Intersector>> {
+    match backend {
+        Backend::Native => Ok(Box::new(NativeIntersector::new(tris, BuildQuality::Medium).map_err(CliError::input)?)),
+        #[cfg(feature = "embree")]
+        Backend::Embree => Ok(Box::new(crate::accel::embree::EmbreeIntersector::new(tris, crate::accel::embree::SceneFlags::Robust).map_err(CliError::runtime)?)),
+        #[cfg(not(feature = "embree"))]
+        Backend::Embree => Err(CliError::input("this build has no Embree backend: build with `--features embree` after scripts/setup-embree")),
+    }
+}
+
+fn check_output_dir(p: &Path) -> Result<()> {
+    match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() && !d.is_dir() => Err(CliError::runtime(format!(
+            "{}: the output folder {} does not exist",
+            p.display(),
+            d.display()
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Writes bytes atomically (temporary file beside the target, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = crate::render::film::temp_beside(path);
+    std::fs::write(&tmp, bytes)
+        .and_then(|_| std::fs::rename(&tmp, path))
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            CliError::runtime(format!("{}: cannot write: {e}", path.display()))
+        })
+}
+
+fn cmd_render(a: RenderArgs) -> Result<()> {
+    if crate::render::film::Format::from_path(&a.output).is_none() {
+        return Err(CliError::input(format!(
+            "{}: unknown image type (use .png or .exr)",
+            a.output.display()
+        )));
+    }
+    check_output_dir(&a.output)?;
+    let t0 = Instant::now();
+    let scene = load_scene(&a.scene, &a.load)?;
+    let mut o = RenderOptions::from_scene(&scene);
+    o.width = a.width.unwrap_or(o.width);
+    o.height = a.height.unwrap_or(o.height);
+    o.spp = a.spp.unwrap_or(o.spp);
+    o.max_depth = a.depth.unwrap_or(o.max_depth);
+    o.threads = a.threads;
+    o.mode = if a.single {
+        TraceMode::Single
+    } else {
+        TraceMode::Packets
+    };
+    o.progress = !a.quiet && std::io::stderr().is_terminal();
+    let bytes = o.width as u64 * o.height as u64 * 28;
+    if bytes > 8 << 30 {
+        return Err(CliError::input(format!(
+            "{}x{} needs about {} MiB of framebuffer; the limit is 8192 MiB",
+            o.width,
+            o.height,
+            bytes >> 20
+        )));
+    }
+    let tris = scene.triangles();
+    let tb = Instant::now();
+    let accel = build_backend(a.backend, &tris)?;
+    let build = tb.elapsed().as_secs_f64();
+    let (film, st) = render(&scene, accel.as_ref(), &o);
+    film.save(&a.output).map_err(CliError::runtime)?;
+    if !a.quiet {
+        eprintln!(
+            "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",
+            a.output.display(),
+            o.width,
+            o.height,
+            o.spp,
+            o.max_depth,
+            accel.name(),
+            t0.elapsed().as_secs_f64(),
+            tb.duration_since(t0).as_secs_f64(),
+            build,
+            tris.len(),
+            st.primary,
+            st.shadow,
+            st.secondary,
+            st.total() as f64 / st.seconds / 1e6
+        );
+    }
+    Ok(())
+}
+
+fn cmd_export(a: ExportArgs) -> Result<()> {
+    check_output_dir(&a.output)?;
+    let scene = load_scene(&a.scene, &a.load)?;
+    write_atomic(
+        &a.output,
+        crate::geometry::mesh::write_obj(&scene.mesh).as_bytes(),
+    )
+}
+
+/// Reads a RAYS file; errors are bad input naming the file.
+pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
+    let bytes = std::fs::read(p)
+        .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?;
+    npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))
+}
+
+/// Traces a batch on `threads` threads in chunks, preserving order.
+pub fn trace_parallel(
+    accel: &dyn Intersector,
+    rays: &RayBatch,
+    mode: TraceMode,
+    threads: usize,
+) -> HitBatch {
+    const CHUNK: usize = 4096;
+    let chunks: Vec<(usize, usize)> = (0..rays.len())
+        .step_by(CHUNK)
+        .map(|s| (s, (s + CHUNK).min(rays.len())))
+        .collect();
+    let run = || {
+        chunks
+            .par_iter()
+            .map(|&(s, e)| {
+                let part = RayBatch::from_rays(&(s..e).map(|i| rays.get(i)).collect::<Vec<_>>());
+                let mut h = HitBatch::default();
+                accel.intersect(&part, &mut h, mode, Coherence::Incoherent);
+                h
+            })
+            .collect::<Vec<_>>()
+    };
+    let parts = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(p) => p.install(run),
+        Err(_) => run(),
+    };
+    let mut out = HitBatch::default();
+    for p in parts {
+        out.t.extend(p.t);
+        out.u.extend(p.u);
+        out.v.extend(p.v);
+        out.prim.extend(p.prim);
+    }
+    out
+}
+
+fn cmd_trace(a: TraceArgs) -> Result<()> {
+    check_output_dir(&a.output)?;
+    let scene = load_scene(&a.input, &a.load)?;
+    let rays = read_rays_file(&a.rays)?;
+    let tris = scene.triangles();
+    let tb = Instant::now();
+    let accel = build_backend(a.backend, &tris)?;
+    let build = tb.elapsed().as_secs_f64();
+    let mode = if a.single {
+        TraceMode::Single
+    } else {
+        TraceMode::Packets
+    };
+    let tt = Instant::now();
+    let hits = match a.order {
+        Order::Given => trace_parallel(accel.as_ref(), &rays, mode, a.threads),
+        Order::Sorted => {
+            let perm = crate::render::wavefront::sort_order(&rays);
+            let sorted = rays.permuted(&perm);
+            let hs = trace_parallel(accel.as_ref(), &sorted, mode, a.threads);
+            let mut out = HitBatch::misses(rays.len());
+            for (k, &i) in perm.iter().enumerate() {
+                out.set(i as usize, hs.get(k));
+            }
+            out
+        }
+    };
+    let trace = tt.elapsed().as_secs_f64();
+    write_atomic(&a.output, &npy::write_hits(&hits))?;
+    let hit_count = hits.prim.iter().filter(|&&p| p >= 0).count();
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "backend": accel.name(),
+                "rays": rays.len(),
+                "hits": hit_count,
+                "triangles": tris.len(),
+                "build_seconds": build,
+                "trace_seconds": trace,
+                "mrays_per_s": rays.len() as f64 / trace.max(1e-12) / 1e6,
+            })
+        );
+    } else {
+        eprintln!(
+            "{}: {} rays, {} hits, {} triangles [{}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
+            a.output.display(),
+            rays.len(),
+            hit_count,
+            tris.len(),
+            accel.name(),
+            build,
+            trace,
+            rays.len() as f64 / trace.max(1e-12) / 1e6
+        );
+    }
+    Ok(())
+}
+
+/// Makes a ray set of the given kind (shared by `rays`, `check` and `bench`).
+pub fn make_rays(
+    scene: &Scene,
+    kind: RayKind,
+    n: usize,
+    seed: u64,
+    size: (u32, u32),
+    generation: u32,
+) -> Result<RayBatch> {
+    Ok(match kind {
+        RayKind::Primary => raygen::primary(scene, size.0, size.1, 1),
+        RayKind::Random => raygen::random(scene, n, seed),
+        RayKind::Edges => raygen::edges(scene, n, seed),
+        RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
+            let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium)
+                .map_err(CliError::input)?;
+            let mut rays = raygen::primary(scene, size.0, size.1, 1);
+            let k = match kind {
+                RayKind::Shadow => raygen::BounceKind::Shadow,
+                RayKind::Reflection => raygen::BounceKind::Reflection,
+                _ => raygen::BounceKind::Refraction,
+            };
+            for g in 1..=generation {
+                let step = if g == generation {
+                    k
+                } else if k == raygen::BounceKind::Refraction {
+                    k
+                } else {
+                    raygen::BounceKind::Reflection
+                };
+                rays = raygen::bounce(scene, &accel, &rays, step);
+            }
+            rays
+        }
+    })
+}
+
+fn cmd_rays(a: RaysArgs) -> Result<()> {
+    check_output_dir(&a.output)?;
+    let scene = load_scene(&a.input, &a.load)?;
+    let size = (
+        a.width.unwrap_or(scene.settings.width),
+        a.height.unwrap_or(scene.settings.height),
+    );
+    let rays = make_rays(&scene, a.kind, a.count, a.seed, size, a.generation)?;
+    write_atomic(&a.output, &npy::write_rays(&rays))?;
+    eprintln!("{}: {} rays", a.output.display(), rays.len());
+    Ok(())
+}

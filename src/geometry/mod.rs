@@ -1,1 +1,10 @@
-//! Geometry: Bézier patches, meshes, tessellation. Knows nothing of the BVH.
+//! Geometry: bicubic Bézier patches, triangle meshes and tessellation. Knows nothing of the
+//! BVH: everything here ends as a [`mesh::TriMesh`].
+
+pub mod bezier;
+pub mod mesh;
+pub mod shapes;
+pub mod tessellate;
+
+pub use bezier::Patch;
+pub use mesh::TriMesh;

@@ -1,1 +1,226 @@
-//! scene
+//! Scene files → [`Scene`]: camera, lights, materials, and every object tessellated into one
+//! triangle mesh (the triangle order of that mesh is the prim id everywhere).
+
+pub mod bpt;
+pub mod error;
+mod toml_scene;
+
+use crate::geometry::TriMesh;
+use glam::{Affine3A, Vec3};
+use std::path::Path;
+
+pub use error::SceneError;
+pub use toml_scene::{load_toml, Limits};
+
+/// Pinhole camera.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Camera {
+    pub position: Vec3,
+    pub look_at: Vec3,
+    pub up: Vec3,
+    /// Vertical field of view in degrees.
+    pub fov: f32,
+}
+
+/// Image and path settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Settings {
+    pub width: u32,
+    pub height: u32,
+    pub spp: u32,
+    /// Longest path in bounces after the primary hit (0: local shading only).
+    pub max_depth: u32,
+    /// Paths whose weight (largest channel of the product of k's) falls below this end.
+    pub min_weight: f32,
+    pub background: Vec3,
+    /// Ambient light intensity (the seed's constant ambient term).
+    pub ambient: Vec3,
+}
+
+/// A point light; `color` already includes the intensity.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Light {
+    pub position: Vec3,
+    pub color: Vec3,
+}
+
+/// Solid texture kinds (seed Pic. 5), evaluated at the object-space hit point.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TextureKind {
+    Checker,
+    Marble,
+    Wood,
+}
+
+/// A solid texture: `colors[0]` and `colors[1]` blended by a pattern of period `scale`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Texture {
+    pub kind: TextureKind,
+    pub scale: f32,
+    pub colors: [Vec3; 2],
+    /// Strength of the turbulence perturbation (marble veins, wood rings).
+    pub turbulence: f32,
+    /// Octaves of noise summed into the turbulence.
+    pub octaves: u32,
+}
+
+/// Phong material (seed §3–4).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Material {
+    pub color: Vec3,
+    pub ka: f32,
+    pub kd: f32,
+    pub ks: f32,
+    pub shininess: f32,
+    /// Reflection coefficient kR.
+    pub kr: f32,
+    /// Transmission coefficient kT.
+    pub kt: f32,
+    /// Index of refraction of the object's inside (outside is 1).
+    pub ior: f32,
+    /// Weight kR and kT by Schlick's Fresnel term.
+    pub fresnel: bool,
+    pub texture: Option<Texture>,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        Self {
+            color: Vec3::splat(0.8),
+            ka: 0.1,
+            kd: 0.8,
+            ks: 0.2,
+            shininess: 32.0,
+            kr: 0.0,
+            kt: 0.0,
+            ior: 1.5,
+            fresnel: false,
+            texture: None,
+        }
+    }
+}
+
+/// One object of the scene after tessellation.
+#[derive(Clone, Debug)]
+pub struct Object {
+    pub name: String,
+    pub material: usize,
+    /// World → object transform (solid textures are evaluated in object space).
+    pub world_to_object: Affine3A,
+    /// Shading uses the triangle's own normal.
+    pub flat: bool,
+}
+
+/// A loaded scene: settings plus one mesh of all triangles, each tagged with its object.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub camera: Camera,
+    pub settings: Settings,
+    pub lights: Vec<Light>,
+    pub materials: Vec<Material>,
+    pub objects: Vec<Object>,
+    pub mesh: TriMesh,
+    /// `tri_object[prim]` = index into `objects`.
+    pub tri_object: Vec<u32>,
+}
+
+impl Scene {
+    /// The triangles in prim order, as the intersectors take them.
+    pub fn triangles(&self) -> Vec<[Vec3; 3]> {
+        (0..self.mesh.tris.len())
+            .map(|i| self.mesh.triangle(i))
+            .collect()
+    }
+
+    /// Axis-aligned bounds of all vertices.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        self.mesh
+            .positions
+            .iter()
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(a, b), p| {
+                (a.min(*p), b.max(*p))
+            })
+    }
+
+    /// A bare scene around a mesh (for `trace`/`check` on an OBJ): camera looking at it.
+    pub fn from_mesh(mesh: TriMesh, name: &str) -> Scene {
+        let n = mesh.tris.len();
+        let mut s = Scene {
+            camera: Camera {
+                position: Vec3::new(0.0, 0.0, 5.0),
+                look_at: Vec3::ZERO,
+                up: Vec3::Y,
+                fov: 40.0,
+            },
+            settings: Settings {
+                width: 640,
+                height: 480,
+                spp: 1,
+                max_depth: 3,
+                min_weight: 0.01,
+                background: Vec3::splat(0.1),
+                ambient: Vec3::splat(0.1),
+            },
+            lights: vec![],
+            materials: vec![Material::default()],
+            objects: vec![Object {
+                name: name.into(),
+                material: 0,
+                world_to_object: Affine3A::IDENTITY,
+                flat: false,
+            }],
+            mesh,
+            tri_object: vec![0; n],
+        };
+        let (lo, hi) = s.bounds();
+        if lo.is_finite() && hi.is_finite() {
+            let c = (lo + hi) * 0.5;
+            let r = (hi - lo).length().max(1e-6);
+            s.camera.look_at = c;
+            s.camera.position = c + Vec3::new(0.3, 0.4, 1.0).normalize() * r * 1.6;
+            s.lights.push(Light {
+                position: c + Vec3::new(1.0, 2.0, 1.5) * r,
+                color: Vec3::ONE,
+            });
+        }
+        s
+    }
+}
+
+/// Loads a `.toml` scene, or an `.obj` mesh as a bare scene.
+pub fn load(path: &Path, limits: &Limits) -> Result<Scene, SceneError> {
+    let is_obj = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("obj"));
+    if is_obj {
+        let m = load_obj(path)?;
+        if m.tris.len() as u64 > limits.max_triangles {
+            return Err(SceneError::new(
+                path,
+                None,
+                format!(
+                    "{} triangles exceed the budget of {} (raise it with --max-triangles)",
+                    m.tris.len(),
+                    limits.max_triangles
+                ),
+            ));
+        }
+        Ok(Scene::from_mesh(m, &path.display().to_string()))
+    } else {
+        load_toml(path, limits)
+    }
+}
+
+/// Reads a file to text with an error naming it.
+pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
+    std::fs::read_to_string(path)
+        .map_err(|e| SceneError::new(path, None, format!("cannot read the file: {e}")))
+}
+
+/// Reads an OBJ mesh.
+pub fn load_obj(path: &Path) -> Result<TriMesh, SceneError> {
+    let text = read_text(path)?;
+    crate::geometry::mesh::parse_obj(&text)
+        .map_err(|e| SceneError::new(path, Some((e.line, e.col)), e.msg))
+}

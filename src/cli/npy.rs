@@ -1,0 +1,241 @@
+//! NumPy `.npy` v1.0 files of the ray-file contract (DESIGN.md): rays as `<f4` (N, 8) C-order
+//! arrays, hits as the structured dtype `[('t','<f4'),('u','<f4'),('v','<f4'),('prim','<i4')]`.
+
+use crate::accel::{HitBatch, Ray, RayBatch};
+use glam::Vec3;
+
+const MAGIC: &[u8] = b"\x93NUMPY";
+/// Most rays a file may hold (32 bytes each, so 8 GiB).
+pub const MAX_RAYS: usize = 1 << 28;
+
+/// The hits dtype, as written in the header.
+pub const HIT_DESCR: &str = "[('t', '<f4'), ('u', '<f4'), ('v', '<f4'), ('prim', '<i4')]";
+
+/// Header of an array: its dtype text, Fortran flag and shape, and where data starts.
+#[derive(Debug, PartialEq)]
+pub struct Header {
+    pub descr: String,
+    pub fortran: bool,
+    pub shape: Vec<usize>,
+    pub data_offset: usize,
+}
+
+/// Parses a v1/v2/v3 header; errors name the byte offset.
+pub fn parse_header(b: &[u8]) -> Result<Header, String> {
+    if b.len() < 10 || &b[..6] != MAGIC {
+        return Err("byte 0: not a NumPy .npy file (bad magic)".into());
+    }
+    let (hlen, start) = match b[6] {
+        1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10usize),
+        2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
+        v => return Err(format!("byte 6: unsupported .npy version {v}")),
+    };
+    let end = start
+        .checked_add(hlen)
+        .filter(|&e| e <= b.len())
+        .ok_or("byte 8: header length runs past the end of the file")?;
+    let h = std::str::from_utf8(&b[start..end])
+        .map_err(|_| format!("byte {start}: header is not text"))?;
+    let field = |k: &str| -> Result<&str, String> {
+        let key = format!("'{k}':");
+        let i = h
+            .find(&key)
+            .ok_or_else(|| format!("byte {start}: header has no '{k}'"))?;
+        Ok(h[i + key.len()..].trim_start())
+    };
+    let d = field("descr")?;
+    let descr = if let Some(rest) = d.strip_prefix('\'') {
+        rest.split('\'').next().unwrap_or("").to_string()
+    } else {
+        let close = d
+            .find(']')
+            .ok_or_else(|| format!("byte {start}: unterminated descr"))?;
+        d[..=close].to_string()
+    };
+    let fortran = field("fortran_order")?.starts_with("True");
+    let s = field("shape")?;
+    let close = s
+        .find(')')
+        .ok_or_else(|| format!("byte {start}: unterminated shape"))?;
+    let shape = s[1..close]
+        .split(',')
+        .map(str::trim)
+        .filter(|x| !x.is_empty())
+        .map(|x| {
+            x.parse::<usize>()
+                .map_err(|_| format!("byte {start}: bad shape entry '{x}'"))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Header {
+        descr,
+        fortran,
+        shape,
+        data_offset: end,
+    })
+}
+
+/// Reads a rays file.
+pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
+    let h = parse_header(bytes)?;
+    if h.descr != "<f4" {
+        return Err(format!(
+            "dtype is '{}', expected '<f4' (float32, little-endian)",
+            h.descr
+        ));
+    }
+    if h.fortran {
+        return Err(
+            "the array is in Fortran order; save it C-contiguous (np.ascontiguousarray)".into(),
+        );
+    }
+    if h.shape.len() != 2 || h.shape[1] != 8 {
+        return Err(format!(
+            "shape is {:?}, expected (N, 8): ox oy oz dx dy dz tnear tfar",
+            h.shape
+        ));
+    }
+    let n = h.shape[0];
+    if n > MAX_RAYS {
+        return Err(format!("{n} rays exceed the limit of {MAX_RAYS}"));
+    }
+    let need = n * 32;
+    let data = &bytes[h.data_offset..];
+    if data.len() != need {
+        return Err(format!(
+            "byte {}: {} data bytes for shape ({n}, 8), expected {need}",
+            h.data_offset,
+            data.len()
+        ));
+    }
+    let mut b = RayBatch::with_capacity(n);
+    for row in data.chunks_exact(32) {
+        let f = |k: usize| f32::from_le_bytes(row[4 * k..4 * k + 4].try_into().unwrap());
+        b.push(Ray::new(
+            Vec3::new(f(0), f(1), f(2)),
+            Vec3::new(f(3), f(4), f(5)),
+            f(6),
+            f(7),
+        ));
+    }
+    Ok(b)
+}
+
+fn header(descr: &str, shape: &str) -> Vec<u8> {
+    let mut dict = format!("{{'descr': {descr}, 'fortran_order': False, 'shape': {shape}, }}");
+    // Pad so that magic + 4 + header is a multiple of 64, ending in '\n'.
+    while (MAGIC.len() + 4 + dict.len() + 1) % 64 != 0 {
+        dict.push(' ');
+    }
+    dict.push('\n');
+    let mut out = MAGIC.to_vec();
+    out.extend_from_slice(&[1, 0]);
+    out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+    out.extend_from_slice(dict.as_bytes());
+    out
+}
+
+/// Writes rays as a `<f4` (N, 8) array.
+pub fn write_rays(r: &RayBatch) -> Vec<u8> {
+    let mut out = header("'<f4'", &format!("({}, 8)", r.len()));
+    out.reserve(r.len() * 32);
+    for i in 0..r.len() {
+        for v in [
+            r.ox[i], r.oy[i], r.oz[i], r.dx[i], r.dy[i], r.dz[i], r.tnear[i], r.tfar[i],
+        ] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+/// Writes hits in the structured dtype.
+pub fn write_hits(h: &HitBatch) -> Vec<u8> {
+    let mut out = header(HIT_DESCR, &format!("({},)", h.len()));
+    out.reserve(h.len() * 16);
+    for i in 0..h.len() {
+        out.extend_from_slice(&h.t[i].to_le_bytes());
+        out.extend_from_slice(&h.u[i].to_le_bytes());
+        out.extend_from_slice(&h.v[i].to_le_bytes());
+        out.extend_from_slice(&h.prim[i].to_le_bytes());
+    }
+    out
+}
+
+/// Reads a hits file written by [`write_hits`].
+pub fn read_hits(bytes: &[u8]) -> Result<HitBatch, String> {
+    let h = parse_header(bytes)?;
+    if h.descr.replace(' ', "") != HIT_DESCR.replace(' ', "") || h.shape.len() != 1 {
+        return Err(format!(
+            "not a hits file: dtype {} shape {:?}",
+            h.descr, h.shape
+        ));
+    }
+    let n = h.shape[0];
+    let data = &bytes[h.data_offset..];
+    if data.len() != n * 16 {
+        return Err(format!(
+            "byte {}: {} data bytes, expected {}",
+            h.data_offset,
+            data.len(),
+            n * 16
+        ));
+    }
+    let mut out = HitBatch::misses(n);
+    for (i, row) in data.chunks_exact(16).enumerate() {
+        let w = |k: usize| <[u8; 4]>::try_from(&row[4 * k..4 * k + 4]).unwrap();
+        out.t[i] = f32::from_le_bytes(w(0));
+        out.u[i] = f32::from_le_bytes(w(1));
+        out.v[i] = f32::from_le_bytes(w(2));
+        out.prim[i] = i32::from_le_bytes(w(3));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rays_round_trip_and_header_is_aligned() {
+        let r = RayBatch::from_rays(
+            &[Ray::new(
+                Vec3::new(1.0, 2.0, 3.0),
+                Vec3::new(-1.0, 0.5, 0.25),
+                0.0,
+                f32::INFINITY,
+            ); 3],
+        );
+        let b = write_rays(&r);
+        let h = parse_header(&b).unwrap();
+        assert_eq!(h.data_offset % 64, 0);
+        assert_eq!(h.shape, vec![3, 8]);
+        let back = read_rays(&b).unwrap();
+        assert_eq!(back.get(2), r.get(2));
+    }
+
+    #[test]
+    fn hits_round_trip() {
+        let mut h = HitBatch::misses(2);
+        h.t[1] = 2.5;
+        h.prim[1] = 7;
+        assert_eq!(read_hits(&write_hits(&h)).unwrap(), h);
+    }
+
+    #[test]
+    fn bad_files_are_errors_not_panics() {
+        assert!(read_rays(b"").is_err());
+        assert!(read_rays(b"\x93NUMPY\x01\x00\xff\xff").is_err());
+        let mut b = write_rays(&RayBatch::from_rays(&[Ray::new(
+            Vec3::ZERO,
+            Vec3::X,
+            0.0,
+            1.0,
+        )]));
+        b.pop();
+        assert!(read_rays(&b).unwrap_err().contains("data bytes"));
+        let h = header("'<f8'", "(1, 8)");
+        assert!(read_rays(&h).unwrap_err().contains("dtype"));
+        let h = header("'<f4'", "(1, 7)");
+        assert!(read_rays(&h).unwrap_err().contains("shape"));
+    }
+}

@@ -1,0 +1,287 @@
+//! Indexed triangle meshes with per-vertex shading normals, and the Wavefront OBJ subset the
+//! tool reads (v, f with any v/vt/vn form, negative indices, polygons as fans) and writes
+//! (the export contract: `v x y z` and 1-based `f a b c`, shortest round-trip floats).
+
+use glam::{Affine3A, Vec3};
+use std::collections::HashMap;
+use std::fmt::Write as _;
+
+/// Triangles over shared vertices. Invariant: every index is `< positions.len()` and
+/// `normals.len() == positions.len()`; normals are unit length.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TriMesh {
+    pub positions: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+    pub tris: Vec<[u32; 3]>,
+}
+
+/// How shading normals are made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NormalMode {
+    /// From the surface itself (patch derivatives, sphere radius); meshes: as averaged.
+    #[default]
+    Analytic,
+    /// The seed's method: average of the adjacent triangles' normals (area-weighted,
+    /// vertices welded by exact position).
+    Averaged,
+    /// The triangle's own normal.
+    Flat,
+}
+
+impl TriMesh {
+    pub fn triangle(&self, i: usize) -> [Vec3; 3] {
+        let t = self.tris[i];
+        [
+            self.positions[t[0] as usize],
+            self.positions[t[1] as usize],
+            self.positions[t[2] as usize],
+        ]
+    }
+
+    /// Appends `other`, offsetting its indices.
+    pub fn append(&mut self, other: &TriMesh) {
+        let base = self.positions.len() as u32;
+        self.positions.extend_from_slice(&other.positions);
+        self.normals.extend_from_slice(&other.normals);
+        self.tris
+            .extend(other.tris.iter().map(|t| t.map(|i| i + base)));
+    }
+
+    /// Applies an affine transform: positions by it, normals by its inverse transpose.
+    pub fn transform(&mut self, m: &Affine3A) {
+        let nm = glam::Mat3::from(m.matrix3).inverse().transpose();
+        for p in &mut self.positions {
+            *p = m.transform_point3(*p);
+        }
+        for n in &mut self.normals {
+            *n = (nm * *n).normalize_or(Vec3::Z);
+        }
+        if m.matrix3.determinant() < 0.0 {
+            for t in &mut self.tris {
+                t.swap(1, 2);
+            }
+        }
+    }
+
+    /// Removes triangles with two bit-identical vertex positions (zero area by
+    /// construction, e.g. at a collapsed patch edge).
+    pub fn drop_collapsed(&mut self) {
+        let pos = &self.positions;
+        self.tris.retain(|t| {
+            let [a, b, c] = t.map(|i| pos[i as usize]);
+            a != b && b != c && a != c
+        });
+    }
+
+    /// Recomputes normals per `mode` (`Analytic` keeps the current ones).
+    pub fn apply_normal_mode(&mut self, mode: NormalMode) {
+        match mode {
+            NormalMode::Analytic => {}
+            NormalMode::Averaged => self.average_normals(),
+            NormalMode::Flat => self.flatten(),
+        }
+    }
+
+    /// Area-weighted average of face normals at each vertex, welding by exact position so
+    /// that patch seams share their normals.
+    pub fn average_normals(&mut self) {
+        let mut weld: HashMap<[u32; 3], usize> = HashMap::new();
+        let key = |p: Vec3| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+        let slot: Vec<usize> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let n = weld.len();
+                *weld.entry(key(*p)).or_insert(n)
+            })
+            .collect();
+        let mut acc = vec![Vec3::ZERO; weld.len()];
+        for t in &self.tris {
+            let [a, b, c] = t.map(|i| self.positions[i as usize]);
+            let n = (b - a).cross(c - a);
+            for &i in t {
+                acc[slot[i as usize]] += n;
+            }
+        }
+        for (i, n) in self.normals.iter_mut().enumerate() {
+            let a = acc[slot[i]];
+            *n = if a.length_squared() > 0.0 {
+                a.normalize()
+            } else {
+                *n
+            };
+        }
+    }
+
+    /// Gives each triangle its own three vertices carrying the face normal.
+    pub fn flatten(&mut self) {
+        let mut out = TriMesh::default();
+        for i in 0..self.tris.len() {
+            let p = self.triangle(i);
+            let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize_or(Vec3::Z);
+            let base = out.positions.len() as u32;
+            out.positions.extend_from_slice(&p);
+            out.normals.extend_from_slice(&[n; 3]);
+            out.tris.push([base, base + 1, base + 2]);
+        }
+        *self = out;
+    }
+}
+
+/// An OBJ error at a 1-based line and column.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjError {
+    pub line: usize,
+    pub col: usize,
+    pub msg: String,
+}
+
+/// Parses OBJ text. Only positions and faces are read; other statements are skipped.
+/// Normals are the area-weighted average of the faces.
+pub fn parse_obj(text: &str) -> Result<TriMesh, ObjError> {
+    let mut m = TriMesh::default();
+    for (ln, line) in text.lines().enumerate() {
+        let line_no = ln + 1;
+        let body = line.split('#').next().unwrap_or("");
+        let mut toks = tokens(body);
+        let Some((_, kw)) = toks.next() else { continue };
+        match kw {
+            "v" => {
+                let mut c = [0f32; 3];
+                for (k, slot) in c.iter_mut().enumerate() {
+                    let (col, t) = toks.next().ok_or_else(|| ObjError {
+                        line: line_no,
+                        col: body.trim_end().len() + 1,
+                        msg: format!("vertex needs 3 coordinates, found {k}"),
+                    })?;
+                    *slot = t
+                        .parse::<f32>()
+                        .ok()
+                        .filter(|x| x.is_finite())
+                        .ok_or_else(|| ObjError {
+                            line: line_no,
+                            col,
+                            msg: format!("'{t}' is not a finite number"),
+                        })?;
+                }
+                m.positions.push(Vec3::from(c));
+            }
+            "f" => {
+                let mut idx = Vec::new();
+                for (col, t) in toks {
+                    let first = t.split('/').next().unwrap_or("");
+                    let i: i64 = first.parse().map_err(|_| ObjError {
+                        line: line_no,
+                        col,
+                        msg: format!("'{t}' is not a vertex index"),
+                    })?;
+                    let n = m.positions.len() as i64;
+                    let abs = if i < 0 { n + i } else { i - 1 };
+                    if i == 0 || abs < 0 || abs >= n {
+                        return Err(ObjError {
+                            line: line_no,
+                            col,
+                            msg: format!(
+                                "vertex index {i} is out of range (1..={n} defined so far)"
+                            ),
+                        });
+                    }
+                    idx.push(abs as u32);
+                }
+                if idx.len() < 3 {
+                    return Err(ObjError {
+                        line: line_no,
+                        col: 1,
+                        msg: format!("a face needs at least 3 vertices, found {}", idx.len()),
+                    });
+                }
+                for k in 1..idx.len() - 1 {
+                    m.tris.push([idx[0], idx[k], idx[k + 1]]);
+                }
+            }
+            _ => {}
+        }
+    }
+    m.normals = vec![Vec3::Z; m.positions.len()];
+    m.average_normals();
+    Ok(m)
+}
+
+/// Whitespace-separated tokens with their 1-based columns.
+fn tokens(s: &str) -> impl Iterator<Item = (usize, &str)> {
+    let mut rest = s;
+    let mut off = 0usize;
+    std::iter::from_fn(move || {
+        let skip = rest.len() - rest.trim_start().len();
+        rest = &rest[skip..];
+        off += skip;
+        if rest.is_empty() {
+            return None;
+        }
+        let end = rest.find(char::is_whitespace).unwrap_or(rest.len());
+        let tok = &rest[..end];
+        let col = s[..off].chars().count() + 1;
+        rest = &rest[end..];
+        off += end;
+        Some((col, tok))
+    })
+}
+
+/// Writes the mesh as OBJ: `v` lines in Rust's shortest round-trip float form, then 1-based
+/// triangular `f` lines in triangle order (the order is the prim id).
+pub fn write_obj(m: &TriMesh) -> String {
+    let mut s = String::with_capacity(m.positions.len() * 40 + m.tris.len() * 24);
+    s.push_str("# packtrace export: prim id = 0-based order of the f lines\n");
+    for p in &m.positions {
+        let _ = writeln!(s, "v {} {} {}", p.x, p.y, p.z);
+    }
+    for t in &m.tris {
+        let _ = writeln!(s, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1);
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn obj_round_trips_bit_exactly() {
+        let mut m = TriMesh::default();
+        m.positions = vec![
+            Vec3::new(0.1, 1.0 / 3.0, -2e-9),
+            Vec3::new(1e7, -0.0, 5.5),
+            Vec3::new(f32::MIN_POSITIVE, 3.0, 4.0),
+        ];
+        m.normals = vec![Vec3::Z; 3];
+        m.tris = vec![[0, 1, 2], [2, 1, 0]];
+        let back = parse_obj(&write_obj(&m)).unwrap();
+        assert_eq!(back.tris, m.tris);
+        for (a, b) in back.positions.iter().zip(&m.positions) {
+            assert_eq!(
+                a.to_array().map(f32::to_bits),
+                b.to_array().map(f32::to_bits)
+            );
+        }
+    }
+
+    #[test]
+    fn obj_faces_forms_and_fans() {
+        let m =
+            parse_obj("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvn 0 0 1\nf 1/1/1 2//1 -2 4\n").unwrap();
+        assert_eq!(m.tris, vec![[0, 1, 2], [0, 2, 3]]);
+        assert!((m.normals[0] - Vec3::Z).length() < 1e-6);
+    }
+
+    #[test]
+    fn obj_errors_name_line_and_column() {
+        let e = parse_obj("v 0 0 0\nv 1 x 0\n").unwrap_err();
+        assert_eq!((e.line, e.col), (2, 5));
+        let e = parse_obj("v 0 0 0\nf 1 2 3\n").unwrap_err();
+        assert_eq!((e.line, e.col), (2, 5));
+        assert!(e.msg.contains("out of range"));
+        let e = parse_obj("v 0 0 nan\n").unwrap_err();
+        assert_eq!(e.line, 1);
+    }
+}

@@ -1,0 +1,141 @@
+//! The framebuffer (linear f32 RGB) and its output as sRGB PNG or linear OpenEXR. Images are
+//! written to a temporary file beside the target and renamed into place once complete, so
+//! the target is never a partial image.
+
+use glam::Vec3;
+use std::path::{Path, PathBuf};
+
+/// Linear RGB pixels, row-major, top row first.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Film {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<Vec3>,
+}
+
+/// Output encodings, from the file name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Png,
+    Exr,
+}
+
+impl Format {
+    pub fn from_path(p: &Path) -> Option<Format> {
+        match p.extension()?.to_str()?.to_ascii_lowercase().as_str() {
+            "png" => Some(Format::Png),
+            "exr" => Some(Format::Exr),
+            _ => None,
+        }
+    }
+}
+
+/// Linear → sRGB transfer, then 8-bit quantisation.
+pub fn srgb8(x: f32) -> u8 {
+    let x = if x.is_finite() {
+        x.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let s = if x <= 0.003_130_8 {
+        12.92 * x
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    };
+    (s * 255.0 + 0.5) as u8
+}
+
+impl Film {
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            pixels: vec![Vec3::ZERO; width as usize * height as usize],
+        }
+    }
+
+    /// 8-bit sRGB bytes, RGB interleaved.
+    pub fn to_srgb8(&self) -> Vec<u8> {
+        self.pixels
+            .iter()
+            .flat_map(|p| [srgb8(p.x), srgb8(p.y), srgb8(p.z)])
+            .collect()
+    }
+
+    /// Writes the image atomically (temporary file, then rename).
+    pub fn save(&self, path: &Path) -> Result<(), String> {
+        let fmt = Format::from_path(path)
+            .ok_or_else(|| format!("{}: unknown image type (use .png or .exr)", path.display()))?;
+        let tmp = temp_beside(path);
+        let res = match fmt {
+            Format::Png => image::RgbImage::from_raw(self.width, self.height, self.to_srgb8())
+                .expect("buffer size matches")
+                .save_with_format(&tmp, image::ImageFormat::Png),
+            Format::Exr => {
+                let data: Vec<f32> = self.pixels.iter().flat_map(|p| p.to_array()).collect();
+                image::Rgb32FImage::from_raw(self.width, self.height, data)
+                    .expect("buffer size matches")
+                    .save_with_format(&tmp, image::ImageFormat::OpenExr)
+            }
+        };
+        if let Err(e) = res {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(format!("{}: cannot write the image: {e}", path.display()));
+        }
+        std::fs::rename(&tmp, path).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            format!(
+                "{}: cannot move the finished image into place: {e}",
+                path.display()
+            )
+        })
+    }
+}
+
+/// `DIR/.NAME.tmp-PID` beside the target (same filesystem, so the rename is atomic).
+pub fn temp_beside(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let tmp = format!(".{name}.tmp-{}", std::process::id());
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.join(tmp),
+        _ => PathBuf::from(tmp),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn srgb_curve_endpoints_and_midtone() {
+        assert_eq!(srgb8(0.0), 0);
+        assert_eq!(srgb8(1.0), 255);
+        assert_eq!(srgb8(2.0), 255);
+        assert_eq!(srgb8(f32::NAN), 0);
+        assert_eq!(srgb8(0.214), 128); // 0.214 linear ≈ 50 % sRGB
+    }
+
+    #[test]
+    fn png_and_exr_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut f = Film::new(3, 2);
+        f.pixels[1] = Vec3::new(1.0, 0.5, 0.25);
+        let png = dir.path().join("a.png");
+        f.save(&png).unwrap();
+        let img = image::open(&png).unwrap().to_rgb8();
+        assert_eq!(img.get_pixel(1, 0).0, [255, srgb8(0.5), srgb8(0.25)]);
+        let exr = dir.path().join("a.exr");
+        f.save(&exr).unwrap();
+        let img = image::open(&exr).unwrap().to_rgb32f();
+        assert_eq!(img.get_pixel(1, 0).0, [1.0, 0.5, 0.25]);
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            2,
+            "no temporary file left"
+        );
+        assert!(f.save(&dir.path().join("a.jpg")).is_err());
+    }
+}

@@ -1,0 +1,241 @@
+//! Whitted shading (seed §2–4):
+//! `I = ka·C·I_a + Σ_visible lights (kd·C·(N·L) + ks·(R·V)ⁿ)·C_light + kR·I_R + kT·I_T`.
+//!
+//! This module turns one hit into its surface frame, its local terms per light and its
+//! secondary directions; the wavefront decides which rays to trace.
+
+use crate::accel::{Hit, Ray};
+use crate::math::optics::{reflect, refract, schlick};
+use crate::scene::{Material, Scene};
+use glam::Vec3;
+
+/// The surface at a hit, normals turned to face the incoming ray.
+#[derive(Clone, Copy, Debug)]
+pub struct Surface {
+    /// Hit point from the barycentrics (more accurate than `o + t d`).
+    pub p: Vec3,
+    /// Unit geometric normal on the incident side.
+    pub ng: Vec3,
+    /// Unit shading normal on the incident side.
+    pub ns: Vec3,
+    /// The ray arrived from the side the triangle's winding faces (outside of a closed,
+    /// outward-wound object): it is entering the object.
+    pub entering: bool,
+    pub material: usize,
+    /// Surface colour (material colour or solid texture at the object-space point).
+    pub color: Vec3,
+}
+
+/// Builds the surface frame of a hit.
+pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
+    let prim = hit.prim as usize;
+    let tri = scene.mesh.tris[prim];
+    let [p0, p1, p2] = tri.map(|i| scene.mesh.positions[i as usize]);
+    let w = 1.0 - hit.u - hit.v;
+    let p = p0 * w + p1 * hit.u + p2 * hit.v;
+    let obj = &scene.objects[scene.tri_object[prim] as usize];
+    let raw_ng = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
+    let ns_raw = if obj.flat {
+        raw_ng
+    } else {
+        let [n0, n1, n2] = tri.map(|i| scene.mesh.normals[i as usize]);
+        (n0 * w + n1 * hit.u + n2 * hit.v).normalize_or(raw_ng)
+    };
+    let entering = raw_ng.dot(ray.dir) < 0.0;
+    let ng = if entering { raw_ng } else { -raw_ng };
+    // Shading normal on the same side as the geometric one.
+    let ns = if ns_raw.dot(ng) < 0.0 {
+        -ns_raw
+    } else {
+        ns_raw
+    };
+    let m = &scene.materials[obj.material];
+    let color = match &m.texture {
+        Some(t) => super::texture::eval(t, obj.world_to_object.transform_point3(p)),
+        None => m.color,
+    };
+    Surface {
+        p,
+        ng,
+        ns,
+        entering,
+        material: obj.material,
+        color,
+    }
+}
+
+/// Ambient term `ka · C · I_a`.
+pub fn ambient(m: &Material, color: Vec3, ambient: Vec3) -> Vec3 {
+    m.ka * color * ambient
+}
+
+/// Direct term of one light, before its shadow test: `(kd·C·(N·L) + ks·(R·V)ⁿ)·C_light`,
+/// zero where the light is behind the surface. `l` is the unit direction to the light,
+/// `v` the unit direction to the viewer.
+pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3) -> Vec3 {
+    let ndl = n.dot(l);
+    if ndl <= 0.0 {
+        return Vec3::ZERO;
+    }
+    let r = reflect(-l, n);
+    let spec = if m.ks > 0.0 {
+        m.ks * r.dot(v).max(0.0).powf(m.shininess)
+    } else {
+        0.0
+    };
+    (m.kd * ndl * color + Vec3::splat(spec)) * light
+}
+
+/// Secondary directions and their coefficients.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounce {
+    pub reflect: Option<(Vec3, f32)>,
+    pub refract: Option<(Vec3, f32)>,
+}
+
+/// Reflection about the shading normal and refraction by Snell's law. The ratio of indices
+/// flips on leaving (`eta = 1/ior` entering, `ior` leaving). Beyond the critical angle the
+/// transmitted weight goes to reflection (total internal reflection). With `fresnel`, kR
+/// and kT are reweighted by Schlick's term: `kR' = kR + kT F`, `kT' = kT (1 − F)`.
+pub fn bounce(m: &Material, s: &Surface, d: Vec3) -> Bounce {
+    let mut kr = m.kr;
+    let mut kt = m.kt;
+    let eta = if s.entering { 1.0 / m.ior } else { m.ior };
+    if m.fresnel && kt > 0.0 {
+        let f = schlick((-d.dot(s.ns)).clamp(0.0, 1.0), eta);
+        kr += kt * f;
+        kt *= 1.0 - f;
+    }
+    let mut t_dir = None;
+    if kt > 0.0 {
+        match refract(d, s.ns, eta) {
+            Some(t) if t.dot(s.ng) < 0.0 => t_dir = Some(t.normalize()),
+            _ => {
+                kr += kt;
+                kt = 0.0;
+            }
+        }
+    }
+    let reflect_dir = || {
+        let r = reflect(d, s.ns);
+        // A shading normal can tilt the mirror direction under the surface: mirror about
+        // the geometric normal then.
+        if r.dot(s.ng) > 0.0 {
+            r
+        } else {
+            reflect(d, s.ng)
+        }
+        .normalize()
+    };
+    Bounce {
+        reflect: (kr > 0.0).then(|| (reflect_dir(), kr)),
+        refract: t_dir.map(|t| (t, kt)),
+    }
+}
+
+/// Moves `p` off the surface along `n` by a few ulps of its own magnitude (Wächter and
+/// Binder, Ray Tracing Gems ch. 6), so a secondary ray neither re-hits its own triangle nor
+/// starts visibly far from it, at any scene scale.
+pub fn offset_origin(p: Vec3, n: Vec3) -> Vec3 {
+    const ORIGIN: f32 = 1.0 / 32.0;
+    const FLOAT_SCALE: f32 = 1.0 / 65536.0;
+    const INT_SCALE: f32 = 256.0;
+    let f = |p: f32, n: f32| {
+        let of = (INT_SCALE * n) as i32;
+        let pi = f32::from_bits((p.to_bits() as i32 + if p < 0.0 { -of } else { of }) as u32);
+        if p.abs() < ORIGIN {
+            p + FLOAT_SCALE * n
+        } else {
+            pi
+        }
+    };
+    Vec3::new(f(p.x, n.x), f(p.y, n.y), f(p.z, n.z))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mat() -> Material {
+        Material {
+            ks: 0.0,
+            ..Material::default()
+        }
+    }
+
+    #[test]
+    fn lambert_follows_n_dot_l() {
+        let m = mat();
+        let n = Vec3::Y;
+        let v = Vec3::Y;
+        for deg in [0.0f32, 30.0, 60.0, 85.0] {
+            let a = deg.to_radians();
+            let l = Vec3::new(a.sin(), a.cos(), 0.0);
+            let c = direct(&m, Vec3::ONE, n, v, l, Vec3::ONE);
+            assert!((c.x - m.kd * a.cos()).abs() < 1e-6, "{deg}");
+        }
+        assert_eq!(direct(&m, Vec3::ONE, n, v, -Vec3::Y, Vec3::ONE), Vec3::ZERO);
+    }
+
+    #[test]
+    fn specular_peaks_at_mirror_direction() {
+        let m = Material {
+            kd: 0.0,
+            ks: 1.0,
+            shininess: 20.0,
+            ..Material::default()
+        };
+        let l = Vec3::new(1.0, 1.0, 0.0).normalize();
+        let mirror = Vec3::new(-1.0, 1.0, 0.0).normalize();
+        let peak = direct(&m, Vec3::ONE, Vec3::Y, mirror, l, Vec3::ONE).x;
+        let off = direct(&m, Vec3::ONE, Vec3::Y, Vec3::Y, l, Vec3::ONE).x;
+        assert!((peak - 1.0).abs() < 1e-5 && off < 0.01);
+    }
+
+    fn surf(entering: bool) -> Surface {
+        Surface {
+            p: Vec3::ZERO,
+            ng: Vec3::Y,
+            ns: Vec3::Y,
+            entering,
+            material: 0,
+            color: Vec3::ONE,
+        }
+    }
+
+    #[test]
+    fn total_internal_reflection_moves_transmission_to_reflection() {
+        let m = Material {
+            kr: 0.1,
+            kt: 0.8,
+            ior: 1.5,
+            ..Material::default()
+        };
+        // Leaving glass at 60° (critical angle ≈ 41.8°).
+        let a = 60f32.to_radians();
+        let d = Vec3::new(a.sin(), -a.cos(), 0.0);
+        let b = bounce(&m, &surf(false), d);
+        assert!(b.refract.is_none());
+        let (r, k) = b.reflect.unwrap();
+        assert!((k - 0.9).abs() < 1e-6);
+        assert!(r.y > 0.0);
+        // At 30° it refracts, bending away from the normal.
+        let a = 30f32.to_radians();
+        let b = bounce(&m, &surf(false), Vec3::new(a.sin(), -a.cos(), 0.0));
+        let (t, k) = b.refract.unwrap();
+        assert!((k - 0.8).abs() < 1e-6);
+        assert!((t.x - 1.5 * a.sin()).abs() < 1e-5);
+    }
+
+    #[test]
+    fn offset_scales_with_magnitude() {
+        for s in [1e-4f32, 1.0, 1e4, 1e6] {
+            let p = Vec3::splat(s);
+            let o = offset_origin(p, Vec3::Y);
+            let moved = o.y - p.y;
+            assert!(moved > 0.0, "scale {s}");
+            assert!(moved <= s.max(1.0) * 1e-4, "scale {s}: moved {moved}");
+            assert_eq!(o.x, p.x);
+        }
+    }
+}

@@ -1,0 +1,412 @@
+//! Wavefront rendering. The recursion `I = I_local + kR I_R + kT I_T` is linear, so it
+//! unrolls exactly into queues: each queued ray carries its pixel and the product of the
+//! k's along its path (its weight) and adds `weight · I_local` of whatever it hits.
+//!
+//! Per tile, one bounce is four stages, each a function of its own:
+//! [`generate`] (camera rays) → [`sort`] (coherence; bounces ≥ 1) → trace (the
+//! [`Intersector`], one call per queue) → [`shade`] (local terms into a shadow queue, secondary
+//! rays into the next queue). Tiles are independent, so images are bit-identical for any
+//! thread count.
+
+use super::camera::{sample_offset, PinholeCamera};
+use super::film::Film;
+use super::shade::{ambient, bounce, direct, offset_origin, surface};
+use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
+use crate::scene::Scene;
+use glam::Vec3;
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Flags that override the scene, and execution settings.
+#[derive(Clone, Debug)]
+pub struct RenderOptions {
+    pub width: u32,
+    pub height: u32,
+    pub spp: u32,
+    pub max_depth: u32,
+    /// Worker threads (0: all cores).
+    pub threads: usize,
+    /// Tile side in pixels.
+    pub tile: u32,
+    pub mode: TraceMode,
+    /// Draw a progress bar on stderr (only shown when stderr is a terminal).
+    pub progress: bool,
+}
+
+impl RenderOptions {
+    pub fn from_scene(s: &Scene) -> Self {
+        Self {
+            width: s.settings.width,
+            height: s.settings.height,
+            spp: s.settings.spp,
+            max_depth: s.settings.max_depth,
+            threads: 0,
+            tile: 32,
+            mode: TraceMode::Packets,
+            progress: false,
+        }
+    }
+}
+
+/// Rays traced by kind, and wall time.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct RenderStats {
+    pub primary: u64,
+    pub shadow: u64,
+    pub secondary: u64,
+    pub seconds: f64,
+}
+
+impl RenderStats {
+    pub fn total(&self) -> u64 {
+        self.primary + self.shadow + self.secondary
+    }
+    fn add(&mut self, o: &RenderStats) {
+        self.primary += o.primary;
+        self.shadow += o.shadow;
+        self.secondary += o.secondary;
+    }
+}
+
+/// Path segments waiting to be traced: rays plus, per ray, its tile-local pixel and weight.
+#[derive(Default)]
+pub struct PathQueue {
+    pub rays: RayBatch,
+    pub pixel: Vec<u32>,
+    pub weight: Vec<Vec3>,
+}
+
+impl PathQueue {
+    fn push(&mut self, r: Ray, pixel: u32, weight: Vec3) {
+        self.rays.push(r);
+        self.pixel.push(pixel);
+        self.weight.push(weight);
+    }
+    fn clear(&mut self) {
+        self.rays.clear();
+        self.pixel.clear();
+        self.weight.clear();
+    }
+    pub fn len(&self) -> usize {
+        self.pixel.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.pixel.is_empty()
+    }
+}
+
+/// Shadow rays: each adds `radiance` to its pixel unless occluded.
+#[derive(Default)]
+pub struct ShadowQueue {
+    pub rays: RayBatch,
+    pub pixel: Vec<u32>,
+    pub radiance: Vec<Vec3>,
+}
+
+/// A rectangle of the image.
+#[derive(Clone, Copy, Debug)]
+struct Tile {
+    x0: u32,
+    y0: u32,
+    w: u32,
+    h: u32,
+}
+
+/// Renders the scene through `accel`.
+pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Film, RenderStats) {
+    let start = Instant::now();
+    let cam = PinholeCamera::new(&scene.camera, o.width, o.height);
+    let ts = o.tile.max(1);
+    let tiles: Vec<Tile> = (0..o.height.div_ceil(ts))
+        .flat_map(|ty| {
+            (0..o.width.div_ceil(ts)).map(move |tx| {
+                let (x0, y0) = (tx * ts, ty * ts);
+                Tile {
+                    x0,
+                    y0,
+                    w: ts.min(o.width - x0),
+                    h: ts.min(o.height - y0),
+                }
+            })
+        })
+        .collect();
+    let bar = progress_bar(o.progress, tiles.len() as u64);
+    let work = || {
+        tiles
+            .par_iter()
+            .map(|t| {
+                let r = render_tile(scene, &cam, accel, t, o);
+                bar.inc(1);
+                r
+            })
+            .collect::<Vec<_>>()
+    };
+    let results = match rayon::ThreadPoolBuilder::new()
+        .num_threads(o.threads)
+        .build()
+    {
+        Ok(pool) => pool.install(work),
+        Err(_) => work(),
+    };
+    bar.finish_and_clear();
+    let mut film = Film::new(o.width, o.height);
+    let mut stats = RenderStats::default();
+    for (t, (px, st)) in tiles.iter().zip(results) {
+        stats.add(&st);
+        for y in 0..t.h {
+            for x in 0..t.w {
+                film.pixels[((t.y0 + y) * o.width + t.x0 + x) as usize] =
+                    px[(y * t.w + x) as usize];
+            }
+        }
+    }
+    stats.seconds = start.elapsed().as_secs_f64();
+    (film, stats)
+}
+
+fn progress_bar(on: bool, n: u64) -> indicatif::ProgressBar {
+    if !on {
+        return indicatif::ProgressBar::hidden();
+    }
+    let b = indicatif::ProgressBar::new(n);
+    if let Ok(s) = indicatif::ProgressStyle::with_template(
+        "{spinner} rendering [{bar:40}] {pos}/{len} tiles, {elapsed} elapsed, ~{eta} left",
+    ) {
+        b.set_style(s.progress_chars("=> "));
+    }
+    b
+}
+
+fn render_tile(
+    scene: &Scene,
+    cam: &PinholeCamera,
+    accel: &dyn Intersector,
+    t: &Tile,
+    o: &RenderOptions,
+) -> (Vec<Vec3>, RenderStats) {
+    let mut acc = vec![Vec3::ZERO; (t.w * t.h) as usize];
+    let mut st = RenderStats::default();
+    let mut q = PathQueue::default();
+    let mut next = PathQueue::default();
+    let mut shadow = ShadowQueue::default();
+    let mut hits = HitBatch::default();
+    let mut occluded = Vec::new();
+    generate(cam, t, o.width, o.spp, &mut q);
+    st.primary = q.len() as u64;
+    for depth in 0..=o.max_depth {
+        if q.is_empty() {
+            break;
+        }
+        let coherence = if depth == 0 {
+            Coherence::Coherent
+        } else {
+            sort(&mut q);
+            st.secondary += q.len() as u64;
+            Coherence::Incoherent
+        };
+        accel.intersect(&q.rays, &mut hits, o.mode, coherence);
+        next.clear();
+        shade(
+            scene,
+            &q,
+            &hits,
+            depth < o.max_depth,
+            &mut acc,
+            &mut shadow,
+            &mut next,
+        );
+        accel.occluded(&shadow.rays, &mut occluded, o.mode, Coherence::Incoherent);
+        st.shadow += shadow.pixel.len() as u64;
+        for i in 0..shadow.pixel.len() {
+            if !occluded[i] {
+                acc[shadow.pixel[i] as usize] += shadow.radiance[i];
+            }
+        }
+        std::mem::swap(&mut q, &mut next);
+    }
+    let inv = 1.0 / o.spp as f32;
+    for p in &mut acc {
+        *p *= inv;
+    }
+    (acc, st)
+}
+
+/// Stage 1: camera rays for every sample of every pixel of the tile, weight 1.
+fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQueue) {
+    q.clear();
+    for y in 0..t.h {
+        for x in 0..t.w {
+            let (gx, gy) = (t.x0 + x, t.y0 + y);
+            let pixel = gy * width + gx;
+            for s in 0..spp {
+                let (sx, sy) = sample_offset(pixel, s, spp);
+                q.push(
+                    cam.ray(gx as f32 + sx, gy as f32 + sy),
+                    y * t.w + x,
+                    Vec3::ONE,
+                );
+            }
+        }
+    }
+}
+
+/// Stage 3: shade every hit of the queue. Misses add `weight · background`; hits add
+/// `weight · ambient` at once, queue one shadow ray per light carrying `weight · direct`,
+/// and (when `recurse`) queue reflection/refraction rays whose weight stays above the cut.
+fn shade(
+    scene: &Scene,
+    q: &PathQueue,
+    hits: &HitBatch,
+    recurse: bool,
+    acc: &mut [Vec3],
+    shadow: &mut ShadowQueue,
+    next: &mut PathQueue,
+) {
+    shadow.rays.clear();
+    shadow.pixel.clear();
+    shadow.radiance.clear();
+    let min_w = scene.settings.min_weight;
+    for i in 0..q.len() {
+        let (px, w) = (q.pixel[i], q.weight[i]);
+        let h = hits.get(i);
+        if !h.is_hit() {
+            acc[px as usize] += w * scene.settings.background;
+            continue;
+        }
+        let ray = q.rays.get(i);
+        let d = ray.dir.normalize();
+        let s = surface(scene, &ray, &h);
+        let m = &scene.materials[s.material];
+        acc[px as usize] += w * ambient(m, s.color, scene.settings.ambient);
+        let lit_origin = offset_origin(s.p, s.ng);
+        for l in &scene.lights {
+            let to_light = l.position - lit_origin;
+            let dist = to_light.length();
+            if dist == 0.0 || !dist.is_finite() {
+                continue;
+            }
+            let ld = to_light / dist;
+            if ld.dot(s.ng) <= 0.0 {
+                continue;
+            }
+            let c = direct(m, s.color, s.ns, -d, ld, l.color);
+            if c == Vec3::ZERO {
+                continue;
+            }
+            shadow
+                .rays
+                .push(Ray::new(lit_origin, to_light, 0.0, 1.0 - 1e-4));
+            shadow.pixel.push(px);
+            shadow.radiance.push(w * c);
+        }
+        if !recurse {
+            continue;
+        }
+        let b = bounce(m, &s, d);
+        if let Some((dir, k)) = b.reflect {
+            let nw = w * k;
+            if nw.max_element() >= min_w {
+                next.push(
+                    Ray::new(offset_origin(s.p, s.ng), dir, 0.0, f32::INFINITY),
+                    px,
+                    nw,
+                );
+            }
+        }
+        if let Some((dir, k)) = b.refract {
+            let nw = w * k;
+            if nw.max_element() >= min_w {
+                next.push(
+                    Ray::new(offset_origin(s.p, -s.ng), dir, 0.0, f32::INFINITY),
+                    px,
+                    nw,
+                );
+            }
+        }
+    }
+}
+
+/// Sort key of a ray: direction octant first (opposite octants never share a packet),
+/// then the direction quantised to 4 bits per axis, then the origin's 10-bit-per-axis
+/// Morton code within `[lo, hi]`.
+pub fn sort_key(r: &Ray, lo: Vec3, inv_ext: Vec3) -> u64 {
+    let d = r.dir;
+    let oct = (d.x < 0.0) as u64 | ((d.y < 0.0) as u64) << 1 | ((d.z < 0.0) as u64) << 2;
+    let dn = d.normalize_or_zero();
+    let q4 = |c: f32| (((c + 1.0) * 7.999) as u64).min(15);
+    let dq = q4(dn.x) << 8 | q4(dn.y) << 4 | q4(dn.z);
+    let g = ((r.org - lo) * inv_ext * 1023.0).clamp(Vec3::ZERO, Vec3::splat(1023.0));
+    let m = spread10(g.x as u64) | spread10(g.y as u64) << 1 | spread10(g.z as u64) << 2;
+    oct << 61 | dq << 49 | m << 19
+}
+
+/// Spreads 10 bits so that two zero bits follow each.
+fn spread10(mut x: u64) -> u64 {
+    x &= 0x3ff;
+    x = (x | x << 16) & 0x30000ff;
+    x = (x | x << 8) & 0x300f00f;
+    x = (x | x << 4) & 0x30c30c3;
+    (x | x << 2) & 0x9249249
+}
+
+/// The permutation that orders `rays` by [`sort_key`] (stable for equal keys).
+pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
+    let n = rays.len();
+    let mut lo = Vec3::INFINITY;
+    let mut hi = Vec3::NEG_INFINITY;
+    for i in 0..n {
+        let o = Vec3::new(rays.ox[i], rays.oy[i], rays.oz[i]);
+        if o.is_finite() {
+            lo = lo.min(o);
+            hi = hi.max(o);
+        }
+    }
+    let ext = (hi - lo).max(Vec3::splat(1e-30));
+    let inv = Vec3::ONE / ext;
+    let mut keyed: Vec<(u64, u32)> = (0..n)
+        .map(|i| (sort_key(&rays.get(i), lo, inv), i as u32))
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Stage 2: reorders the queue for coherent packets.
+pub fn sort(q: &mut PathQueue) {
+    let perm = sort_order(&q.rays);
+    q.rays = q.rays.permuted(&perm);
+    q.pixel = perm.iter().map(|&i| q.pixel[i as usize]).collect();
+    q.weight = perm.iter().map(|&i| q.weight[i as usize]).collect();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sort_groups_octants_and_is_a_permutation() {
+        let mut r = crate::math::rng::SplitMix(8);
+        let mut b = RayBatch::default();
+        for _ in 0..500 {
+            let d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
+            b.push(Ray::new(
+                Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()),
+                d,
+                0.0,
+                1.0,
+            ));
+        }
+        let p = sort_order(&b);
+        let mut seen = p.clone();
+        seen.sort();
+        assert_eq!(seen, (0..500).collect::<Vec<u32>>());
+        let oct = |i: u32| {
+            let d = b.get(i as usize).dir;
+            (d.x < 0.0) as u8 | ((d.y < 0.0) as u8) << 1 | ((d.z < 0.0) as u8) << 2
+        };
+        let changes = p.windows(2).filter(|w| oct(w[0]) != oct(w[1])).count();
+        assert!(
+            changes <= 7,
+            "octants must be contiguous, {changes} changes"
+        );
+    }
+}

@@ -1,0 +1,543 @@
+//! The TOML scene format (documented in the README). Every number is checked while it is
+//! deserialised, so an error points at the offending value's line and column.
+
+use super::bpt::parse_bpt;
+use super::error::SceneError;
+use super::{
+    load_obj, read_text, Camera, Light, Material, Object, Scene, Settings, Texture, TextureKind,
+};
+use crate::geometry::mesh::NormalMode;
+use crate::geometry::tessellate::{tessellate, Tessellation};
+use crate::geometry::{shapes, Patch, TriMesh};
+use glam::{Affine3A, EulerRot, Quat, Vec3};
+use serde::de::{Deserializer, Error as _};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+
+/// Resource limits checked before any large allocation.
+#[derive(Clone, Debug)]
+pub struct Limits {
+    /// Most triangles a scene may tessellate to (about 100 bytes each with BVH and shading data).
+    pub max_triangles: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_triangles: 20_000_000,
+        }
+    }
+}
+
+/// Largest image side.
+pub const MAX_SIDE: u32 = 16384;
+pub const MAX_SPP: u32 = 4096;
+pub const MAX_DEPTH: u32 = 64;
+pub const MAX_STEPS: u32 = 1024;
+
+/// A finite `f32`.
+#[derive(Clone, Copy, Debug)]
+struct F(f32);
+impl<'de> Deserialize<'de> for F {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = f64::deserialize(d)?;
+        if !v.is_finite() || v.abs() > f32::MAX as f64 {
+            return Err(D::Error::custom(format!("{v} is not a finite number")));
+        }
+        Ok(F(v as f32))
+    }
+}
+
+/// A finite `f32` in `[LO, HI]` (bounds given as thousandths so they can be const generics).
+#[derive(Clone, Copy, Debug)]
+struct R<const LO: i64, const HI: i64>(f32);
+impl<'de, const LO: i64, const HI: i64> Deserialize<'de> for R<LO, HI> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let F(v) = F::deserialize(d)?;
+        let (lo, hi) = (LO as f32 / 1000.0, HI as f32 / 1000.0);
+        if v < lo || v > hi {
+            return Err(D::Error::custom(format!(
+                "{v} is out of range: expected {lo} to {hi}"
+            )));
+        }
+        Ok(R(v))
+    }
+}
+
+/// An integer in `[LO, HI]`.
+#[derive(Clone, Copy, Debug)]
+struct N<const LO: u32, const HI: u32>(u32);
+impl<'de, const LO: u32, const HI: u32> Deserialize<'de> for N<LO, HI> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = i64::deserialize(d)?;
+        if v < LO as i64 || v > HI as i64 {
+            return Err(D::Error::custom(format!(
+                "{v} is out of range: expected {LO} to {HI}"
+            )));
+        }
+        Ok(N(v as u32))
+    }
+}
+
+type V3 = [F; 3];
+fn v3(a: V3) -> Vec3 {
+    Vec3::new(a[0].0, a[1].0, a[2].0)
+}
+type Unit = R<0, 1000>;
+type NonNeg = R<0, 1_000_000_000>;
+type Color = [NonNeg; 3];
+fn col(a: Color) -> Vec3 {
+    Vec3::new(a[0].0, a[1].0, a[2].0)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScene {
+    camera: RawCamera,
+    #[serde(default)]
+    image: RawImage,
+    #[serde(default)]
+    world: RawWorld,
+    #[serde(default)]
+    lights: Vec<RawLight>,
+    #[serde(default)]
+    materials: BTreeMap<String, RawMaterial>,
+    #[serde(default)]
+    objects: Vec<Spanned<RawObject>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCamera {
+    position: V3,
+    look_at: V3,
+    #[serde(default = "up")]
+    up: V3,
+    #[serde(default = "fov")]
+    fov: R<1000, 179_000>,
+}
+fn up() -> V3 {
+    [F(0.0), F(1.0), F(0.0)]
+}
+fn fov() -> R<1000, 179_000> {
+    R(40.0)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawImage {
+    width: N<1, MAX_SIDE>,
+    height: N<1, MAX_SIDE>,
+    spp: N<1, MAX_SPP>,
+    max_depth: N<0, MAX_DEPTH>,
+    min_weight: Unit,
+}
+impl Default for RawImage {
+    fn default() -> Self {
+        Self {
+            width: N(640),
+            height: N(480),
+            spp: N(1),
+            max_depth: N(5),
+            min_weight: R(0.01),
+        }
+    }
+}
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawWorld {
+    background: Color,
+    ambient: Color,
+}
+fn bg() -> Color {
+    [R(0.05), R(0.05), R(0.08)]
+}
+fn amb() -> Color {
+    [R(0.1), R(0.1), R(0.1)]
+}
+impl Default for RawWorld {
+    fn default() -> Self {
+        Self {
+            background: bg(),
+            ambient: amb(),
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLight {
+    position: V3,
+    #[serde(default = "white")]
+    color: Color,
+    #[serde(default = "one")]
+    intensity: NonNeg,
+}
+fn white() -> Color {
+    [R(1.0), R(1.0), R(1.0)]
+}
+fn one() -> NonNeg {
+    R(1.0)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMaterial {
+    color: Option<Color>,
+    ambient: Option<NonNeg>,
+    diffuse: Option<NonNeg>,
+    specular: Option<NonNeg>,
+    shininess: Option<R<0, 100_000_000>>,
+    reflection: Option<Unit>,
+    transmission: Option<Unit>,
+    ior: Option<R<1, 10_000>>,
+    #[serde(default)]
+    fresnel: bool,
+    texture: Option<RawTexture>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTexture {
+    kind: TextureKind,
+    #[serde(default = "one")]
+    scale: NonNeg,
+    colors: [Color; 2],
+    #[serde(default = "turb")]
+    turbulence: NonNeg,
+    #[serde(default = "oct")]
+    octaves: N<1, 12>,
+}
+fn turb() -> NonNeg {
+    R(1.0)
+}
+fn oct() -> N<1, 12> {
+    N(5)
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum Scale {
+    Uniform(F),
+    Axes(V3),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Kind {
+    Bezier,
+    Mesh,
+    Sphere,
+    Plane,
+    Quad,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObject {
+    #[serde(rename = "type")]
+    kind: Kind,
+    name: Option<String>,
+    material: Option<Spanned<String>>,
+    translate: Option<V3>,
+    /// Degrees about x, then y, then z.
+    rotate: Option<V3>,
+    scale: Option<Spanned<Scale>>,
+    normals: Option<NormalMode>,
+    // bezier / mesh
+    file: Option<Spanned<String>>,
+    patches: Option<Vec<Spanned<Vec<V3>>>>,
+    steps: Option<N<1, MAX_STEPS>>,
+    flatness: Option<R<1, 1_000_000_000>>,
+    max_steps: Option<N<1, MAX_STEPS>>,
+    // sphere
+    center: Option<V3>,
+    radius: Option<R<1, 1_000_000_000_000>>,
+    rings: Option<N<2, 4096>>,
+    segments: Option<N<3, 8192>>,
+    // plane / quad
+    size: Option<R<1, 1_000_000_000_000>>,
+    points: Option<[V3; 4]>,
+}
+
+/// Loads a TOML scene file and tessellates its objects.
+pub fn load_toml(path: &Path, limits: &Limits) -> Result<Scene, SceneError> {
+    let text = read_text(path)?;
+    let raw: RawScene = toml::from_str(&text).map_err(|e| {
+        let pos = e.span().map(|s| super::error::line_col(&text, s.start));
+        SceneError::new(path, pos, e.message().trim().to_string())
+    })?;
+    let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    build(raw, path, &text, &dir, limits)
+}
+
+fn build(
+    raw: RawScene,
+    path: &Path,
+    text: &str,
+    dir: &Path,
+    limits: &Limits,
+) -> Result<Scene, SceneError> {
+    let err_at = |at: usize, msg: String| SceneError::at(path, text, at, msg);
+    let camera = Camera {
+        position: v3(raw.camera.position),
+        look_at: v3(raw.camera.look_at),
+        up: v3(raw.camera.up),
+        fov: raw.camera.fov.0,
+    };
+    let fwd = camera.look_at - camera.position;
+    if fwd.length_squared() == 0.0 || fwd.cross(camera.up).length_squared() == 0.0 {
+        return Err(SceneError::new(path, None, "[camera]: look_at must differ from position, and up must not be parallel to the view direction"));
+    }
+    let i = raw.image;
+    let settings = Settings {
+        width: i.width.0,
+        height: i.height.0,
+        spp: i.spp.0,
+        max_depth: i.max_depth.0,
+        min_weight: i.min_weight.0,
+        background: col(raw.world.background),
+        ambient: col(raw.world.ambient),
+    };
+    let lights = raw
+        .lights
+        .iter()
+        .map(|l| Light {
+            position: v3(l.position),
+            color: col(l.color) * l.intensity.0,
+        })
+        .collect();
+    let mut names: Vec<String> = Vec::new();
+    let mut materials = Vec::new();
+    for (name, m) in raw.materials {
+        let d = Material::default();
+        materials.push(Material {
+            color: m.color.map(col).unwrap_or(d.color),
+            ka: m.ambient.map_or(d.ka, |x| x.0),
+            kd: m.diffuse.map_or(d.kd, |x| x.0),
+            ks: m.specular.map_or(d.ks, |x| x.0),
+            shininess: m.shininess.map_or(d.shininess, |x| x.0),
+            kr: m.reflection.map_or(d.kr, |x| x.0),
+            kt: m.transmission.map_or(d.kt, |x| x.0),
+            ior: m.ior.map_or(d.ior, |x| x.0),
+            fresnel: m.fresnel,
+            texture: m.texture.map(|t| Texture {
+                kind: t.kind,
+                scale: t.scale.0.max(1e-6),
+                colors: [col(t.colors[0]), col(t.colors[1])],
+                turbulence: t.turbulence.0,
+                octaves: t.octaves.0,
+            }),
+        });
+        names.push(name);
+    }
+    let default_material = materials.len();
+    materials.push(Material::default());
+
+    let mut scene = Scene {
+        camera,
+        settings,
+        lights,
+        materials,
+        objects: Vec::new(),
+        mesh: TriMesh::default(),
+        tri_object: Vec::new(),
+    };
+    for (k, o) in raw.objects.into_iter().enumerate() {
+        let at = o.span().start;
+        let o = o.into_inner();
+        let material = match &o.material {
+            None => default_material,
+            Some(m) => names.iter().position(|n| n == m.get_ref()).ok_or_else(|| {
+                err_at(
+                    m.span().start,
+                    format!(
+                        "unknown material '{}' (defined: {})",
+                        m.get_ref(),
+                        if names.is_empty() {
+                            "none".into()
+                        } else {
+                            names.join(", ")
+                        }
+                    ),
+                )
+            })?,
+        };
+        let xf = transform(&o);
+        let name = o
+            .name
+            .clone()
+            .unwrap_or_else(|| format!("object {} ({:?})", k + 1, o.kind).to_lowercase());
+        let mode = o.normals.unwrap_or_default();
+        let mut mesh = object_mesh(
+            &o,
+            &xf,
+            path,
+            text,
+            dir,
+            limits,
+            at,
+            scene.mesh.tris.len() as u64,
+        )?;
+        mesh.apply_normal_mode(mode);
+        let obj = scene.objects.len() as u32;
+        scene
+            .tri_object
+            .extend(std::iter::repeat_n(obj, mesh.tris.len()));
+        scene.mesh.append(&mesh);
+        scene.objects.push(Object {
+            name,
+            material,
+            world_to_object: xf.inverse(),
+            flat: mode == NormalMode::Flat,
+        });
+    }
+    Ok(scene)
+}
+
+/// `T · Rz · Ry · Rx · S` from the object's translate, rotate (degrees) and scale.
+fn transform(o: &RawObject) -> Affine3A {
+    let t = o.translate.map(v3).unwrap_or(Vec3::ZERO);
+    let r = o.rotate.map(v3).unwrap_or(Vec3::ZERO);
+    let s = match o.scale.as_ref().map(|s| s.get_ref()) {
+        None => Vec3::ONE,
+        Some(Scale::Uniform(f)) => Vec3::splat(f.0),
+        Some(Scale::Axes(a)) => v3(*a),
+    };
+    let q = Quat::from_euler(
+        EulerRot::ZYX,
+        r.z.to_radians(),
+        r.y.to_radians(),
+        r.x.to_radians(),
+    );
+    Affine3A::from_scale_rotation_translation(s, q, t)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn object_mesh(
+    o: &RawObject,
+    xf: &Affine3A,
+    path: &Path,
+    text: &str,
+    dir: &Path,
+    limits: &Limits,
+    at: usize,
+    so_far: u64,
+) -> Result<TriMesh, SceneError> {
+    let err = |msg: String| SceneError::at(path, text, at, msg);
+    if let Some(s) = &o.scale {
+        let bad = match s.get_ref() {
+            Scale::Uniform(f) => f.0 == 0.0,
+            Scale::Axes(a) => a.iter().any(|f| f.0 == 0.0),
+        };
+        if bad {
+            return Err(SceneError::at(
+                path,
+                text,
+                s.span().start,
+                "scale must not be zero",
+            ));
+        }
+    }
+    let budget = |n: u64| {
+        if so_far + n > limits.max_triangles {
+            Err(err(format!(
+                "this object would bring the scene to {} triangles, over the budget of {} (about {} MiB); use coarser steps/flatness or raise --max-triangles",
+                so_far + n,
+                limits.max_triangles,
+                (so_far + n) * 100 / (1 << 20)
+            )))
+        } else {
+            Ok(())
+        }
+    };
+    let mut mesh = match o.kind {
+        Kind::Bezier => {
+            let patches: Vec<Patch> = match (&o.file, &o.patches) {
+                (Some(f), None) => {
+                    let p = resolve(dir, f.get_ref());
+                    let t = std::fs::read_to_string(&p).map_err(|e| SceneError::at(path, text, f.span().start, format!("cannot read '{}': {e}", p.display())))?;
+                    parse_bpt(&t).map_err(|e| SceneError::new(&p, Some((e.line, e.col)), e.msg))?
+                }
+                (None, Some(list)) => {
+                    let mut v = Vec::new();
+                    for p in list {
+                        if p.get_ref().len() != 16 {
+                            return Err(SceneError::at(path, text, p.span().start, format!("a bicubic patch needs 16 control points, found {}", p.get_ref().len())));
+                        }
+                        let mut cp = [Vec3::ZERO; 16];
+                        for (c, q) in cp.iter_mut().zip(p.get_ref()) {
+                            *c = v3(*q);
+                        }
+                        v.push(Patch { p: cp });
+                    }
+                    v
+                }
+                _ => return Err(err("a bezier object needs exactly one of `file` (a .bpt) or `patches` (inline control points)".into())),
+            };
+            let world: Vec<Patch> = patches
+                .iter()
+                .map(|p| p.map(|q| xf.transform_point3(q)))
+                .collect();
+            let tess = match (o.steps, o.flatness) {
+                (_, Some(f)) => Tessellation::Adaptive {
+                    flatness: f.0,
+                    max_steps: o.max_steps.map_or(64, |n| n.0),
+                },
+                (s, None) => Tessellation::Uniform {
+                    steps: s.map_or(8, |n| n.0),
+                },
+            };
+            budget(tess.triangle_bound(&world))?;
+            return Ok(tessellate(&world, &tess));
+        }
+        Kind::Mesh => {
+            let f = o
+                .file
+                .as_ref()
+                .ok_or_else(|| err("a mesh object needs `file` (a Wavefront .obj)".into()))?;
+            let p = resolve(dir, f.get_ref());
+            let m = load_obj(&p)?;
+            budget(m.tris.len() as u64)?;
+            m
+        }
+        Kind::Sphere => {
+            let rings = o.rings.map_or(32, |n| n.0);
+            let segs = o.segments.map_or(2 * rings, |n| n.0);
+            budget(2 * rings as u64 * segs as u64)?;
+            shapes::sphere(
+                o.center.map(v3).unwrap_or(Vec3::ZERO),
+                o.radius.map_or(1.0, |r| r.0),
+                rings,
+                segs,
+            )
+        }
+        Kind::Plane => {
+            let steps = o.steps.map_or(1, |n| n.0);
+            budget(2 * steps as u64 * steps as u64)?;
+            shapes::plane(o.size.map_or(10.0, |s| s.0), steps)
+        }
+        Kind::Quad => {
+            let p = o.points.ok_or_else(|| {
+                err(
+                    "a quad needs `points`: four corners, counter-clockwise seen from the front"
+                        .into(),
+                )
+            })?;
+            shapes::quad(p.map(v3), o.steps.map_or(1, |n| n.0))
+        }
+    };
+    mesh.transform(xf);
+    Ok(mesh)
+}
+
+fn resolve(dir: &Path, f: &str) -> PathBuf {
+    let p = Path::new(f);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        dir.join(p)
+    }
+}
