@@ -1,1 +1,553 @@
-//! Embree 4 backend (feature "embree").
+//! Intel Embree 4 behind the [`Intersector`] trait (feature `embree`): the only FFI of the
+//! project. Triangles are handed over in input order, so Embree's primID is our prim id.
+//!
+//! Layout trap: `embree4-sys` carries Embree 4.2 headers, but Embree ≥ 4.3 as shipped (with
+//! instance arrays) has one more hit field, `instPrimID`, and writes it on every hit. The
+//! 4.2 `RTCRayHit` (80 bytes) and `RTCRayHit16` (1280 bytes) are therefore too small; the
+//! structs below carry the field (96 and 1344 bytes), and [`EmbreeIntersector::new`]
+//! refuses a library whose version it does not know.
+
+use super::{Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
+use embree4_sys as sys;
+use glam::Vec3;
+
+/// `RTCHit` of Embree ≥ 4.3 with one instance level and instance arrays.
+#[repr(C, align(16))]
+#[derive(Clone, Copy, Debug)]
+pub struct RtcHit {
+    pub ng: [f32; 3],
+    pub u: f32,
+    pub v: f32,
+    pub prim_id: u32,
+    pub geom_id: u32,
+    pub inst_id: [u32; 1],
+    pub inst_prim_id: [u32; 1],
+}
+
+/// `RTCRayHit` of Embree ≥ 4.3: 96 bytes.
+#[repr(C, align(16))]
+#[derive(Clone, Copy, Debug)]
+pub struct RtcRayHit {
+    pub ray: sys::RTCRay,
+    pub hit: RtcHit,
+}
+
+/// `RTCHit16` of Embree ≥ 4.3.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct RtcHit16 {
+    pub ng_x: [f32; 16],
+    pub ng_y: [f32; 16],
+    pub ng_z: [f32; 16],
+    pub u: [f32; 16],
+    pub v: [f32; 16],
+    pub prim_id: [u32; 16],
+    pub geom_id: [u32; 16],
+    pub inst_id: [[u32; 16]; 1],
+    pub inst_prim_id: [[u32; 16]; 1],
+}
+
+/// `RTCRayHit16` of Embree ≥ 4.3: 1344 bytes, 64-byte aligned.
+#[repr(C, align(64))]
+#[derive(Clone, Copy, Debug)]
+pub struct RtcRayHit16 {
+    pub ray: sys::RTCRay16,
+    pub hit: RtcHit16,
+}
+
+const _: () = assert!(std::mem::size_of::<RtcRayHit>() == 96);
+const _: () = assert!(std::mem::size_of::<RtcRayHit16>() == 1344);
+
+const INVALID_ID: u32 = u32::MAX;
+const SCENE_FLAG_ROBUST: u32 = 1 << 2;
+const QUERY_FLAG_COHERENT: u32 = 1;
+const FEATURE_FLAG_ALL: u32 = 0xffff_ffff;
+/// Oldest and newest library versions whose hit layout matches the structs above.
+const VERSION_MIN: isize = 40300;
+const VERSION_MAX: isize = 49999;
+
+/// Embree scene flags to build with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SceneFlags {
+    /// RTC_SCENE_FLAG_ROBUST: conservative traversal (no spatial splits in the HIGH build).
+    Robust,
+    /// No flags: faster, HIGH quality uses spatial splits.
+    Default,
+}
+
+/// An Embree device and committed scene over one triangle list.
+pub struct EmbreeIntersector {
+    device: sys::RTCDevice,
+    scene: sys::RTCScene,
+    count: usize,
+    pub version: isize,
+    pub flags: SceneFlags,
+}
+
+// SAFETY: after rtcCommitScene an Embree scene is immutable and Embree documents
+// rtcIntersect*/rtcOccluded* as safe to call concurrently from any thread; the handles are
+// only released in Drop, which takes `&mut self`.
+unsafe impl Send for EmbreeIntersector {}
+// SAFETY: see Send: shared `&self` only issues concurrent read-only queries.
+unsafe impl Sync for EmbreeIntersector {}
+
+impl EmbreeIntersector {
+    /// Builds with HIGH quality and the given flags, on all cores.
+    pub fn new(tris: &[[Vec3; 3]], flags: SceneFlags) -> Result<Self, String> {
+        Self::with_threads(tris, flags, None)
+    }
+
+    /// As [`Self::new`], with `threads` build threads (None: Embree's default, all cores).
+    pub fn with_threads(
+        tris: &[[Vec3; 3]],
+        flags: SceneFlags,
+        threads: Option<usize>,
+    ) -> Result<Self, String> {
+        let cfg =
+            std::ffi::CString::new(threads.map(|t| format!("threads={t}")).unwrap_or_default())
+                .expect("no NUL");
+        // SAFETY: cfg is a valid NUL-terminated string for the duration of the call.
+        let device = unsafe { sys::rtcNewDevice(cfg.as_ptr()) };
+        if device.is_null() {
+            return Err("Embree: rtcNewDevice failed".into());
+        }
+        // SAFETY: device is a live device handle.
+        let version = unsafe { sys::rtcGetDeviceProperty(device, sys::RTCDeviceProperty::VERSION) };
+        if !(VERSION_MIN..=VERSION_MAX).contains(&version) {
+            // SAFETY: releasing the device we created.
+            unsafe { sys::rtcReleaseDevice(device) };
+            return Err(format!(
+                "Embree library version {version} is not supported: its RTCRayHit layout is known for 4.3 to 4.x only (run scripts/setup-embree for Embree 4.4)"
+            ));
+        }
+        // SAFETY: every call below uses handles created here and buffers Embree allocated
+        // with exactly the sizes written; the scene is committed before use.
+        let scene = unsafe {
+            let scene = sys::rtcNewScene(device);
+            let f = match flags {
+                SceneFlags::Robust => SCENE_FLAG_ROBUST,
+                SceneFlags::Default => 0,
+            };
+            sys::rtcSetSceneFlags(scene, sys::RTCSceneFlags(f));
+            sys::rtcSetSceneBuildQuality(scene, sys::RTCBuildQuality::HIGH);
+            if !tris.is_empty() {
+                let geom = sys::rtcNewGeometry(device, sys::RTCGeometryType::TRIANGLE);
+                sys::rtcSetGeometryBuildQuality(geom, sys::RTCBuildQuality::HIGH);
+                let n = tris.len();
+                let vb = sys::rtcSetNewGeometryBuffer(
+                    geom,
+                    sys::RTCBufferType::VERTEX,
+                    0,
+                    sys::RTCFormat::FLOAT3,
+                    12,
+                    3 * n,
+                ) as *mut f32;
+                let ib = sys::rtcSetNewGeometryBuffer(
+                    geom,
+                    sys::RTCBufferType::INDEX,
+                    0,
+                    sys::RTCFormat::UINT3,
+                    12,
+                    n,
+                ) as *mut u32;
+                if vb.is_null() || ib.is_null() {
+                    sys::rtcReleaseGeometry(geom);
+                    sys::rtcReleaseScene(scene);
+                    sys::rtcReleaseDevice(device);
+                    return Err(format!("Embree: cannot allocate buffers for {n} triangles"));
+                }
+                let vs = std::slice::from_raw_parts_mut(vb, 9 * n);
+                let is = std::slice::from_raw_parts_mut(ib, 3 * n);
+                for (i, t) in tris.iter().enumerate() {
+                    for k in 0..3 {
+                        vs[9 * i + 3 * k..9 * i + 3 * k + 3].copy_from_slice(&t[k].to_array());
+                        is[3 * i + k] = (3 * i + k) as u32;
+                    }
+                }
+                sys::rtcCommitGeometry(geom);
+                sys::rtcAttachGeometry(scene, geom);
+                sys::rtcReleaseGeometry(geom);
+            }
+            sys::rtcCommitScene(scene);
+            scene
+        };
+        // SAFETY: device is live.
+        let err = unsafe { sys::rtcGetDeviceError(device) };
+        if err != sys::RTCError::NONE {
+            // SAFETY: releasing what we created.
+            unsafe {
+                sys::rtcReleaseScene(scene);
+                sys::rtcReleaseDevice(device);
+            }
+            return Err(format!("Embree: scene build failed: {err:?}"));
+        }
+        Ok(Self {
+            device,
+            scene,
+            count: tris.len(),
+            version,
+            flags,
+        })
+    }
+
+    fn args(coh: Coherence) -> sys::RTCIntersectArguments {
+        // SAFETY: all-zero is a valid RTCIntersectArguments (null context, no callbacks).
+        let mut a: sys::RTCIntersectArguments = unsafe { std::mem::zeroed() };
+        a.flags = sys::RTCRayQueryFlags(if coh == Coherence::Coherent {
+            QUERY_FLAG_COHERENT
+        } else {
+            0
+        });
+        a.feature_mask = sys::RTCFeatureFlags(FEATURE_FLAG_ALL);
+        a
+    }
+
+    fn occ_args(coh: Coherence) -> sys::RTCOccludedArguments {
+        // SAFETY: all-zero is a valid RTCOccludedArguments (null context, no callbacks).
+        let mut a: sys::RTCOccludedArguments = unsafe { std::mem::zeroed() };
+        a.flags = sys::RTCRayQueryFlags(if coh == Coherence::Coherent {
+            QUERY_FLAG_COHERENT
+        } else {
+            0
+        });
+        a.feature_mask = sys::RTCFeatureFlags(FEATURE_FLAG_ALL);
+        a
+    }
+
+    fn ray1(r: &Ray) -> sys::RTCRay {
+        sys::RTCRay {
+            org_x: r.org.x,
+            org_y: r.org.y,
+            org_z: r.org.z,
+            tnear: r.tnear,
+            dir_x: r.dir.x,
+            dir_y: r.dir.y,
+            dir_z: r.dir.z,
+            time: 0.0,
+            tfar: r.tfar,
+            mask: u32::MAX,
+            id: 0,
+            flags: 0,
+        }
+    }
+
+    fn intersect1_with(&self, r: &Ray, args: &mut sys::RTCIntersectArguments) -> Hit {
+        if !r.is_valid() {
+            return Hit::MISS;
+        }
+        let mut rh = RtcRayHit {
+            ray: Self::ray1(r),
+            hit: RtcHit {
+                ng: [0.0; 3],
+                u: 0.0,
+                v: 0.0,
+                prim_id: INVALID_ID,
+                geom_id: INVALID_ID,
+                inst_id: [INVALID_ID],
+                inst_prim_id: [INVALID_ID],
+            },
+        };
+        // SAFETY: rh has the ≥4.3 RTCRayHit layout (checked version), lives across the call.
+        unsafe {
+            sys::rtcIntersect1(
+                self.scene,
+                &mut rh as *mut RtcRayHit as *mut sys::RTCRayHit,
+                args,
+            )
+        };
+        if rh.hit.geom_id == INVALID_ID {
+            Hit::MISS
+        } else {
+            Hit {
+                t: rh.ray.tfar,
+                u: rh.hit.u,
+                v: rh.hit.v,
+                prim: rh.hit.prim_id as i32,
+            }
+        }
+    }
+
+    /// Packet of up to 16 rays from `start`.
+    fn intersect16(
+        &self,
+        rays: &RayBatch,
+        start: usize,
+        hits: &mut HitBatch,
+        args: &mut sys::RTCIntersectArguments,
+    ) {
+        let n = (rays.len() - start).min(16);
+        // SAFETY: all-zero is a valid RTCRayHit16 bit pattern (plain floats and ints).
+        let mut rh: Box<RtcRayHit16> = Box::new(unsafe { std::mem::zeroed() });
+        let mut valid = [0i32; 16];
+        for l in 0..n {
+            let r = rays.get(start + l);
+            if !r.is_valid() {
+                continue;
+            }
+            valid[l] = -1;
+            let ray = &mut rh.ray;
+            ray.org_x[l] = r.org.x;
+            ray.org_y[l] = r.org.y;
+            ray.org_z[l] = r.org.z;
+            ray.dir_x[l] = r.dir.x;
+            ray.dir_y[l] = r.dir.y;
+            ray.dir_z[l] = r.dir.z;
+            ray.tnear[l] = r.tnear;
+            ray.tfar[l] = r.tfar;
+            ray.mask[l] = u32::MAX;
+            rh.hit.geom_id[l] = INVALID_ID;
+        }
+        // SAFETY: valid has 16 entries; rh has the ≥4.3 RTCRayHit16 layout and 64-byte
+        // alignment (Box honours the type's alignment).
+        unsafe {
+            sys::rtcIntersect16(
+                valid.as_ptr(),
+                self.scene,
+                &mut *rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
+                args,
+            )
+        };
+        for l in 0..n {
+            if valid[l] != 0 && rh.hit.geom_id[l] != INVALID_ID {
+                hits.set(
+                    start + l,
+                    Hit {
+                        t: rh.ray.tfar[l],
+                        u: rh.hit.u[l],
+                        v: rh.hit.v[l],
+                        prim: rh.hit.prim_id[l] as i32,
+                    },
+                );
+            }
+        }
+    }
+
+    fn occluded16(
+        &self,
+        rays: &RayBatch,
+        start: usize,
+        out: &mut [bool],
+        args: &mut sys::RTCOccludedArguments,
+    ) {
+        let n = (rays.len() - start).min(16);
+        // SAFETY: all-zero is a valid RTCRay16.
+        let mut r16: Box<sys::RTCRay16> = Box::new(unsafe { std::mem::zeroed() });
+        let mut valid = [0i32; 16];
+        for l in 0..n {
+            let r = rays.get(start + l);
+            if !r.is_valid() {
+                continue;
+            }
+            valid[l] = -1;
+            r16.org_x[l] = r.org.x;
+            r16.org_y[l] = r.org.y;
+            r16.org_z[l] = r.org.z;
+            r16.dir_x[l] = r.dir.x;
+            r16.dir_y[l] = r.dir.y;
+            r16.dir_z[l] = r.dir.z;
+            r16.tnear[l] = r.tnear;
+            r16.tfar[l] = r.tfar;
+            r16.mask[l] = u32::MAX;
+        }
+        // SAFETY: RTCRay16's layout did not change in 4.3; valid has 16 entries.
+        unsafe { sys::rtcOccluded16(valid.as_ptr(), self.scene, &mut *r16, args) };
+        for l in 0..n {
+            out[start + l] = valid[l] != 0 && r16.tfar[l] == f32::NEG_INFINITY;
+        }
+    }
+}
+
+impl Drop for EmbreeIntersector {
+    fn drop(&mut self) {
+        // SAFETY: handles created in `with_threads`, released exactly once.
+        unsafe {
+            sys::rtcReleaseScene(self.scene);
+            sys::rtcReleaseDevice(self.device);
+        }
+    }
+}
+
+impl Intersector for EmbreeIntersector {
+    fn name(&self) -> &'static str {
+        "embree"
+    }
+    fn triangle_count(&self) -> usize {
+        self.count
+    }
+    fn intersect1(&self, ray: &Ray) -> Hit {
+        self.intersect1_with(ray, &mut Self::args(Coherence::Incoherent))
+    }
+    fn occluded1(&self, ray: &Ray) -> bool {
+        if !ray.is_valid() {
+            return false;
+        }
+        let mut r = Self::ray1(ray);
+        // SAFETY: RTCRay's layout is unchanged since 4.0; r lives across the call.
+        unsafe {
+            sys::rtcOccluded1(
+                self.scene,
+                &mut r,
+                &mut Self::occ_args(Coherence::Incoherent),
+            )
+        };
+        r.tfar == f32::NEG_INFINITY
+    }
+    fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence) {
+        hits.reset(rays.len());
+        let mut args = Self::args(coh);
+        match mode {
+            TraceMode::Single => {
+                for i in 0..rays.len() {
+                    hits.set(i, self.intersect1_with(&rays.get(i), &mut args));
+                }
+            }
+            TraceMode::Packets => {
+                for start in (0..rays.len()).step_by(16) {
+                    self.intersect16(rays, start, hits, &mut args);
+                }
+            }
+        }
+    }
+    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence) {
+        out.clear();
+        out.resize(rays.len(), false);
+        let mut args = Self::occ_args(coh);
+        match mode {
+            TraceMode::Single => {
+                for (i, o) in out.iter_mut().enumerate() {
+                    let r = rays.get(i);
+                    if r.is_valid() {
+                        let mut rr = Self::ray1(&r);
+                        // SAFETY: as in occluded1.
+                        unsafe { sys::rtcOccluded1(self.scene, &mut rr, &mut args) };
+                        *o = rr.tfar == f32::NEG_INFINITY;
+                    }
+                }
+            }
+            TraceMode::Packets => {
+                for start in (0..rays.len()).step_by(16) {
+                    self.occluded16(rays, start, out, &mut args);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TRI: [[Vec3; 3]; 1] = [[
+        Vec3::new(0.0, 0.0, 0.0),
+        Vec3::new(1.0, 0.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    ]];
+
+    /// Guard bytes after both ray-hit structs: Embree must not write past them. With the
+    /// 4.2 layouts (80 / 1280 bytes) it writes `instPrimID` 4 / 64 bytes past the end.
+    #[test]
+    fn embree_writes_nothing_past_our_rayhit_structs() {
+        let e = EmbreeIntersector::new(&TRI, SceneFlags::Robust).unwrap();
+        assert!(e.version >= VERSION_MIN, "version {}", e.version);
+        #[repr(C)]
+        struct Guarded1 {
+            rh: RtcRayHit,
+            guard: [u8; 64],
+        }
+        let mut g = Guarded1 {
+            rh: RtcRayHit {
+                ray: EmbreeIntersector::ray1(&Ray::new(
+                    Vec3::new(0.25, 0.5, 1.0),
+                    Vec3::new(0.0, 0.0, -1.0),
+                    0.0,
+                    10.0,
+                )),
+                hit: RtcHit {
+                    ng: [0.0; 3],
+                    u: 0.0,
+                    v: 0.0,
+                    prim_id: INVALID_ID,
+                    geom_id: INVALID_ID,
+                    inst_id: [INVALID_ID],
+                    inst_prim_id: [INVALID_ID],
+                },
+            },
+            guard: [0xAB; 64],
+        };
+        // SAFETY: g.rh has the ≥4.3 layout and lives across the call.
+        unsafe {
+            sys::rtcIntersect1(
+                e.scene,
+                &mut g.rh as *mut RtcRayHit as *mut sys::RTCRayHit,
+                &mut EmbreeIntersector::args(Coherence::Incoherent),
+            )
+        };
+        assert_eq!(g.rh.hit.geom_id, 0);
+        assert!((g.rh.ray.tfar - 1.0).abs() < 1e-6);
+        assert!((g.rh.hit.u - 0.25).abs() < 1e-6 && (g.rh.hit.v - 0.5).abs() < 1e-6);
+        assert!(
+            g.guard.iter().all(|&b| b == 0xAB),
+            "Embree wrote past RtcRayHit"
+        );
+
+        #[repr(C, align(64))]
+        struct Guarded16 {
+            rh: RtcRayHit16,
+            guard: [u8; 256],
+        }
+        // SAFETY: all-zero is valid for these plain-data structs.
+        let mut g: Box<Guarded16> = Box::new(unsafe { std::mem::zeroed() });
+        g.guard = [0xAB; 256];
+        for l in 0..16 {
+            g.rh.ray.org_x[l] = 0.1 + 0.02 * l as f32;
+            g.rh.ray.org_y[l] = 0.2;
+            g.rh.ray.org_z[l] = 1.0;
+            g.rh.ray.dir_z[l] = -1.0;
+            g.rh.ray.tfar[l] = 10.0;
+            g.rh.ray.mask[l] = u32::MAX;
+            g.rh.hit.geom_id[l] = INVALID_ID;
+        }
+        let valid = [-1i32; 16];
+        // SAFETY: as above, 16 valid lanes, 64-byte aligned struct.
+        unsafe {
+            sys::rtcIntersect16(
+                valid.as_ptr(),
+                e.scene,
+                &mut g.rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
+                &mut EmbreeIntersector::args(Coherence::Coherent),
+            )
+        };
+        assert!(g.rh.hit.geom_id.iter().all(|&id| id == 0));
+        assert!(
+            g.guard.iter().all(|&b| b == 0xAB),
+            "Embree wrote past RtcRayHit16"
+        );
+    }
+
+    #[test]
+    fn trait_paths_agree_on_a_known_hit() {
+        let e = EmbreeIntersector::new(&TRI, SceneFlags::Default).unwrap();
+        let r = Ray::new(
+            Vec3::new(0.25, 0.5, 2.0),
+            Vec3::new(0.0, 0.0, -2.0),
+            0.0,
+            f32::INFINITY,
+        );
+        let h = e.intersect1(&r);
+        assert_eq!(h.prim, 0);
+        assert!((h.t - 1.0).abs() < 1e-6);
+        let b = RayBatch::from_rays(&[
+            r,
+            Ray::new(Vec3::splat(f32::NAN), Vec3::X, 0.0, 1.0),
+            Ray::new(Vec3::new(5.0, 5.0, 1.0), -Vec3::Z, 0.0, 9.0),
+        ]);
+        let mut hb = HitBatch::default();
+        e.intersect(&b, &mut hb, TraceMode::Packets, Coherence::Incoherent);
+        assert_eq!(hb.prim, vec![0, -1, -1]);
+        let mut o = Vec::new();
+        e.occluded(&b, &mut o, TraceMode::Packets, Coherence::Incoherent);
+        assert_eq!(o, vec![true, false, false]);
+        assert!(e.occluded1(&r));
+    }
+}

@@ -6,6 +6,7 @@
 //! `(u, v)` with hit point `(1-u-v) p0 + u p1 + v p2`, prim = index of the input triangle.
 
 pub mod bvh;
+pub mod compare;
 #[cfg(feature = "embree")]
 pub mod embree;
 pub mod native;

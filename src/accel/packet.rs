@@ -5,7 +5,7 @@
 use super::bvh::{Bvh, Node, MAX_DEPTH};
 use super::single::{safe_inv, ROBUST_SCALE};
 use super::stats::Stats;
-use super::triangles::intersect_lanes;
+use super::triangles::{intersect_lanes, ShearedRays};
 use super::{Ray, RayBatch};
 use crate::math::lanes::{bits, mask_from_bits, F32s, Mask, Vec3s, LANES};
 
@@ -19,6 +19,7 @@ pub struct Packet {
     pub tfar: F32s,
     /// Bit i set: lane i holds a valid ray.
     pub valid: u32,
+    sheared: ShearedRays,
 }
 
 impl Packet {
@@ -48,9 +49,12 @@ impl Packet {
         }
         let f = F32s::new;
         let inv = |c: &[f32; LANES]| F32s::new(c.map(safe_inv));
+        let o = Vec3s::new(f(a[0]), f(a[1]), f(a[2]));
+        let d = Vec3s::new(f(a[3]), f(a[4]), f(a[5]));
         Packet {
-            o: Vec3s::new(f(a[0]), f(a[1]), f(a[2])),
-            d: Vec3s::new(f(a[3]), f(a[4]), f(a[5])),
+            o,
+            d,
+            sheared: ShearedRays::new(o, &d),
             inv: Vec3s::new(inv(&a[3]), inv(&a[4]), inv(&a[5])),
             tnear: f(a[6]),
             tfar: f(a[7]),
@@ -110,7 +114,7 @@ pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
         let am = mask_from_bits(active);
         for r in first..first + count {
             let tri = bvh.tris.splat_row(r);
-            let h = intersect_lanes(&p.o, &p.d, &tri, p.tnear, *tfar);
+            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar);
             let m = h.mask & am;
             let mut b = bits(m);
             if b != 0 {
@@ -140,7 +144,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
                 break;
             }
             let tri = bvh.tris.splat_row(r);
-            let h = intersect_lanes(&p.o, &p.d, &tri, p.tnear, *tfar);
+            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar);
             let b = bits(h.mask) & am;
             if b != 0 {
                 blocked |= b;

@@ -6,7 +6,7 @@ use glam::Vec3;
 
 use super::bvh::{Bvh, Node, MAX_DEPTH};
 use super::stats::Stats;
-use super::triangles::intersect_lanes;
+use super::triangles::{intersect_lanes, ShearedRays};
 use super::{Hit, Ray};
 use crate::math::lanes::{bits, F32s, Vec3s, LANES};
 
@@ -65,14 +65,13 @@ pub fn intersect<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> Hit {
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
     let mut row = -1i64;
-    let os = Vec3s::splat(p.o);
-    let ds = Vec3s::splat(p.d);
+    let sr = ShearedRays::new(Vec3s::splat(p.o), &Vec3s::splat(p.d));
     walk(bvh, &p, &mut tfar, stats, |first, count, tfar| {
         let mut found = false;
         for start in (first..first + count).step_by(LANES) {
             let left = (first + count - start).min(LANES);
             let tri = bvh.tris.load_lanes(start);
-            let h = intersect_lanes(&os, &ds, &tri, F32s::splat(p.tnear), F32s::splat(*tfar));
+            let h = intersect_lanes(&sr, &tri, F32s::splat(p.tnear), F32s::splat(*tfar));
             let mut m = bits(h.mask) & ((1u32 << left) - 1);
             while m != 0 {
                 let l = m.trailing_zeros() as usize;
@@ -103,14 +102,13 @@ pub fn occluded<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> bool {
     }
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
-    let os = Vec3s::splat(p.o);
-    let ds = Vec3s::splat(p.d);
+    let sr = ShearedRays::new(Vec3s::splat(p.o), &Vec3s::splat(p.d));
     let mut hit = false;
     walk(bvh, &p, &mut tfar, stats, |first, count, tfar| {
         for start in (first..first + count).step_by(LANES) {
             let left = (first + count - start).min(LANES);
             let tri = bvh.tris.load_lanes(start);
-            let h = intersect_lanes(&os, &ds, &tri, F32s::splat(p.tnear), F32s::splat(*tfar));
+            let h = intersect_lanes(&sr, &tri, F32s::splat(p.tnear), F32s::splat(*tfar));
             if bits(h.mask) & ((1u32 << left) - 1) != 0 {
                 hit = true;
                 // An empty interval ends the walk.

@@ -1,7 +1,7 @@
 //! Triangles in structure-of-arrays layout, in BVH leaf order, and the watertight
 //! ray–triangle test shared by the single-ray and the packet kernels.
 
-use crate::math::lanes::{F32s, Mask, Vec3s, LANES};
+use crate::math::lanes::{bits, F32s, Mask, Vec3s, LANES};
 use glam::Vec3;
 
 /// Triangle vertices as nine contiguous `f32` columns, ordered so that every BVH leaf is a
@@ -72,7 +72,7 @@ impl TriangleSoa {
     }
 }
 
-/// Result of [`intersect_lanes`]: per lane, whether the ray hits within `(tnear, tfar)`, and
+/// Result of [`intersect_lanes`]: per lane, whether the ray hits within `[tnear, tfar]`, and
 /// the hit's t and barycentrics.
 pub struct LaneHits {
     pub mask: Mask,
@@ -81,51 +81,139 @@ pub struct LaneHits {
     pub v: F32s,
 }
 
-/// Watertight ray–triangle test in Plücker form (as Embree's robust mode), lane by lane:
-/// either the rays or the triangles (or both) vary across lanes.
-///
-/// With `v_k = p_k − o` the vertices relative to the ray origin, the edge functions are
-/// `U = ((v2 − v0) × (v2 + v0))·d`, `V = ((v0 − v1) × (v0 + v1))·d`,
-/// `W = ((v1 − v2) × (v1 + v2))·d`. A shared edge is evaluated from the same two vertices in
-/// the same arithmetic by both of its triangles, only with the operands of the subtraction
-/// swapped, so its value is exactly negated: no ray slips between two triangles, and a ray
-/// through a shared vertex or edge hits at least one of them. Zero counts as inside.
-///
-/// `U + V + W = 2 N·d` with `N = (p1 − p0) × (p2 − p0)`, so `u = U / (U+V+W)` and
-/// `v = V / (U+V+W)` are the barycentrics of p1 and p2, and `t = N·v0 / N·d`.
+/// Rays prepared for the watertight test (Woop, Benthin and Wald 2013): per lane the axis
+/// `kz` of the largest direction component, `kx`, `ky` the next two (swapped when `d[kz] < 0`
+/// to keep the winding), and the shear `S = (d[kx]/d[kz], d[ky]/d[kz], 1/d[kz])` that maps the
+/// ray onto the +z axis. Each axis choice is held as two masks: "is x", "is y".
+#[derive(Clone, Copy)]
+pub struct ShearedRays {
+    pub o: Vec3s,
+    sx: F32s,
+    sy: F32s,
+    sz: F32s,
+    kx: [Mask; 2],
+    ky: [Mask; 2],
+    kz: [Mask; 2],
+}
+
 #[inline(always)]
-pub fn intersect_lanes(
-    o: &Vec3s,
-    d: &Vec3s,
-    tri: &[Vec3s; 3],
-    tnear: F32s,
-    tfar: F32s,
-) -> LaneHits {
-    let v0 = tri[0] - *o;
-    let v1 = tri[1] - *o;
-    let v2 = tri[2] - *o;
-    let e0 = v2 - v0;
-    let e1 = v0 - v1;
-    let e2 = v1 - v2;
-    let uu = e0.cross(v2 + v0).dot(*d);
-    let vv = e1.cross(v0 + v1).dot(*d);
-    let ww = e2.cross(v1 + v2).dot(*d);
+fn pick(v: &Vec3s, k: &[Mask; 2]) -> F32s {
+    k[0].select(v.x, k[1].select(v.y, v.z))
+}
+
+impl ShearedRays {
+    /// Per-lane setup from origins and directions (direction lanes must be non-zero; lanes
+    /// with a zero direction get a harmless shear and must be masked by the caller).
+    pub fn new(o: Vec3s, d: &Vec3s) -> Self {
+        let (dx, dy, dz) = (d.x.to_array(), d.y.to_array(), d.z.to_array());
+        let mut m = [[0f32; LANES]; 6];
+        let mut s = [[0f32; LANES]; 3];
+        let t = f32::from_bits(u32::MAX);
+        for l in 0..LANES {
+            let dl = [dx[l], dy[l], dz[l]];
+            let kz = if dl[0].abs() > dl[1].abs() {
+                if dl[0].abs() > dl[2].abs() {
+                    0
+                } else {
+                    2
+                }
+            } else if dl[1].abs() > dl[2].abs() {
+                1
+            } else {
+                2
+            };
+            let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
+            if dl[kz] < 0.0 {
+                std::mem::swap(&mut kx, &mut ky);
+            }
+            for (slot, k) in [kx, ky, kz].into_iter().enumerate() {
+                m[2 * slot][l] = if k == 0 { t } else { 0.0 };
+                m[2 * slot + 1][l] = if k == 1 { t } else { 0.0 };
+            }
+            let dz = if dl[kz] == 0.0 { 1.0 } else { dl[kz] };
+            s[0][l] = dl[kx] / dz;
+            s[1][l] = dl[ky] / dz;
+            s[2][l] = 1.0 / dz;
+        }
+        let f = F32s::new;
+        Self {
+            o,
+            sx: f(s[0]),
+            sy: f(s[1]),
+            sz: f(s[2]),
+            kx: [f(m[0]), f(m[1])],
+            ky: [f(m[2]), f(m[3])],
+            kz: [f(m[4]), f(m[5])],
+        }
+    }
+
+    /// Vertex relative to the origin, permuted and sheared: `(x, y, z_unscaled)`.
+    #[inline(always)]
+    fn transform(&self, p: &Vec3s) -> (F32s, F32s, F32s) {
+        let a = *p - self.o;
+        let (ax, ay, az) = (pick(&a, &self.kx), pick(&a, &self.ky), pick(&a, &self.kz));
+        (ax - self.sx * az, ay - self.sy * az, az)
+    }
+}
+
+/// The 2D edge function `b.x·a.y − b.y·a.x` in f64 (exact products, so the sign is exact),
+/// used where the f32 value is exactly zero.
+#[inline(never)]
+fn edge_f64(bx: f32, by: f32, ax: f32, ay: f32) -> f32 {
+    let e = bx as f64 * ay as f64 - by as f64 * ax as f64;
+    e as f32
+}
+
+/// Watertight ray–triangle test (Woop, Benthin and Wald, JCGT 2013), lane by lane: either
+/// the rays or the triangles (or both) vary across lanes.
+///
+/// Each vertex is moved into the ray's sheared frame (the ray becomes the +z axis) by the
+/// same operations whichever triangle it belongs to; the 2D edge functions
+/// `U = C×B`, `V = A×C`, `W = B×A` are then exact in sign (rounding is monotonic, and an
+/// exactly-zero f32 result is recomputed in f64). The edge tests are thus exact predicates
+/// on one fixed planar point set: a ray can slip through no shared edge and no shared
+/// vertex. Zero counts as inside.
+///
+/// Embree's convention: `u = V/(U+V+W)` weighs p1 and `v = W/(U+V+W)` weighs p2;
+/// `t = (U·Az + V·Bz + W·Cz)·Sz / (U+V+W)`.
+#[inline(always)]
+pub fn intersect_lanes(r: &ShearedRays, tri: &[Vec3s; 3], tnear: F32s, tfar: F32s) -> LaneHits {
+    let (ax, ay, az) = r.transform(&tri[0]);
+    let (bx, by, bz) = r.transform(&tri[1]);
+    let (cx, cy, cz) = r.transform(&tri[2]);
+    let mut u = cx * by - cy * bx;
+    let mut v = ax * cy - ay * cx;
+    let mut w = bx * ay - by * ax;
     let zero = F32s::splat(0.0);
-    let min_uvw = uu.min(vv).min(ww);
-    let max_uvw = uu.max(vv).max(ww);
-    let inside = min_uvw.simd_ge(zero) | max_uvw.simd_le(zero);
-    let n = e0.cross(e1);
-    let den = n.dot(*d);
-    let tn = n.dot(v0);
-    let t = tn / den;
-    let sum = uu + vv + ww;
-    let inv_sum = F32s::splat(1.0) / sum;
-    let mask = inside & den.simd_ne(zero) & t.simd_ge(tnear) & t.simd_le(tfar);
+    let zeros = bits(u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero));
+    if zeros != 0 {
+        let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
+        let arr = |x: F32s| x.to_array();
+        let (axa, aya, bxa, bya, cxa, cya) = (arr(ax), arr(ay), arr(bx), arr(by), arr(cx), arr(cy));
+        let mut b = zeros;
+        while b != 0 {
+            let l = b.trailing_zeros() as usize;
+            b &= b - 1;
+            ua[l] = edge_f64(cxa[l], cya[l], bxa[l], bya[l]);
+            va[l] = edge_f64(axa[l], aya[l], cxa[l], cya[l]);
+            wa[l] = edge_f64(bxa[l], bya[l], axa[l], aya[l]);
+        }
+        u = F32s::new(ua);
+        v = F32s::new(va);
+        w = F32s::new(wa);
+    }
+    let neg = u.simd_lt(zero) | v.simd_lt(zero) | w.simd_lt(zero);
+    let pos = u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero);
+    let det = u + v + w;
+    let tt = (u * az + v * bz + w * cz) * r.sz;
+    let t = tt / det;
+    let mask = !(neg & pos) & det.simd_ne(zero) & t.simd_ge(tnear) & t.simd_le(tfar);
+    let inv = F32s::splat(1.0) / det;
     LaneHits {
         mask,
         t,
-        u: (uu * inv_sum).min(F32s::splat(1.0)).max(zero),
-        v: (vv * inv_sum).min(F32s::splat(1.0)).max(zero),
+        u: v * inv,
+        v: w * inv,
     }
 }
 
@@ -138,9 +226,9 @@ pub fn intersect_one(
     tnear: f32,
     tfar: f32,
 ) -> Option<(f32, f32, f32)> {
+    let r = ShearedRays::new(Vec3s::splat(o), &Vec3s::splat(d));
     let h = intersect_lanes(
-        &Vec3s::splat(o),
-        &Vec3s::splat(d),
+        &r,
         &[Vec3s::splat(p[0]), Vec3s::splat(p[1]), Vec3s::splat(p[2])],
         F32s::splat(tnear),
         F32s::splat(tfar),

@@ -1,5 +1,6 @@
-//! `packtrace check`: native against Embree on the same rays.
+//! `packtrace check`: native against Embree on the same rays; exit 1 below the thresholds.
 
+use super::{CliError, LoadArgs, RayKind};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -7,17 +8,118 @@ use std::path::PathBuf;
 pub struct CheckArgs {
     /// Scene file (.toml) or mesh (.obj).
     pub input: PathBuf,
-    /// Rays to check (default: primary, random and edge sets made from the scene).
+    /// Rays to check (default: primary, shadow, reflection, refraction, random and edge
+    /// sets made from the scene).
     #[arg(long, value_name = "RAYS.npy")]
     pub rays: Option<PathBuf>,
-    /// Print one JSON object per ray set.
+    /// Treat the given ray file as edge/vertex rays (native-only hits are excused, native
+    /// misses where Embree hits are not).
+    #[arg(long)]
+    pub edge_rays: bool,
+    /// Rays per generated random/edge set; camera sets use the scene's image size.
+    #[arg(short = 'n', long, default_value_t = 100_000)]
+    pub count: usize,
+    /// Print one JSON object with a record per ray set.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub load: super::LoadArgs,
+    pub load: LoadArgs,
 }
 
 #[cfg(not(feature = "embree"))]
-pub fn run(_a: CheckArgs) -> Result<(), super::CliError> {
-    Err(super::CliError::input("`check` needs the Embree backend: build with `--features embree` after scripts/setup-embree"))
+pub fn run(_a: CheckArgs) -> Result<(), CliError> {
+    let _ = RayKind::Primary;
+    Err(CliError::input("`check` needs the Embree backend: build with `--features embree` after scripts/setup-embree"))
+}
+
+#[cfg(feature = "embree")]
+pub fn run(a: CheckArgs) -> Result<(), CliError> {
+    use crate::accel::compare::{compare, Thresholds};
+    use crate::accel::embree::{EmbreeIntersector, SceneFlags};
+    use crate::accel::{
+        bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
+    };
+
+    let scene = super::load_scene(&a.input, &a.load)?;
+    let tris = scene.triangles();
+    let native = NativeIntersector::new(&tris, BuildQuality::Medium).map_err(CliError::input)?;
+    let embree = EmbreeIntersector::new(&tris, SceneFlags::Robust).map_err(CliError::runtime)?;
+    let sets: Vec<(String, crate::accel::RayBatch, bool)> = match &a.rays {
+        Some(p) => vec![(
+            p.display().to_string(),
+            super::read_rays_file(p)?,
+            a.edge_rays,
+        )],
+        None => {
+            let size = (scene.settings.width, scene.settings.height);
+            let mut v = Vec::new();
+            for (name, k) in [
+                ("primary", RayKind::Primary),
+                ("shadow", RayKind::Shadow),
+                ("reflection", RayKind::Reflection),
+                ("refraction", RayKind::Refraction),
+                ("random", RayKind::Random),
+                ("edges", RayKind::Edges),
+            ] {
+                v.push((
+                    name.to_string(),
+                    super::make_rays(&scene, k, a.count, 1, size, 1)?,
+                    k == RayKind::Edges,
+                ));
+            }
+            v
+        }
+    };
+    let th = Thresholds::default();
+    let mut failed = false;
+    let mut records = Vec::new();
+    for (name, rays, edge) in &sets {
+        let mut hn = HitBatch::default();
+        let mut he = HitBatch::default();
+        native.intersect(rays, &mut hn, TraceMode::Packets, Coherence::Incoherent);
+        embree.intersect(rays, &mut he, TraceMode::Packets, Coherence::Incoherent);
+        let ag = compare(rays, &hn, &he, &th, *edge);
+        let fails = ag.failures(&th);
+        failed |= !fails.is_empty();
+        if !a.json {
+            println!(
+                "{name:>10}: {} rays, hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}), bary p99.9 {:.2e}{}",
+                ag.rays,
+                ag.hit_miss_fraction() * 100.0,
+                ag.same_prim_fraction() * 100.0,
+                ag.prim_ties,
+                ag.embree_leaks,
+                ag.native_only,
+                ag.embree_only,
+                ag.t_err_max,
+                ag.t_err_p999,
+                ag.t_rel_p999,
+                ag.bary_p999,
+                if fails.is_empty() { String::new() } else { format!("\n            FAIL: {}", fails.join("; ")) }
+            );
+            for d in ag
+                .first
+                .iter()
+                .filter(|d| !*edge || d.why != "native hit, embree miss")
+                .take(3)
+            {
+                println!(
+                    "            ray {} {:?}: native {:?} embree {:?} ({})",
+                    d.index, d.ray, d.native, d.embree, d.why
+                );
+            }
+        }
+        records.push(serde_json::json!({ "set": name, "edge_rays": edge, "agreement": ag, "failures": fails }));
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({ "triangles": tris.len(), "embree_version": embree.version, "thresholds": th, "sets": records })
+        );
+    }
+    if failed {
+        Err(CliError::runtime("agreement below the thresholds"))
+    } else {
+        Ok(())
+    }
 }

@@ -108,52 +108,75 @@ fn uniform_dir(r: &mut SplitMix) -> Vec3 {
     Vec3::new(s * a.cos(), s * a.sin(), z)
 }
 
-/// `n` rays from random points outside the scene's bounding sphere aimed exactly at a point
-/// of an interior edge (one shared by two triangles, vertices compared bit-exactly) or at an
-/// interior vertex (every edge around it shared). Direction = target − origin, so the
-/// target lies at t = 1; `tfar = +inf`. A watertight tracer hits every one at `t <= 1`.
+/// `n` rays from random points outside the scene's bounding sphere aimed exactly at an
+/// interior vertex (every edge around it shared by two triangles, vertices compared
+/// bit-exactly) or at a point of an edge between two interior vertices. Direction =
+/// target − origin, so the target lies at t = 1; `tfar = +inf`. Silhouettes are avoided:
+/// every triangle at the target and at the edge's ends faces the ray the same way
+/// (|n̂·d̂| > 1e-3, one sign), since a ray grazing a fold, or passing a mesh boundary, may
+/// rightly miss a target that rounding moved by an ulp. A watertight tracer hits every one
+/// at `t <= 1`.
 pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
+    type Key = [u32; 3];
     let key = |p: Vec3| p.to_array().map(f32::to_bits);
-    let mut edge_count: HashMap<([u32; 3], [u32; 3]), (u32, Vec3, Vec3)> = HashMap::new();
+    let mut edge: HashMap<(Key, Key), (u32, Vec3, Vec3, Vec<Vec3>)> = HashMap::new();
+    let mut fan: HashMap<Key, (bool, Vec<Vec3>)> = HashMap::new();
     for i in 0..scene.mesh.tris.len() {
         let t = scene.mesh.triangle(i);
+        let nrm = (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero();
         for k in 0..3 {
             let (a, b) = (t[k], t[(k + 1) % 3]);
             let (ka, kb) = (key(a), key(b));
             let e = if ka < kb { (ka, kb) } else { (kb, ka) };
-            edge_count.entry(e).or_insert((0, a, b)).0 += 1;
+            let rec = edge.entry(e).or_insert((0, a, b, Vec::new()));
+            rec.0 += 1;
+            rec.3.push(nrm);
+            fan.entry(ka).or_insert((false, Vec::new())).1.push(nrm);
         }
     }
-    let mut open_vertex: HashMap<[u32; 3], bool> = HashMap::new();
-    let mut interior = Vec::new();
-    let mut keys: Vec<_> = edge_count.into_iter().collect();
-    keys.sort_by(|a, b| a.0.cmp(&b.0));
-    for ((ka, kb), (c, a, b)) in keys {
-        let open = c != 2;
-        for k in [ka, kb] {
-            *open_vertex.entry(k).or_insert(false) |= open;
-        }
-        if !open {
-            interior.push((a, b, ka, kb));
+    let mut interior: Vec<(Vec3, Vec3, Key, Key, Vec<Vec3>)> = Vec::new();
+    let mut list: Vec<_> = edge.into_iter().collect();
+    list.sort_by(|a, b| a.0.cmp(&b.0));
+    for ((ka, kb), (c, a, b, normals)) in list {
+        if c != 2 {
+            for k in [ka, kb] {
+                if let Some(f) = fan.get_mut(&k) {
+                    f.0 = true;
+                }
+            }
+        } else {
+            interior.push((a, b, ka, kb, normals));
         }
     }
-    let mut b = RayBatch::with_capacity(n);
+    let mut out = RayBatch::with_capacity(n);
     if interior.is_empty() {
-        return b;
+        return out;
     }
     let (lo, hi) = scene.bounds();
     let c = (lo + hi) * 0.5;
     let radius = (hi - lo).length().max(1e-6) * 1.5;
+    let facing = |ns: &[Vec3], d: Vec3| {
+        let d = d.normalize();
+        ns.iter().all(|m| m.dot(d) > 1e-3) || ns.iter().all(|m| m.dot(d) < -1e-3)
+    };
     let mut r = SplitMix(seed);
-    while b.len() < n {
-        let (p, q, kp, kq) = interior[(r.next_u64() % interior.len() as u64) as usize];
-        let target = match r.next_u64() % 3 {
-            0 if !open_vertex[&kp] => p,
-            1 if !open_vertex[&kq] => q,
-            _ => p + (q - p) * r.next_f32(),
-        };
+    let mut tries = 0usize;
+    while out.len() < n && tries < 100 * n + 1000 {
+        tries += 1;
+        let (p, q, kp, kq, ns) = &interior[(r.next_u64() % interior.len() as u64) as usize];
         let o = c + uniform_dir(&mut r) * radius;
-        b.push(Ray::new(o, target - o, 0.0, f32::INFINITY));
+        let (target, normals) = match r.next_u64() % 3 {
+            0 if !fan[kp].0 => (*p, &fan[kp].1),
+            1 if !fan[kq].0 => (*q, &fan[kq].1),
+            // Away from the ends: near a vertex the fan around it decides, not this edge.
+            _ => (*p + (*q - *p) * (0.01 + 0.98 * r.next_f32()), ns),
+        };
+        // Edge points must also clear boundaries and silhouettes at the edge's ends (on a
+        // short edge, rounding puts the target within reach of a vertex).
+        let ends_ok = |k: &Key| !fan[k].0 && facing(&fan[k].1, target - o);
+        if facing(normals, target - o) && ends_ok(kp) && ends_ok(kq) {
+            out.push(Ray::new(o, target - o, 0.0, f32::INFINITY));
+        }
     }
-    b
+    out
 }

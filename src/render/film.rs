@@ -115,7 +115,7 @@ mod tests {
         assert_eq!(srgb8(1.0), 255);
         assert_eq!(srgb8(2.0), 255);
         assert_eq!(srgb8(f32::NAN), 0);
-        assert_eq!(srgb8(0.214), 128); // 0.214 linear ≈ 50 % sRGB
+        assert_eq!(srgb8(0.2159), 128); // 0.2159 linear ≈ 50 % sRGB
     }
 
     #[test]

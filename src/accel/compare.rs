@@ -1,0 +1,281 @@
+//! Agreement of two hit sets for the same rays (native against Embree): the figures that
+//! `packtrace check` prints and the agreement tests assert.
+
+use super::{Hit, HitBatch, Ray, RayBatch};
+
+/// Thresholds of the agreement contract.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Thresholds {
+    /// Least fraction of rays on which both hit or both miss.
+    pub hit_miss: f64,
+    /// Least fraction of both-hit rays with the same prim.
+    pub same_prim: f64,
+    /// Largest p99.9 t error over rays hitting the same prim, relative to the hit's distance
+    /// or coordinate magnitude, whichever is larger: `|Δt|·|d| / max(t·|d|, |o + t d|)`.
+    /// (Pure `|Δt|/t` is reported too; it is meaningless for hits within a few ulps of the
+    /// origin, where both backends are at the limit of f32.)
+    pub t_err_p999: f64,
+    /// Largest p99.9 barycentric difference where the prims agree.
+    pub bary_p999: f64,
+    /// Relative t difference under which differing prims count as a tie.
+    pub tie: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Self {
+            hit_miss: 0.9999,
+            same_prim: 0.999,
+            t_err_p999: 1e-5,
+            bary_p999: 1e-4,
+            tie: 1e-5,
+        }
+    }
+}
+
+/// One disagreement, with both records.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Disagreement {
+    pub index: usize,
+    pub ray: [f32; 8],
+    pub native: (f32, f32, f32, i32),
+    pub embree: (f32, f32, f32, i32),
+    pub why: &'static str,
+}
+
+/// Counts and error figures.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Agreement {
+    pub rays: usize,
+    pub both_hit: usize,
+    pub both_miss: usize,
+    /// Native hits where Embree misses (Embree's robust mode is not fully watertight).
+    pub native_only: usize,
+    /// Embree hits where native misses: never acceptable on edge/vertex rays.
+    pub embree_only: usize,
+    pub same_prim: usize,
+    /// Differing prims at the same t (within the tie tolerance): shared edges and vertices.
+    pub prim_ties: usize,
+    /// Differing prims at different t.
+    pub prim_conflicts: usize,
+    /// Edge/vertex rays (target at t = 1) where native hits at the target and Embree passes
+    /// it to hit something behind: Embree slipping through, excused.
+    pub embree_leaks: usize,
+    /// Whether the set was edge/vertex rays.
+    pub edge_rays: bool,
+    pub t_rel_max: f64,
+    pub t_rel_p999: f64,
+    pub t_err_max: f64,
+    pub t_err_p999: f64,
+    pub bary_max: f64,
+    pub bary_p999: f64,
+    pub first: Vec<Disagreement>,
+}
+
+impl Agreement {
+    pub fn hit_miss_fraction(&self) -> f64 {
+        (self.both_hit + self.both_miss) as f64 / self.rays.max(1) as f64
+    }
+    /// Hit/miss agreement not counting native-only hits (for edge/vertex rays).
+    pub fn hit_miss_fraction_excusing_embree_misses(&self) -> f64 {
+        (self.both_hit + self.both_miss + self.native_only) as f64 / self.rays.max(1) as f64
+    }
+    /// Fraction of both-hit rays on the same prim; on edge/vertex rays ties and Embree
+    /// leaks count as agreement (many triangles meet at a vertex).
+    pub fn same_prim_fraction(&self) -> f64 {
+        if self.both_hit == 0 {
+            return 1.0;
+        }
+        let ok = if self.edge_rays {
+            self.same_prim + self.prim_ties + self.embree_leaks
+        } else {
+            self.same_prim
+        };
+        ok as f64 / self.both_hit as f64
+    }
+
+    /// The failed conditions (empty: agreement holds). On edge/vertex rays native-only hits
+    /// and Embree leaks are excused, native misses where Embree hits are not.
+    pub fn failures(&self, th: &Thresholds) -> Vec<String> {
+        let edge_rays = self.edge_rays;
+        let mut f = Vec::new();
+        let hm = if edge_rays {
+            self.hit_miss_fraction_excusing_embree_misses()
+        } else {
+            self.hit_miss_fraction()
+        };
+        if hm < th.hit_miss {
+            f.push(format!(
+                "hit/miss agreement {:.4} % < {:.4} %",
+                hm * 100.0,
+                th.hit_miss * 100.0
+            ));
+        }
+        if edge_rays && self.embree_only > 0 {
+            f.push(format!(
+                "{} edge/vertex rays missed natively where Embree hits",
+                self.embree_only
+            ));
+        }
+        if self.same_prim_fraction() < th.same_prim {
+            f.push(format!(
+                "same prim on {:.4} % of both-hit rays < {:.4} %",
+                self.same_prim_fraction() * 100.0,
+                th.same_prim * 100.0
+            ));
+        }
+        if self.prim_conflicts > 0 {
+            f.push(format!(
+                "{} rays hit different prims at different t",
+                self.prim_conflicts
+            ));
+        }
+        if self.t_err_p999 > th.t_err_p999 {
+            f.push(format!(
+                "p99.9 t error {:.3e} > {:.1e}",
+                self.t_err_p999, th.t_err_p999
+            ));
+        }
+        if self.bary_p999 > th.bary_p999 {
+            f.push(format!(
+                "p99.9 barycentric difference {:.3e} > {:.1e}",
+                self.bary_p999, th.bary_p999
+            ));
+        }
+        f
+    }
+}
+
+fn rec(h: &Hit) -> (f32, f32, f32, i32) {
+    (h.t, h.u, h.v, h.prim)
+}
+
+fn ray8(r: &Ray) -> [f32; 8] {
+    [
+        r.org.x, r.org.y, r.org.z, r.dir.x, r.dir.y, r.dir.z, r.tnear, r.tfar,
+    ]
+}
+
+fn p999(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() as f64 * 0.999).ceil() as usize).clamp(1, v.len()) - 1]
+}
+
+/// Compares `native` and `embree` hits of `rays`; `edge_rays`: the set aims at t = 1 targets
+/// on the surface (see `packtrace rays edges`).
+pub fn compare(
+    rays: &RayBatch,
+    native: &HitBatch,
+    embree: &HitBatch,
+    th: &Thresholds,
+    edge_rays: bool,
+) -> Agreement {
+    let mut a = Agreement {
+        rays: rays.len(),
+        edge_rays,
+        ..Default::default()
+    };
+    let mut trel = Vec::new();
+    let mut terr = Vec::new();
+    let mut bary = Vec::new();
+    for i in 0..rays.len() {
+        let (n, e) = (native.get(i), embree.get(i));
+        let mut why = None;
+        match (n.is_hit(), e.is_hit()) {
+            (false, false) => a.both_miss += 1,
+            (true, false) => {
+                a.native_only += 1;
+                why = Some("native hit, embree miss");
+            }
+            (false, true) => {
+                a.embree_only += 1;
+                why = Some("native miss, embree hit");
+            }
+            (true, true) => {
+                a.both_hit += 1;
+                let rel = ((n.t - e.t).abs() / e.t.abs().max(f32::MIN_POSITIVE)) as f64;
+                if n.prim == e.prim {
+                    a.same_prim += 1;
+                    trel.push(rel);
+                    a.t_rel_max = a.t_rel_max.max(rel);
+                    let r = rays.get(i);
+                    let len = r.dir.length() as f64;
+                    let mag = ((e.t as f64) * len)
+                        .max((r.org + r.dir * e.t).length() as f64)
+                        .max(f64::MIN_POSITIVE);
+                    let err = (n.t - e.t).abs() as f64 * len / mag;
+                    terr.push(err);
+                    a.t_err_max = a.t_err_max.max(err);
+                    let b = (n.u - e.u).abs().max((n.v - e.v).abs()) as f64;
+                    bary.push(b);
+                    a.bary_max = a.bary_max.max(b);
+                } else if rel <= th.tie {
+                    a.prim_ties += 1;
+                } else if edge_rays && (n.t - 1.0).abs() <= 1e-5 && e.t > 1.0 + 1e-5 {
+                    a.embree_leaks += 1;
+                } else {
+                    a.prim_conflicts += 1;
+                    why = Some("different prims at different t");
+                }
+            }
+        }
+        if let Some(w) = why {
+            if a.first.len() < 5 {
+                a.first.push(Disagreement {
+                    index: i,
+                    ray: ray8(&rays.get(i)),
+                    native: rec(&n),
+                    embree: rec(&e),
+                    why: w,
+                });
+            }
+        }
+    }
+    a.t_rel_p999 = p999(&mut trel);
+    a.t_err_p999 = p999(&mut terr);
+    a.bary_p999 = p999(&mut bary);
+    a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    #[test]
+    fn counts_each_case() {
+        let rays = RayBatch::from_rays(&[Ray::new(Vec3::ZERO, Vec3::X, 0.0, 1.0); 5]);
+        let mut n = HitBatch::misses(5);
+        let mut e = HitBatch::misses(5);
+        let h = |t, p| Hit {
+            t,
+            u: 0.1,
+            v: 0.2,
+            prim: p,
+        };
+        n.set(0, h(1.0, 3));
+        e.set(0, h(1.0, 3));
+        n.set(1, h(1.0, 3));
+        e.set(2, h(2.0, 1));
+        n.set(3, h(2.0, 4));
+        e.set(3, h(2.0, 5));
+        let a = compare(&rays, &n, &e, &Thresholds::default(), true);
+        assert_eq!(
+            (
+                a.both_hit,
+                a.both_miss,
+                a.native_only,
+                a.embree_only,
+                a.same_prim,
+                a.prim_ties
+            ),
+            (2, 1, 1, 1, 1, 1)
+        );
+        assert_eq!(a.first.len(), 2);
+        let f = a.failures(&Thresholds::default());
+        assert!(f.iter().any(|s| s.contains("missed natively")));
+    }
+}
