@@ -2,6 +2,7 @@
 //! `packtrace check` prints and the agreement tests assert.
 
 use super::{Hit, HitBatch, Ray, RayBatch};
+use glam::Vec3;
 
 /// Thresholds of the agreement contract.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -69,6 +70,10 @@ pub struct Agreement {
     pub t_err_p999: f64,
     pub bary_max: f64,
     pub bary_p999: f64,
+    /// p99.9 distance of each backend's barycentrics from an f64 solution of the same
+    /// ray and triangle (same-prim hits): which backend the difference comes from.
+    pub native_bary_ref_p999: f64,
+    pub embree_bary_ref_p999: f64,
     pub first: Vec<Disagreement>,
 }
 
@@ -136,10 +141,18 @@ impl Agreement {
                 self.t_err_p999, th.t_err_p999
             ));
         }
-        if self.bary_p999 > th.bary_p999 {
+        // Rays aimed at edges and vertices meet triangles at their corners, where Embree's
+        // Plücker barycentrics lose digits; there native is held to the f64 solution.
+        if !edge_rays && self.bary_p999 > th.bary_p999 {
             f.push(format!(
                 "p99.9 barycentric difference {:.3e} > {:.1e}",
                 self.bary_p999, th.bary_p999
+            ));
+        }
+        if self.native_bary_ref_p999 > th.bary_p999 {
+            f.push(format!(
+                "p99.9 native barycentric error against f64 {:.3e} > {:.1e}",
+                self.native_bary_ref_p999, th.bary_p999
             ));
         }
         f
@@ -156,6 +169,31 @@ fn ray8(r: &Ray) -> [f32; 8] {
     ]
 }
 
+/// Barycentrics `(u, v)` of the ray's crossing of the triangle's plane, in f64.
+fn bary_f64(r: &Ray, t: &[Vec3; 3]) -> Option<(f64, f64)> {
+    let v = |p: Vec3| glam::DVec3::new(p.x as f64, p.y as f64, p.z as f64);
+    let (p0, p1, p2, o, d) = (v(t[0]), v(t[1]), v(t[2]), v(r.org), v(r.dir));
+    let (e1, e2) = (p1 - p0, p2 - p0);
+    let pv = d.cross(e2);
+    let det = e1.dot(pv);
+    if det == 0.0 {
+        return None;
+    }
+    let tv = o - p0;
+    Some(onto_triangle(tv.dot(pv) / det, d.dot(tv.cross(e1)) / det))
+}
+
+/// The nearest barycentrics inside the triangle (clamped, then scaled onto `u + v <= 1`): a
+/// ray accepted at an edge may cross the plane a rounding error outside it.
+pub fn onto_triangle(u: f64, v: f64) -> (f64, f64) {
+    let (u, v) = (u.clamp(0.0, 1.0), v.clamp(0.0, 1.0));
+    if u + v > 1.0 {
+        (u / (u + v), v / (u + v))
+    } else {
+        (u, v)
+    }
+}
+
 fn p999(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
@@ -168,6 +206,7 @@ fn p999(v: &mut [f64]) -> f64 {
 /// on the surface (see `packtrace rays edges`).
 pub fn compare(
     rays: &RayBatch,
+    tris: &[[Vec3; 3]],
     native: &HitBatch,
     embree: &HitBatch,
     th: &Thresholds,
@@ -178,6 +217,8 @@ pub fn compare(
         edge_rays,
         ..Default::default()
     };
+    let mut nref = Vec::new();
+    let mut eref = Vec::new();
     let mut trel = Vec::new();
     let mut terr = Vec::new();
     let mut bary = Vec::new();
@@ -212,6 +253,11 @@ pub fn compare(
                     let b = (n.u - e.u).abs().max((n.v - e.v).abs()) as f64;
                     bary.push(b);
                     a.bary_max = a.bary_max.max(b);
+                    if let Some((ru, rv)) = tris.get(n.prim as usize).and_then(|t| bary_f64(&r, t))
+                    {
+                        nref.push((n.u as f64 - ru).abs().max((n.v as f64 - rv).abs()));
+                        eref.push((e.u as f64 - ru).abs().max((e.v as f64 - rv).abs()));
+                    }
                 } else if rel <= th.tie {
                     a.prim_ties += 1;
                 } else if edge_rays && (n.t - 1.0).abs() <= 1e-5 && e.t > 1.0 + 1e-5 {
@@ -236,6 +282,8 @@ pub fn compare(
     }
     a.t_rel_p999 = p999(&mut trel);
     a.t_err_p999 = p999(&mut terr);
+    a.native_bary_ref_p999 = p999(&mut nref);
+    a.embree_bary_ref_p999 = p999(&mut eref);
     a.bary_p999 = p999(&mut bary);
     a
 }
@@ -243,7 +291,6 @@ pub fn compare(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::Vec3;
 
     #[test]
     fn counts_each_case() {
@@ -262,7 +309,7 @@ mod tests {
         e.set(2, h(2.0, 1));
         n.set(3, h(2.0, 4));
         e.set(3, h(2.0, 5));
-        let a = compare(&rays, &n, &e, &Thresholds::default(), true);
+        let a = compare(&rays, &[], &n, &e, &Thresholds::default(), true);
         assert_eq!(
             (
                 a.both_hit,

@@ -3,6 +3,7 @@
 use super::bvh::{BuildError, BuildQuality, Bvh};
 use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
+use super::triangles::refine_bary;
 use super::{single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::math::lanes::LANES;
 use glam::Vec3;
@@ -44,12 +45,16 @@ impl NativeIntersector {
                     for l in 0..n {
                         let row = h.row[l];
                         if row >= 0 {
+                            let r = rays.get(start + l);
+                            let fb = (h.u.as_array()[l], h.v.as_array()[l]);
+                            let (u, v) =
+                                refine_bary(r.org, r.dir, &self.bvh.tris.row(row as usize), fb);
                             hits.set(
                                 start + l,
                                 Hit {
                                     t: h.t.as_array()[l],
-                                    u: h.u.as_array()[l],
-                                    v: h.v.as_array()[l],
+                                    u,
+                                    v,
                                     prim: self.bvh.tris.prim[row as usize],
                                 },
                             );

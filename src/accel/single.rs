@@ -6,7 +6,7 @@ use glam::Vec3;
 
 use super::bvh::{Bvh, Node, MAX_DEPTH};
 use super::stats::Stats;
-use super::triangles::{intersect_lanes, ShearedRays};
+use super::triangles::{intersect_lanes, refine_bary, ShearedRays};
 use super::{Hit, Ray};
 use crate::math::lanes::{bits, F32s, Vec3s, LANES};
 
@@ -91,6 +91,12 @@ pub fn intersect<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> Hit {
     if row >= 0 {
         best.t = tfar;
         best.prim = bvh.tris.prim[row as usize];
+        (best.u, best.v) = refine_bary(
+            ray.org,
+            ray.dir,
+            &bvh.tris.row(row as usize),
+            (best.u, best.v),
+        );
     }
     best
 }

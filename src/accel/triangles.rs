@@ -58,6 +58,13 @@ impl TriangleSoa {
         [v(&self.p0), v(&self.p1), v(&self.p2)]
     }
 
+    /// The three vertices of row `i`.
+    #[inline]
+    pub fn row(&self, i: usize) -> [Vec3; 3] {
+        let g = |c: &[Vec<f32>; 3]| Vec3::new(c[0][i], c[1][i], c[2][i]);
+        [g(&self.p0), g(&self.p1), g(&self.p2)]
+    }
+
     /// Row `i` splatted into every lane.
     #[inline(always)]
     pub fn splat_row(&self, i: usize) -> [Vec3s; 3] {
@@ -215,6 +222,25 @@ pub fn intersect_lanes(r: &ShearedRays, tri: &[Vec3s; 3], tnear: F32s, tfar: F32
         u: v * inv,
         v: w * inv,
     }
+}
+
+/// Barycentrics `(u, v)` of the final hit, recomputed in f64 from the ray and the triangle
+/// (Möller–Trumbore), moved onto the triangle. Once per hit ray, after traversal: the f32 values
+/// of the sheared test lose digits when the origin is far from a small triangle (their
+/// error grows as distance / triangle size × 2⁻²⁴).
+#[inline]
+pub fn refine_bary(o: Vec3, d: Vec3, p: &[Vec3; 3], fallback: (f32, f32)) -> (f32, f32) {
+    let v = |q: Vec3| glam::DVec3::new(q.x as f64, q.y as f64, q.z as f64);
+    let (p0, e1, e2) = (v(p[0]), v(p[1]) - v(p[0]), v(p[2]) - v(p[0]));
+    let dd = v(d);
+    let pv = dd.cross(e2);
+    let det = e1.dot(pv);
+    if det == 0.0 || !det.is_finite() {
+        return fallback;
+    }
+    let tv = v(o) - p0;
+    let (u, w) = super::compare::onto_triangle(tv.dot(pv) / det, dd.dot(tv.cross(e1)) / det);
+    (u as f32, w as f32)
 }
 
 /// Scalar version of [`intersect_lanes`] for one ray and one triangle (tests and tools):

@@ -78,12 +78,12 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         let mut he = HitBatch::default();
         native.intersect(rays, &mut hn, TraceMode::Packets, Coherence::Incoherent);
         embree.intersect(rays, &mut he, TraceMode::Packets, Coherence::Incoherent);
-        let ag = compare(rays, &hn, &he, &th, *edge);
+        let ag = compare(rays, &tris, &hn, &he, &th, *edge);
         let fails = ag.failures(&th);
         failed |= !fails.is_empty();
         if !a.json {
             println!(
-                "{name:>10}: {} rays, hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}), bary p99.9 {:.2e}{}",
+                "{name:>10}: {} rays, hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
                 ag.rays,
                 ag.hit_miss_fraction() * 100.0,
                 ag.same_prim_fraction() * 100.0,
@@ -95,6 +95,8 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
                 ag.t_err_p999,
                 ag.t_rel_p999,
                 ag.bary_p999,
+                ag.native_bary_ref_p999,
+                ag.embree_bary_ref_p999,
                 if fails.is_empty() { String::new() } else { format!("\n            FAIL: {}", fails.join("; ")) }
             );
             for d in ag

@@ -115,7 +115,8 @@ fn uniform_dir(r: &mut SplitMix) -> Vec3 {
 /// every triangle at the target and at the edge's ends faces the ray the same way
 /// (|n̂·d̂| > 1e-3, one sign), since a ray grazing a fold, or passing a mesh boundary, may
 /// rightly miss a target that rounding moved by an ulp. A watertight tracer hits every one
-/// at `t <= 1`.
+/// at `t <= 1`. A mesh without shared edges (a soup) gets rays at its own edges and
+/// corners instead, which carry no such guarantee.
 pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
     type Key = [u32; 3];
     let key = |p: Vec3| p.to_array().map(f32::to_bits);
@@ -135,6 +136,7 @@ pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
         }
     }
     let mut interior: Vec<(Vec3, Vec3, Key, Key, Vec<Vec3>)> = Vec::new();
+    let mut boundary = Vec::new();
     let mut list: Vec<_> = edge.into_iter().collect();
     list.sort_by(|a, b| a.0.cmp(&b.0));
     for ((ka, kb), (c, a, b, normals)) in list {
@@ -144,8 +146,17 @@ pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
                     f.0 = true;
                 }
             }
+            boundary.push((a, b, ka, kb, normals));
         } else {
             interior.push((a, b, ka, kb, normals));
+        }
+    }
+    // A soup has no shared edges: aim at its own edges and corners then (no hit guarantee).
+    let soup = interior.is_empty();
+    if soup {
+        interior = boundary;
+        for f in fan.values_mut() {
+            f.0 = false;
         }
     }
     let mut out = RayBatch::with_capacity(n);

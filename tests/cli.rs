@@ -1,0 +1,436 @@
+//! The real binary on real scenes: renders, exports, traces, and every kind of bad input.
+
+mod common;
+use common::*;
+use std::path::Path;
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn every_shipped_scene_renders_small_without_nan() {
+    let dir = tempfile::tempdir().unwrap();
+    for scene in shipped_scenes() {
+        let out = dir.path().join(format!(
+            "{}.exr",
+            scene.file_stem().unwrap().to_string_lossy()
+        ));
+        let o = run(&[
+            "render",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--width",
+            "96",
+            "--height",
+            "72",
+            "--spp",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}: {}", scene.display(), stderr(&o));
+        let img = image::open(&out).unwrap().to_rgb32f();
+        assert_eq!(img.dimensions(), (96, 72));
+        assert!(
+            img.pixels()
+                .all(|p| p.0.iter().all(|c| c.is_finite() && *c >= 0.0)),
+            "{}: NaN or negative pixel",
+            scene.display()
+        );
+        let mean: f32 = img.pixels().map(|p| p.0[0] + p.0[1] + p.0[2]).sum::<f32>() / (96.0 * 72.0);
+        assert!(mean > 0.05, "{}: image is black", scene.display());
+        assert!(stderr(&o).contains("Mrays/s"), "summary line");
+    }
+}
+
+#[test]
+fn png_output_and_one_vs_two_threads_are_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes_dir().join("recursive.toml");
+    let mut imgs = Vec::new();
+    for t in ["1", "2"] {
+        let out = dir.path().join(format!("r{t}.png"));
+        let o = run(&[
+            "render",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--width",
+            "80",
+            "--height",
+            "60",
+            "--threads",
+            t,
+            "-q",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(o.stderr.is_empty(), "--quiet prints nothing");
+        imgs.push(std::fs::read(&out).unwrap());
+    }
+    assert_eq!(imgs[0], imgs[1]);
+}
+
+#[test]
+fn export_writes_the_traced_triangles_and_reloads_bit_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("teapot.obj");
+    let scene = scenes_dir().join("teapot.toml");
+    let o = run(&[
+        "export",
+        scene.to_str().unwrap(),
+        "-o",
+        obj.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = packtrace::scene::load(&scene, &Default::default()).unwrap();
+    let m = packtrace::scene::load_obj(&obj).unwrap();
+    assert_eq!(m.tris.len(), s.mesh.tris.len());
+    for i in 0..m.tris.len() {
+        assert_eq!(m.triangle(i), s.mesh.triangle(i));
+    }
+    let text = std::fs::read_to_string(&obj).unwrap();
+    assert!(text
+        .lines()
+        .all(|l| l.starts_with("v ") || l.starts_with("f ") || l.starts_with('#')));
+}
+
+#[test]
+fn trace_writes_hits_in_input_order_for_given_and_sorted() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("soup.obj");
+    std::fs::write(&obj, soup_obj(500, 3)).unwrap();
+    let rays = dir.path().join("rays.npy");
+    let o = run(&[
+        "rays",
+        "random",
+        obj.to_str().unwrap(),
+        "-o",
+        rays.to_str().unwrap(),
+        "-n",
+        "3000",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut outs = Vec::new();
+    for order in ["given", "sorted"] {
+        let hits = dir.path().join(format!("hits-{order}.npy"));
+        let o = run(&[
+            "trace",
+            obj.to_str().unwrap(),
+            "--rays",
+            rays.to_str().unwrap(),
+            "-o",
+            hits.to_str().unwrap(),
+            "--order",
+            order,
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(j["rays"], 3000);
+        assert_eq!(j["triangles"], 500);
+        for k in ["build_seconds", "trace_seconds", "mrays_per_s"] {
+            assert!(j[k].as_f64().unwrap() > 0.0, "{k}");
+        }
+        outs.push(packtrace::cli::npy::read_hits(&std::fs::read(&hits).unwrap()).unwrap());
+    }
+    assert_eq!(
+        outs[0], outs[1],
+        "sorted order must restore the input order"
+    );
+    // Check against brute force.
+    let rb = packtrace::cli::npy::read_rays(&std::fs::read(&rays).unwrap()).unwrap();
+    let mesh = packtrace::scene::load_obj(&obj).unwrap();
+    let mut hits = 0;
+    for i in 0..rb.len() {
+        let r = rb.get(i);
+        let mut best = (f32::INFINITY, -1);
+        for k in 0..mesh.tris.len() {
+            if let Some((t, _, _)) = packtrace::accel::triangles::intersect_one(
+                r.org,
+                r.dir,
+                &mesh.triangle(k),
+                r.tnear,
+                r.tfar,
+            ) {
+                if t < best.0 {
+                    best = (t, k as i32);
+                }
+            }
+        }
+        assert_eq!(outs[0].prim[i] >= 0, best.1 >= 0, "ray {i}");
+        if best.1 >= 0 {
+            hits += 1;
+            assert!((outs[0].t[i] - best.0).abs() <= 1e-6 * best.0.max(1.0));
+        }
+    }
+    assert!(hits > 100);
+}
+
+/// Writes `text` as a scene in a fresh folder (with the teapot beside it) and renders it.
+fn render_bad(name: &str, text: &str) -> (std::process::Output, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        scenes_dir().join("teapot.bpt"),
+        dir.path().join("teapot.bpt"),
+    )
+    .unwrap();
+    let p = dir.path().join(name);
+    std::fs::write(&p, text).unwrap();
+    let out = dir.path().join("out.png");
+    let o = run(&["render", p.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+    assert!(!out.exists(), "{name}: no output on bad input");
+    assert!(
+        std::fs::read_dir(dir.path()).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .contains(".tmp-")),
+        "no temporary left"
+    );
+    (o, dir)
+}
+
+const GOOD: &str = "[camera]\nposition = [0, 2, 8]\nlook_at = [0, 1, 0]\n\n[image]\nwidth = 32\nheight = 24\n\n[[objects]]\ntype = \"bezier\"\nfile = \"teapot.bpt\"\nsteps = 4\n";
+
+fn assert_bad(name: &str, text: &str, expect_pos: &str, expect_msg: &str) {
+    let (o, _d) = render_bad(name, text);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{name}: {e}");
+    assert!(
+        e.contains(expect_pos),
+        "{name}: wanted position '{expect_pos}' in: {e}"
+    );
+    assert!(
+        e.to_lowercase().contains(expect_msg),
+        "{name}: wanted '{expect_msg}' in: {e}"
+    );
+    assert!(!e.contains("panicked"), "{name}: {e}");
+}
+
+#[test]
+fn the_good_scene_renders() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        scenes_dir().join("teapot.bpt"),
+        dir.path().join("teapot.bpt"),
+    )
+    .unwrap();
+    let p = dir.path().join("good.toml");
+    std::fs::write(&p, GOOD).unwrap();
+    let out = dir.path().join("out.png");
+    let o = run(&["render", p.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.exists());
+}
+
+#[test]
+fn toml_syntax_error_names_line_and_column() {
+    assert_bad(
+        "syntax.toml",
+        &GOOD.replace("look_at = [0, 1, 0]", "look_at = [0, 1, 0"),
+        "syntax.toml:5:1",
+        "expected",
+    );
+    assert_bad(
+        "syntax2.toml",
+        &GOOD
+            .replace("fov", "x")
+            .replace("look_at = [0, 1, 0]", "look_at == [0, 1, 0]"),
+        "syntax2.toml:3:",
+        "",
+    );
+}
+
+#[test]
+fn unknown_key_is_rejected_with_its_position() {
+    assert_bad(
+        "unknown.toml",
+        &GOOD.replace("width = 32", "widht = 32"),
+        "unknown.toml:6:1",
+        "unknown field",
+    );
+}
+
+#[test]
+fn wrong_type_is_rejected() {
+    assert_bad(
+        "type.toml",
+        &GOOD.replace("width = 32", "width = \"wide\""),
+        "type.toml:6:9",
+        "invalid type",
+    );
+}
+
+#[test]
+fn nan_and_infinite_numbers_are_rejected() {
+    assert_bad(
+        "nan.toml",
+        &GOOD.replace("position = [0, 2, 8]", "position = [0, nan, 8]"),
+        "nan.toml:2:",
+        "finite",
+    );
+    assert_bad(
+        "inf.toml",
+        &GOOD.replace("look_at = [0, 1, 0]", "look_at = [0, inf, 0]"),
+        "inf.toml:3:",
+        "finite",
+    );
+}
+
+#[test]
+fn zero_negative_and_absurd_image_sizes_are_rejected() {
+    assert_bad(
+        "zero.toml",
+        &GOOD.replace("width = 32", "width = 0"),
+        "zero.toml:6:9",
+        "out of range",
+    );
+    assert_bad(
+        "neg.toml",
+        &GOOD.replace("height = 24", "height = -5"),
+        "neg.toml:7:10",
+        "out of range",
+    );
+    assert_bad(
+        "huge.toml",
+        &GOOD.replace("width = 32", "width = 1000000"),
+        "huge.toml:6:9",
+        "out of range",
+    );
+}
+
+#[test]
+fn missing_and_unreadable_files_are_rejected() {
+    assert_bad(
+        "missing.toml",
+        &GOOD.replace("teapot.bpt", "nope.bpt"),
+        "missing.toml:",
+        "cannot read",
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let o = run(&[
+        "render",
+        dir.path().join("absent.toml").to_str().unwrap(),
+        "-o",
+        dir.path().join("x.png").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("absent.toml: cannot read"));
+}
+
+#[test]
+fn bad_bpt_files_name_their_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let bpt = std::fs::read_to_string(scenes_dir().join("teapot.bpt")).unwrap();
+    for (name, text, pos, msg) in [
+        (
+            "count.bpt",
+            bpt.replacen("32", "33", 1),
+            "count.bpt:",
+            "ends before",
+        ),
+        (
+            "nonnum.bpt",
+            bpt.replacen("1.4 0.0 2.4", "1.4 zero 2.4", 1),
+            "nonnum.bpt:3:5",
+            "expected a number",
+        ),
+        (
+            "degree.bpt",
+            bpt.replacen("3 3", "3 4", 1),
+            "degree.bpt:2:3",
+            "bicubic",
+        ),
+        (
+            "less.bpt",
+            bpt.replacen("32", "31", 1),
+            "less.bpt:",
+            "after the 31 declared patches",
+        ),
+    ] {
+        std::fs::write(dir.path().join(name), text).unwrap();
+        let scene = GOOD.replace("teapot.bpt", name);
+        let (o, _d) = render_bad(
+            "s.toml",
+            &scene.replace("file = \"", &format!("file = \"{}/", dir.path().display())),
+        );
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{name}: {e}");
+        assert!(e.contains(pos) && e.contains(msg), "{name}: {e}");
+    }
+}
+
+#[test]
+fn unknown_material_points_at_the_reference() {
+    assert_bad(
+        "mat.toml",
+        &format!("{GOOD}material = \"gold\"\n"),
+        "mat.toml:13:12",
+        "unknown material",
+    );
+}
+
+#[test]
+fn bad_command_lines_exit_2() {
+    let o = run(&["render", "scenes/teapot.toml", "-o", "x.gif"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("png or .exr"));
+    let o = run(&["render", "scenes/teapot.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = run(&["render", "scenes/teapot.toml", "-o", "x.png", "--spp", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = run(&["frobnicate"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = run(&["--help"]);
+    assert!(o.status.success());
+    let help = String::from_utf8_lossy(&o.stdout);
+    for c in [
+        "render",
+        "export",
+        "trace",
+        "rays",
+        "check",
+        "bench",
+        "Exit status",
+    ] {
+        assert!(help.contains(c), "--help mentions {c}");
+    }
+}
+
+#[test]
+fn unwritable_output_is_a_runtime_error() {
+    let o = run(&[
+        "render",
+        scenes_dir().join("teapot.toml").to_str().unwrap(),
+        "-o",
+        "/nonexistent-dir/x.png",
+        "--width",
+        "8",
+        "--height",
+        "8",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("/nonexistent-dir"));
+    assert!(!Path::new("/nonexistent-dir/x.png").exists());
+}
+
+#[test]
+fn bad_ray_files_exit_2_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let rays = dir.path().join("bad.npy");
+    std::fs::write(&rays, b"\x93NUMPY\x01\x00\x10\x00{'descr': '<f8'}").unwrap();
+    let obj = dir.path().join("s.obj");
+    std::fs::write(&obj, soup_obj(10, 1)).unwrap();
+    let out = dir.path().join("h.npy");
+    let o = run(&[
+        "trace",
+        obj.to_str().unwrap(),
+        "--rays",
+        rays.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("bad.npy"), "{}", stderr(&o));
+    assert!(!out.exists());
+}

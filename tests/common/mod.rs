@@ -1,0 +1,84 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use glam::Vec3;
+use packtrace::geometry::mesh::{write_obj, TriMesh};
+use packtrace::math::rng::SplitMix;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_packtrace"))
+}
+
+pub fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("run packtrace")
+}
+
+pub fn scenes_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes")
+}
+
+/// Every shipped scene file.
+pub fn shipped_scenes() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(scenes_dir())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    v.sort();
+    assert!(v.len() >= 3, "scenes/ must ship at least three scenes");
+    v
+}
+
+/// A random triangle soup as OBJ text (`n` triangles in a 10-unit box).
+pub fn soup_obj(n: usize, seed: u64) -> String {
+    let mut r = SplitMix(seed);
+    let mut m = TriMesh::default();
+    for i in 0..n as u32 {
+        let c = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 10.0;
+        for _ in 0..3 {
+            m.positions
+                .push(c + (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5) * 0.8);
+            m.normals.push(Vec3::Z);
+        }
+        m.tris.push([3 * i, 3 * i + 1, 3 * i + 2]);
+    }
+    write_obj(&m)
+}
+
+/// A plain welded OBJ mesh: a bumpy closed torus of `n × m` quads.
+pub fn torus_obj(n: u32, m: u32) -> String {
+    use std::fmt::Write;
+    let mut s = String::from("# torus\n");
+    for i in 0..n {
+        for j in 0..m {
+            let (a, b) = (
+                i as f32 / n as f32 * std::f32::consts::TAU,
+                j as f32 / m as f32 * std::f32::consts::TAU,
+            );
+            let r = 0.6 + 0.05 * (5.0 * a).sin() * (3.0 * b).cos();
+            let _ = writeln!(
+                s,
+                "v {} {} {}",
+                (2.0 + r * b.cos()) * a.cos(),
+                r * b.sin(),
+                (2.0 + r * b.cos()) * a.sin()
+            );
+        }
+    }
+    for i in 0..n {
+        for j in 0..m {
+            let id = |i: u32, j: u32| (i % n) * m + (j % m) + 1;
+            let _ = writeln!(
+                s,
+                "f {} {} {} {}",
+                id(i, j),
+                id(i, j + 1),
+                id(i + 1, j + 1),
+                id(i + 1, j)
+            );
+        }
+    }
+    s
+}

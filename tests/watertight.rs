@@ -1,0 +1,82 @@
+//! Watertightness of the native tracer: rays aimed exactly at interior edges and vertices of
+//! closed tessellated surfaces never pass through, at every tessellation level, with both
+//! kernels. (Agreement with Embree is a separate test: Embree's robust mode leaks here.)
+
+mod common;
+use packtrace::accel::{
+    bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
+};
+use packtrace::cli::raygen;
+use packtrace::scene::{load_toml, Limits};
+
+fn scene_with(objects: &str) -> packtrace::scene::Scene {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        common::scenes_dir().join("teapot.bpt"),
+        dir.path().join("teapot.bpt"),
+    )
+    .unwrap();
+    let p = dir.path().join("s.toml");
+    std::fs::write(
+        &p,
+        format!("[camera]\nposition = [0, 2, 9]\nlook_at = [0, 1, 0]\n\n{objects}"),
+    )
+    .unwrap();
+    load_toml(&p, &Limits::default()).unwrap()
+}
+
+fn assert_no_leak(name: &str, scene: &packtrace::scene::Scene, n: usize) {
+    let rays = raygen::edges(scene, n, 42);
+    assert!(
+        rays.len() == n,
+        "{name}: generator made {} of {n} rays",
+        rays.len()
+    );
+    let acc = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium).unwrap();
+    for mode in [TraceMode::Packets, TraceMode::Single] {
+        let mut h = HitBatch::default();
+        acc.intersect(&rays, &mut h, mode, Coherence::Incoherent);
+        let leaks: Vec<usize> = (0..rays.len())
+            .filter(|&i| !(h.t[i] <= 1.0 + 1e-5))
+            .collect();
+        assert!(
+            leaks.is_empty(),
+            "{name} {mode:?}: {} of {} edge/vertex rays passed through, first {:?} -> {:?}",
+            leaks.len(),
+            rays.len(),
+            rays.get(leaks[0]),
+            h.get(leaks[0])
+        );
+    }
+}
+
+#[test]
+fn teapot_never_leaks_at_any_tessellation_level() {
+    for steps in [2, 5, 12, 40] {
+        let s = scene_with(&format!("[[objects]]\ntype = \"bezier\"\nfile = \"teapot.bpt\"\nsteps = {steps}\nrotate = [-90, 0, 0]\n"));
+        assert_no_leak(&format!("teapot steps {steps}"), &s, 30_000);
+    }
+    for flatness in [0.05, 0.002] {
+        let s = scene_with(&format!(
+            "[[objects]]\ntype = \"bezier\"\nfile = \"teapot.bpt\"\nflatness = {flatness}\n"
+        ));
+        assert_no_leak(&format!("teapot flatness {flatness}"), &s, 30_000);
+    }
+}
+
+#[test]
+fn spheres_never_leak() {
+    for rings in [4, 16, 96] {
+        let s = scene_with(&format!("[[objects]]\ntype = \"sphere\"\nradius = 1.5\nrings = {rings}\ncenter = [0.3, 1, -0.2]\n"));
+        assert_no_leak(&format!("sphere rings {rings}"), &s, 30_000);
+    }
+}
+
+#[test]
+fn welded_obj_torus_never_leaks() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("t.obj"), common::torus_obj(64, 24)).unwrap();
+    let m = packtrace::scene::load_obj(&dir.path().join("t.obj")).unwrap();
+    let s = packtrace::scene::Scene::from_mesh(m, "torus");
+    assert_no_leak("torus", &s, 30_000);
+}
