@@ -145,11 +145,17 @@ impl RayBatch {
     }
     /// The rays in the order `perm` gives (`out[i] = self[perm[i]]`).
     pub fn permuted(&self, perm: &[u32]) -> RayBatch {
-        let mut out = RayBatch::with_capacity(perm.len());
-        for &p in perm {
-            out.push(self.get(p as usize));
+        let g = |c: &[f32]| perm.iter().map(|&p| c[p as usize]).collect();
+        RayBatch {
+            ox: g(&self.ox),
+            oy: g(&self.oy),
+            oz: g(&self.oz),
+            dx: g(&self.dx),
+            dy: g(&self.dy),
+            dz: g(&self.dz),
+            tnear: g(&self.tnear),
+            tfar: g(&self.tfar),
         }
-        out
     }
     pub fn from_rays(rays: &[Ray]) -> Self {
         let mut b = Self::with_capacity(rays.len());

@@ -3,11 +3,11 @@
 //! of the lanes that hit it, so leaves only test rays that reached them.
 
 use super::bvh::{Bvh, Node, MAX_DEPTH};
-use super::single::{safe_inv, ROBUST_SCALE};
+use super::single::ROBUST_SCALE;
 use super::stats::Stats;
 use super::triangles::{intersect_lanes, ShearedRays};
-use super::{Ray, RayBatch};
-use crate::math::lanes::{bits, mask_from_bits, F32s, Mask, Vec3s, LANES};
+use super::RayBatch;
+use crate::math::lanes::{bits, load, mask_from_bits, F32s, Mask, Vec3s, LANES};
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
 /// `valid` and never report a hit.
@@ -23,41 +23,57 @@ pub struct Packet {
 }
 
 impl Packet {
-    /// Loads rays `start .. start + n` of the batch (`n <= LANES`).
+    /// Loads rays `start .. start + n` of the batch (`n <= LANES`), straight from its SoA
+    /// columns. Invalid rays (see [`Ray::is_valid`]) become empty lanes.
+    #[inline(always)]
     pub fn load(rays: &RayBatch, start: usize, n: usize) -> Packet {
-        let mut a = [[0f32; LANES]; 8];
-        let mut valid = 0u32;
-        for l in 0..LANES {
-            let r = if l < n {
-                rays.get(start + l)
+        let col = |c: &[f32], fill: f32| -> F32s {
+            if n == LANES {
+                load(c, start)
             } else {
-                Ray::new(glam::Vec3::ZERO, glam::Vec3::ONE, 0.0, -1.0)
-            };
-            let ok = r.is_valid();
-            let r = if ok {
-                valid |= 1 << l;
-                r
-            } else {
-                Ray::new(glam::Vec3::ZERO, glam::Vec3::ONE, 1.0, 0.0)
-            };
-            let vals = [
-                r.org.x, r.org.y, r.org.z, r.dir.x, r.dir.y, r.dir.z, r.tnear, r.tfar,
-            ];
-            for (c, v) in vals.into_iter().enumerate() {
-                a[c][l] = v;
+                let mut a = [fill; LANES];
+                a[..n].copy_from_slice(&c[start..start + n]);
+                F32s::new(a)
             }
-        }
-        let f = F32s::new;
-        let inv = |c: &[f32; LANES]| F32s::new(c.map(safe_inv));
-        let o = Vec3s::new(f(a[0]), f(a[1]), f(a[2]));
-        let d = Vec3s::new(f(a[3]), f(a[4]), f(a[5]));
+        };
+        let o = Vec3s::new(col(&rays.ox, 0.0), col(&rays.oy, 0.0), col(&rays.oz, 0.0));
+        let d = Vec3s::new(col(&rays.dx, 1.0), col(&rays.dy, 1.0), col(&rays.dz, 1.0));
+        let (tnear, tfar) = (col(&rays.tnear, 1.0), col(&rays.tfar, 0.0));
+        let zero = F32s::splat(0.0);
+        let finite = o.x.is_finite()
+            & o.y.is_finite()
+            & o.z.is_finite()
+            & d.x.is_finite()
+            & d.y.is_finite()
+            & d.z.is_finite();
+        let nonzero = d.x.simd_ne(zero) | d.y.simd_ne(zero) | d.z.simd_ne(zero);
+        // NaN in tnear or tfar fails these comparisons.
+        let interval = tnear.simd_ge(zero) & tnear.simd_le(tfar);
+        let ok = finite & nonzero & interval;
+        let valid = bits(ok) & ((1u32 << n) - 1);
+        let okm = mask_from_bits(valid);
+        let o = Vec3s::new(
+            okm.select(o.x, zero),
+            okm.select(o.y, zero),
+            okm.select(o.z, zero),
+        );
+        let one = F32s::splat(1.0);
+        let d = Vec3s::new(
+            okm.select(d.x, one),
+            okm.select(d.y, one),
+            okm.select(d.z, one),
+        );
+        let tnear = okm.select(tnear, one);
+        let tfar = okm.select(tfar, zero);
+        let tiny = F32s::splat(1e-30);
+        let inv = |c: F32s| one / c.abs().simd_lt(tiny).select(tiny.copysign(c), c);
         Packet {
             o,
             d,
             sheared: ShearedRays::new(o, &d),
-            inv: Vec3s::new(inv(&a[3]), inv(&a[4]), inv(&a[5])),
-            tnear: f(a[6]),
-            tfar: f(a[7]),
+            inv: Vec3s::new(inv(d.x), inv(d.y), inv(d.z)),
+            tnear,
+            tfar,
             valid,
         }
     }

@@ -91,7 +91,9 @@ pub struct LaneHits {
 /// Rays prepared for the watertight test (Woop, Benthin and Wald 2013): per lane the axis
 /// `kz` of the largest direction component, `kx`, `ky` the next two (swapped when `d[kz] < 0`
 /// to keep the winding), and the shear `S = (d[kx]/d[kz], d[ky]/d[kz], 1/d[kz])` that maps the
-/// ray onto the +z axis. Each axis choice is held as two masks: "is x", "is y".
+/// ray onto the +z axis. Each axis choice is held as two masks: "is x", "is y". When every
+/// lane has the same axes (coherent packets, single rays) `perm` holds them and the
+/// per-lane selects are skipped.
 #[derive(Clone, Copy)]
 pub struct ShearedRays {
     pub o: Vec3s,
@@ -101,6 +103,7 @@ pub struct ShearedRays {
     kx: [Mask; 2],
     ky: [Mask; 2],
     kz: [Mask; 2],
+    perm: Option<[u8; 3]>,
 }
 
 #[inline(always)]
@@ -108,57 +111,67 @@ fn pick(v: &Vec3s, k: &[Mask; 2]) -> F32s {
     k[0].select(v.x, k[1].select(v.y, v.z))
 }
 
+#[inline(always)]
+fn comp(v: &Vec3s, k: u8) -> F32s {
+    match k {
+        0 => v.x,
+        1 => v.y,
+        _ => v.z,
+    }
+}
+
 impl ShearedRays {
-    /// Per-lane setup from origins and directions (direction lanes must be non-zero; lanes
-    /// with a zero direction get a harmless shear and must be masked by the caller).
+    /// Per-lane setup from origins and directions. Lanes with a zero direction get a
+    /// harmless shear and must be masked by the caller.
+    #[inline(always)]
     pub fn new(o: Vec3s, d: &Vec3s) -> Self {
-        let (dx, dy, dz) = (d.x.to_array(), d.y.to_array(), d.z.to_array());
-        let mut m = [[0f32; LANES]; 6];
-        let mut s = [[0f32; LANES]; 3];
-        let t = f32::from_bits(u32::MAX);
-        for l in 0..LANES {
-            let dl = [dx[l], dy[l], dz[l]];
-            let kz = if dl[0].abs() > dl[1].abs() {
-                if dl[0].abs() > dl[2].abs() {
-                    0
-                } else {
-                    2
-                }
-            } else if dl[1].abs() > dl[2].abs() {
-                1
-            } else {
-                2
-            };
-            let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
-            if dl[kz] < 0.0 {
-                std::mem::swap(&mut kx, &mut ky);
-            }
-            for (slot, k) in [kx, ky, kz].into_iter().enumerate() {
-                m[2 * slot][l] = if k == 0 { t } else { 0.0 };
-                m[2 * slot + 1][l] = if k == 1 { t } else { 0.0 };
-            }
-            let dz = if dl[kz] == 0.0 { 1.0 } else { dl[kz] };
-            s[0][l] = dl[kx] / dz;
-            s[1][l] = dl[ky] / dz;
-            s[2][l] = 1.0 / dz;
-        }
-        let f = F32s::new;
+        let (ax, ay, az) = (d.x.abs(), d.y.abs(), d.z.abs());
+        let kz0 = ax.simd_gt(ay) & ax.simd_gt(az);
+        let kz1 = !ax.simd_gt(ay) & ay.simd_gt(az);
+        let kz2 = !(kz0 | kz1);
+        let kz = [kz0, kz1];
+        let dkz = pick(d, &kz);
+        let sw = dkz.simd_lt(F32s::splat(0.0));
+        let kx = [(kz2 & !sw) | (kz1 & sw), (kz0 & !sw) | (kz2 & sw)];
+        let ky = [(kz1 & !sw) | (kz2 & sw), (kz2 & !sw) | (kz0 & sw)];
+        let one = F32s::splat(1.0);
+        let dz = dkz.simd_eq(F32s::splat(0.0)).select(one, dkz);
+        let perm = Self::uniform(&kx, &ky, &kz);
         Self {
             o,
-            sx: f(s[0]),
-            sy: f(s[1]),
-            sz: f(s[2]),
-            kx: [f(m[0]), f(m[1])],
-            ky: [f(m[2]), f(m[3])],
-            kz: [f(m[4]), f(m[5])],
+            sx: pick(d, &kx) / dz,
+            sy: pick(d, &ky) / dz,
+            sz: one / dz,
+            kx,
+            ky,
+            kz,
+            perm,
         }
+    }
+
+    /// The axes as indices when every lane agrees.
+    fn uniform(kx: &[Mask; 2], ky: &[Mask; 2], kz: &[Mask; 2]) -> Option<[u8; 3]> {
+        let all = (1u32 << LANES) - 1;
+        let idx = |k: &[Mask; 2]| -> Option<u8> {
+            let (b0, b1) = (bits(k[0]), bits(k[1]));
+            match (b0, b1) {
+                (b, 0) if b == all => Some(0),
+                (0, b) if b == all => Some(1),
+                (0, 0) => Some(2),
+                _ => None,
+            }
+        };
+        Some([idx(kx)?, idx(ky)?, idx(kz)?])
     }
 
     /// Vertex relative to the origin, permuted and sheared: `(x, y, z_unscaled)`.
     #[inline(always)]
     fn transform(&self, p: &Vec3s) -> (F32s, F32s, F32s) {
         let a = *p - self.o;
-        let (ax, ay, az) = (pick(&a, &self.kx), pick(&a, &self.ky), pick(&a, &self.kz));
+        let (ax, ay, az) = match self.perm {
+            Some(k) => (comp(&a, k[0]), comp(&a, k[1]), comp(&a, k[2])),
+            None => (pick(&a, &self.kx), pick(&a, &self.ky), pick(&a, &self.kz)),
+        };
         (ax - self.sx * az, ay - self.sy * az, az)
     }
 }

@@ -1,14 +1,576 @@
-//! `packtrace bench`: throughput per ray kind and backend.
+//! `packtrace bench`: trace throughput per ray kind, per backend and path, on the same rays
+//! in the same run, with the native/Embree ratios of the speed targets.
 
-use clap::Args;
+use super::{make_rays, CliError, LoadArgs, RayKind};
+use crate::accel::bvh::{BuildQuality, Bvh};
+use crate::accel::stats::Counters;
+use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::render::wavefront::sort_order;
+use crate::scene::Scene;
+use clap::{Args, ValueEnum};
+use serde::Serialize;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Scenes (.toml) or meshes (.obj); default scenes/teapot.toml.
+    /// Scenes (.toml) or meshes (.obj); default: scenes/teapot.toml.
     pub scenes: Vec<PathBuf>,
+    /// Backends to measure, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "native,embree")]
+    pub backend: Vec<super::Backend>,
+    /// Also measure with this many threads (1: single-threaded only).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Ray kinds to measure, comma-separated (default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub kinds: Vec<Kind>,
+    /// Image size of the camera-based ray sets.
+    #[arg(long, default_value_t = 1920)]
+    pub width: u32,
+    #[arg(long, default_value_t = 1080)]
+    pub height: u32,
+    /// Random rays.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub random: usize,
+    /// Repetitions per measurement (the best is kept).
+    #[arg(long, default_value_t = 3)]
+    pub reps: u32,
+    /// Loop one native kernel of this kind (packets) for `--seconds`, for a profiler.
+    #[arg(long)]
+    pub kernel: Option<Kind>,
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub load: LoadArgs,
 }
 
-pub fn run(_a: BenchArgs) -> Result<(), super::CliError> {
-    Err(super::CliError::input("bench: not built yet"))
+/// Ray kinds of the benchmark.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kind {
+    /// Camera rays, width × height, 1 spp.
+    Primary,
+    /// Occlusion rays from the primary hits to the first light.
+    Shadow,
+    /// Mirror rays from the primary hits.
+    Reflection,
+    /// Refracted rays from the primary hits.
+    Refraction,
+    /// Mirror rays of generations 2 to 4, one set.
+    Secondary,
+    /// Uniform random rays in the scene bounds.
+    Random,
+}
+
+impl Kind {
+    const ALL: [Kind; 6] = [
+        Kind::Primary,
+        Kind::Shadow,
+        Kind::Reflection,
+        Kind::Refraction,
+        Kind::Secondary,
+        Kind::Random,
+    ];
+    fn occlusion(self) -> bool {
+        self == Kind::Shadow
+    }
+    fn coherence(self) -> Coherence {
+        if self == Kind::Primary {
+            Coherence::Coherent
+        } else {
+            Coherence::Incoherent
+        }
+    }
+}
+
+/// One measured configuration.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub backend: &'static str,
+    /// `single`, `packets` or `wavefront` (native sort + packets).
+    pub path: &'static str,
+    /// `given` or `sorted` (rays pre-sorted by our key, sort not timed).
+    pub order: &'static str,
+    /// Embree scene flags (`robust`/`default`); `-` for native.
+    pub flags: &'static str,
+    pub threads: usize,
+    pub mrays_per_s: f64,
+    pub seconds: f64,
+    /// Sort time inside `seconds` (wavefront path only).
+    pub sort_seconds: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct KindReport {
+    pub kind: Kind,
+    pub rays: usize,
+    pub rows: Vec<Row>,
+    /// Native counters per ray (packets path).
+    pub packet_counters: PerRay,
+    pub single_counters: PerRay,
+    /// The speed target's ratio: native path / Embree path (see README).
+    pub target: Option<Target>,
+}
+
+#[derive(Debug, Serialize, Default)]
+pub struct PerRay {
+    pub nodes_per_ray: f64,
+    pub tris_per_ray: f64,
+    /// Mean active lanes per node visit (packets).
+    pub mean_active_lanes: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Target {
+    pub native: String,
+    pub embree: String,
+    pub ratio: f64,
+    pub required: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SceneReport {
+    pub scene: String,
+    pub triangles: usize,
+    pub build: Vec<BuildRow>,
+    pub sah_cost: f64,
+    pub build_target: Option<Target>,
+    pub kinds: Vec<KindReport>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct BuildRow {
+    pub backend: &'static str,
+    pub flags: &'static str,
+    pub threads: String,
+    pub seconds: f64,
+}
+
+fn best_of(reps: u32, mut f: impl FnMut() -> Duration) -> f64 {
+    (0..reps.max(1))
+        .map(|_| f().as_secs_f64())
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool")
+}
+
+/// Traces `rays` with `threads` threads (chunks of 4096 rays), timing the trace only.
+fn trace_time(
+    acc: &dyn Intersector,
+    rays: &[RayBatch],
+    occlusion: bool,
+    mode: TraceMode,
+    coh: Coherence,
+    threads: usize,
+) -> Duration {
+    use rayon::prelude::*;
+    let run = |b: &RayBatch| {
+        if occlusion {
+            let mut o = Vec::new();
+            acc.occluded(b, &mut o, mode, coh);
+        } else {
+            let mut h = HitBatch::default();
+            acc.intersect(b, &mut h, mode, coh);
+        }
+    };
+    let t = Instant::now();
+    if threads <= 1 {
+        rays.iter().for_each(run);
+    } else {
+        pool(threads).install(|| rays.par_iter().for_each(run));
+    }
+    t.elapsed()
+}
+
+/// Cuts a batch into chunks (the unit a thread takes), copying once, outside the timing.
+fn chunks(rays: &RayBatch, n: usize) -> Vec<RayBatch> {
+    (0..rays.len())
+        .step_by(n)
+        .map(|s| rays.permuted(&(s as u32..(s + n).min(rays.len()) as u32).collect::<Vec<_>>()))
+        .collect()
+}
+
+const CHUNK: usize = 1 << 16;
+
+fn bench_kind(
+    a: &BenchArgs,
+    scene: &Scene,
+    native: &NativeIntersector,
+    embree: &[(&'static str, Box<dyn Intersector>)],
+    kind: Kind,
+) -> Result<KindReport, CliError> {
+    let size = (a.width, a.height);
+    let rays = match kind {
+        Kind::Primary => make_rays(scene, RayKind::Primary, 0, 1, size, 1)?,
+        Kind::Shadow => make_rays(scene, RayKind::Shadow, 0, 1, size, 1)?,
+        Kind::Reflection => make_rays(scene, RayKind::Reflection, 0, 1, size, 1)?,
+        Kind::Refraction => make_rays(scene, RayKind::Refraction, 0, 1, size, 1)?,
+        Kind::Random => make_rays(scene, RayKind::Random, a.random, 1, size, 1)?,
+        Kind::Secondary => {
+            let mut all = RayBatch::default();
+            for g in 2..=4 {
+                let r = make_rays(scene, RayKind::Reflection, 0, 1, size, g)?;
+                for i in 0..r.len() {
+                    all.push(r.get(i));
+                }
+            }
+            all
+        }
+    };
+    let occ = kind.occlusion();
+    let coh = kind.coherence();
+    let given = chunks(&rays, CHUNK);
+    let perm = sort_order(&rays);
+    let sorted = chunks(&rays.permuted(&perm), CHUNK);
+    let n = rays.len().max(1) as f64;
+    let mut rows = Vec::new();
+    let mut threads = vec![1];
+    if a.threads > 1 {
+        threads.push(a.threads);
+    }
+    let row = |backend, path, order, flags, threads, secs: f64, sort: f64| Row {
+        backend,
+        path,
+        order,
+        flags,
+        threads,
+        mrays_per_s: n / secs / 1e6,
+        seconds: secs,
+        sort_seconds: sort,
+    };
+    for &t in &threads {
+        if a.backend.contains(&super::Backend::Native) {
+            for (path, mode) in [
+                ("single", TraceMode::Single),
+                ("packets", TraceMode::Packets),
+            ] {
+                let s = best_of(a.reps, || trace_time(native, &given, occ, mode, coh, t));
+                rows.push(row("native", path, "given", "-", t, s, 0.0));
+            }
+            // Sorted wavefront: sort each chunk (as the renderer sorts a queue), then trace.
+            let mut sort_s = 0.0;
+            let s = best_of(a.reps, || {
+                let t0 = Instant::now();
+                let mut st = Duration::ZERO;
+                let work = |c: &RayBatch| {
+                    let ts = Instant::now();
+                    let p = sort_order(c);
+                    let sc = c.permuted(&p);
+                    let sd = ts.elapsed();
+                    trace_time(
+                        native,
+                        std::slice::from_ref(&sc),
+                        occ,
+                        TraceMode::Packets,
+                        coh,
+                        1,
+                    );
+                    sd
+                };
+                if t <= 1 {
+                    for c in &given {
+                        st += work(c);
+                    }
+                } else {
+                    use rayon::prelude::*;
+                    st =
+                        pool(t).install(|| given.par_iter().map(work).sum::<Duration>()) / t as u32;
+                }
+                sort_s = st.as_secs_f64();
+                t0.elapsed()
+            });
+            rows.push(row("native", "wavefront", "given", "-", t, s, sort_s));
+        }
+        for (flags, e) in embree {
+            for (path, mode) in [
+                ("single", TraceMode::Single),
+                ("packets", TraceMode::Packets),
+            ] {
+                for (order, set) in [("given", &given), ("sorted", &sorted)] {
+                    let s = best_of(a.reps, || trace_time(e.as_ref(), set, occ, mode, coh, t));
+                    rows.push(row("embree", path, order, flags, t, s, 0.0));
+                }
+            }
+        }
+    }
+    let per_ray = |c: Counters| PerRay {
+        nodes_per_ray: c.nodes as f64 / n,
+        tris_per_ray: c.tris as f64 / n,
+        mean_active_lanes: if c.nodes > 0 {
+            c.active_lanes as f64 / c.nodes as f64
+        } else {
+            0.0
+        },
+    };
+    let packet_counters = per_ray(native.count(&rays, TraceMode::Packets, occ));
+    let single_counters = per_ray(native.count(&rays, TraceMode::Single, occ));
+    let target = target_for(kind, &rows);
+    Ok(KindReport {
+        kind,
+        rays: rays.len(),
+        rows,
+        packet_counters,
+        single_counters,
+        target,
+    })
+}
+
+/// The speed target of a kind (README, "Performance"): which native path against which
+/// Embree path, best of Embree's two flag settings, one thread.
+fn target_for(kind: Kind, rows: &[Row]) -> Option<Target> {
+    let best = |f: &dyn Fn(&Row) -> bool| {
+        rows.iter()
+            .filter(|r| r.threads == 1 && f(r))
+            .map(|r| r.mrays_per_s)
+            .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
+    };
+    let (native_path, embree_paths, required): (&str, &[&str], f64) = match kind {
+        Kind::Primary | Kind::Shadow => ("packets", &["packets"], 1.0),
+        Kind::Reflection | Kind::Refraction | Kind::Secondary => {
+            ("wavefront", &["single", "packets"], 0.8)
+        }
+        Kind::Random => ("wavefront", &["single"], 0.6),
+    };
+    let n = best(&|r| r.backend == "native" && r.path == native_path)?;
+    let e =
+        best(&|r| r.backend == "embree" && r.order == "given" && embree_paths.contains(&r.path))?;
+    Some(Target {
+        native: format!("native {native_path}"),
+        embree: format!("embree {} (given order)", embree_paths.join("/")),
+        ratio: n / e,
+        required,
+    })
+}
+
+fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, CliError> {
+    let scene = super::load_scene(path, &a.load)?;
+    let tris = scene.triangles();
+    let mut build = Vec::new();
+    let mut threads = vec![1usize];
+    if a.threads > 1 {
+        threads.push(a.threads);
+    }
+    let mut native_secs = f64::INFINITY;
+    for &t in &threads {
+        let s = best_of(a.reps, || {
+            let t0 = Instant::now();
+            let b = pool(t).install(|| Bvh::build(&tris, BuildQuality::Medium));
+            drop(b);
+            t0.elapsed()
+        });
+        native_secs = native_secs.min(s);
+        build.push(BuildRow {
+            backend: "native",
+            flags: "-",
+            threads: t.to_string(),
+            seconds: s,
+        });
+    }
+    let native = NativeIntersector::new(&tris, BuildQuality::Medium).map_err(CliError::input)?;
+    let sah_cost = native.bvh.sah_cost();
+    #[allow(unused_mut)]
+    let mut embree: Vec<(&'static str, Box<dyn Intersector>)> = Vec::new();
+    let mut build_target = None;
+    if a.backend.contains(&super::Backend::Embree) {
+        #[cfg(feature = "embree")]
+        {
+            use crate::accel::embree::{EmbreeIntersector, SceneFlags};
+            let mut best_e = f64::INFINITY;
+            for (name, flags) in [
+                ("robust", SceneFlags::Robust),
+                ("default", SceneFlags::Default),
+            ] {
+                for &t in &threads {
+                    let s = best_of(a.reps, || {
+                        let t0 = Instant::now();
+                        let e = EmbreeIntersector::with_threads(&tris, flags, Some(t));
+                        drop(e);
+                        t0.elapsed()
+                    });
+                    if t == *threads.last().unwrap() {
+                        best_e = best_e.min(s);
+                    }
+                    build.push(BuildRow {
+                        backend: "embree",
+                        flags: name,
+                        threads: t.to_string(),
+                        seconds: s,
+                    });
+                }
+                embree.push((
+                    name,
+                    Box::new(
+                        EmbreeIntersector::with_threads(&tris, flags, Some(1))
+                            .map_err(CliError::runtime)?,
+                    ),
+                ));
+            }
+            build_target = Some(Target {
+                native: "native build".into(),
+                embree: "embree HIGH build (faster flags)".into(),
+                ratio: best_e / native_secs,
+                required: 0.5,
+            });
+        }
+        #[cfg(not(feature = "embree"))]
+        return Err(CliError::input("bench: this build has no Embree backend (build with --features embree, or pass --backend native)"));
+    }
+    let kinds = if a.kinds.is_empty() {
+        Kind::ALL.to_vec()
+    } else {
+        a.kinds.clone()
+    };
+    let mut reports = Vec::new();
+    for k in kinds {
+        if !a.json {
+            eprint!("\r{}: measuring {:?}...          ", path.display(), k);
+        }
+        reports.push(bench_kind(a, &scene, &native, &embree, k)?);
+    }
+    if !a.json {
+        eprint!("\r{:60}\r", "");
+    }
+    Ok(SceneReport {
+        scene: path.display().to_string(),
+        triangles: tris.len(),
+        build,
+        sah_cost,
+        build_target,
+        kinds: reports,
+    })
+}
+
+fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn print_table(r: &SceneReport) {
+    println!(
+        "\n{} — {} triangles, SAH cost {:.1}",
+        r.scene, r.triangles, r.sah_cost
+    );
+    for b in &r.build {
+        println!(
+            "  build {:7} {:8} {:>2} thr  {:8.3} s",
+            b.backend, b.flags, b.threads, b.seconds
+        );
+    }
+    if let Some(t) = &r.build_target {
+        println!(
+            "  build ratio (embree time / native time): {:.2} (target >= {})",
+            t.ratio, t.required
+        );
+    }
+    for k in &r.kinds {
+        println!("  {:?}: {} rays; native nodes/ray {:.1} (single {:.1}), tris/ray {:.1} (single {:.1}), mean active lanes {:.1}", k.kind, k.rays, k.packet_counters.nodes_per_ray, k.single_counters.nodes_per_ray, k.packet_counters.tris_per_ray, k.single_counters.tris_per_ray, k.packet_counters.mean_active_lanes);
+        for row in &k.rows {
+            let sort = if row.sort_seconds > 0.0 {
+                format!(" (sort {:.3} s)", row.sort_seconds)
+            } else {
+                String::new()
+            };
+            println!(
+                "    {:7} {:9} {:6} {:7} {:>2} thr {:8.2} Mrays/s{}",
+                row.backend, row.path, row.order, row.flags, row.threads, row.mrays_per_s, sort
+            );
+        }
+        if let Some(t) = &k.target {
+            println!(
+                "    ratio {} / {}: {:.2} (target >= {})",
+                t.native, t.embree, t.ratio, t.required
+            );
+        }
+    }
+}
+
+pub fn run(a: BenchArgs) -> Result<(), CliError> {
+    let scenes = if a.scenes.is_empty() {
+        vec![PathBuf::from("scenes/teapot.toml")]
+    } else {
+        a.scenes.clone()
+    };
+    if let Some(k) = a.kernel {
+        let scene = super::load_scene(&scenes[0], &a.load)?;
+        let native = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium)
+            .map_err(CliError::input)?;
+        let rays = match k {
+            Kind::Random => {
+                make_rays(&scene, RayKind::Random, a.random, 1, (a.width, a.height), 1)?
+            }
+            Kind::Shadow => make_rays(&scene, RayKind::Shadow, 0, 1, (a.width, a.height), 1)?,
+            Kind::Reflection | Kind::Secondary => {
+                make_rays(&scene, RayKind::Reflection, 0, 1, (a.width, a.height), 1)?
+            }
+            Kind::Refraction => {
+                make_rays(&scene, RayKind::Refraction, 0, 1, (a.width, a.height), 1)?
+            }
+            Kind::Primary => make_rays(&scene, RayKind::Primary, 0, 1, (a.width, a.height), 1)?,
+        };
+        let set = chunks(&rays, CHUNK);
+        let end = Instant::now() + Duration::from_secs_f64(a.seconds);
+        let mut traced = 0usize;
+        let t0 = Instant::now();
+        while Instant::now() < end {
+            trace_time(
+                &native,
+                &set,
+                k.occlusion(),
+                TraceMode::Packets,
+                k.coherence(),
+                1,
+            );
+            traced += rays.len();
+        }
+        eprintln!(
+            "kernel {k:?}: {traced} rays in {:.2} s, {:.2} Mrays/s",
+            t0.elapsed().as_secs_f64(),
+            traced as f64 / t0.elapsed().as_secs_f64() / 1e6
+        );
+        return Ok(());
+    }
+    let mut reports = Vec::new();
+    for s in &scenes {
+        reports.push(bench_scene(&a, s)?);
+    }
+    if a.json {
+        let j = serde_json::json!({
+            "cpu": cpu_name(),
+            "lanes": crate::math::lanes::LANES,
+            "threads": a.threads,
+            "image": [a.width, a.height],
+            "scenes": reports,
+        });
+        println!("{j}");
+    } else {
+        println!(
+            "packtrace bench — {}, {} SIMD lanes, rays traced on 1 thread{}",
+            cpu_name(),
+            crate::math::lanes::LANES,
+            if a.threads > 1 {
+                format!(" and {}", a.threads)
+            } else {
+                String::new()
+            }
+        );
+        for r in &reports {
+            print_table(r);
+        }
+    }
+    Ok(())
 }

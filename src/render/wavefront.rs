@@ -326,32 +326,74 @@ fn shade(
     }
 }
 
-/// Sort key of a ray: direction octant first (opposite octants never share a packet),
-/// then the direction quantised to 4 bits per axis, then the origin's 10-bit-per-axis
-/// Morton code within `[lo, hi]`.
-pub fn sort_key(r: &Ray, lo: Vec3, inv_ext: Vec3) -> u64 {
-    let d = r.dir;
+/// Sort key of a ray, 36 bits: direction octant first (opposite octants never share a
+/// packet), then the direction quantised to 3 bits per axis (after dividing by its largest
+/// component, no square root), then the origin's 8-bit-per-axis Morton code within `[lo,
+/// lo + 1/inv_ext]`.
+#[inline]
+pub fn sort_key(o: Vec3, d: Vec3, lo: Vec3, inv_ext: Vec3) -> u64 {
     let oct = (d.x < 0.0) as u64 | ((d.y < 0.0) as u64) << 1 | ((d.z < 0.0) as u64) << 2;
-    let dn = d.normalize_or_zero();
-    let q4 = |c: f32| (((c + 1.0) * 7.999) as u64).min(15);
-    let dq = q4(dn.x) << 8 | q4(dn.y) << 4 | q4(dn.z);
-    let g = ((r.org - lo) * inv_ext * 1023.0).clamp(Vec3::ZERO, Vec3::splat(1023.0));
-    let m = spread10(g.x as u64) | spread10(g.y as u64) << 1 | spread10(g.z as u64) << 2;
-    oct << 61 | dq << 49 | m << 19
+    let m = d.abs().max_element();
+    let dn = if m > 0.0 && m.is_finite() {
+        d / m
+    } else {
+        Vec3::ZERO
+    };
+    let q3 = |c: f32| (((c + 1.0) * 3.999) as u64).min(7);
+    let dq = q3(dn.x) << 6 | q3(dn.y) << 3 | q3(dn.z);
+    let g = ((o - lo) * inv_ext * 255.0).clamp(Vec3::ZERO, Vec3::splat(255.0));
+    let morton = spread8(g.x as u64) | spread8(g.y as u64) << 1 | spread8(g.z as u64) << 2;
+    oct << 33 | dq << 24 | morton
 }
 
-/// Spreads 10 bits so that two zero bits follow each.
-fn spread10(mut x: u64) -> u64 {
-    x &= 0x3ff;
-    x = (x | x << 16) & 0x30000ff;
-    x = (x | x << 8) & 0x300f00f;
-    x = (x | x << 4) & 0x30c30c3;
-    (x | x << 2) & 0x9249249
+/// Spreads 8 bits so that two zero bits follow each.
+#[inline]
+fn spread8(mut x: u64) -> u64 {
+    x &= 0xff;
+    x = (x | x << 8) & 0xf00f;
+    x = (x | x << 4) & 0xc30c3;
+    (x | x << 2) & 0x249249
+}
+
+/// Bits of the index packed under the key: queues of up to 2^28 rays.
+const INDEX_BITS: u32 = 28;
+
+/// LSD radix sort of `v` on bits `lo .. lo + 36` in three passes of 12-bit digits; a pass
+/// whose digit is the same for every element is skipped. Stable.
+pub fn radix_sort(v: &mut Vec<u64>, tmp: &mut Vec<u64>, lo: u32) {
+    const DIGIT: u32 = 12;
+    const BUCKETS: usize = 1 << DIGIT;
+    tmp.clear();
+    tmp.resize(v.len(), 0);
+    let mut counts = vec![0usize; BUCKETS];
+    for pass in 0..3 {
+        let shift = lo + pass * DIGIT;
+        counts.fill(0);
+        for &x in v.iter() {
+            counts[(x >> shift) as usize & (BUCKETS - 1)] += 1;
+        }
+        if counts.iter().any(|&c| c == v.len()) {
+            continue;
+        }
+        let mut sum = 0;
+        for c in counts.iter_mut() {
+            let n = *c;
+            *c = sum;
+            sum += n;
+        }
+        for &x in v.iter() {
+            let b = (x >> shift) as usize & (BUCKETS - 1);
+            tmp[counts[b]] = x;
+            counts[b] += 1;
+        }
+        std::mem::swap(v, tmp);
+    }
 }
 
 /// The permutation that orders `rays` by [`sort_key`] (stable for equal keys).
 pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
     let n = rays.len();
+    assert!(n < 1 << INDEX_BITS, "a queue holds at most 2^28 rays");
     let mut lo = Vec3::INFINITY;
     let mut hi = Vec3::NEG_INFINITY;
     for i in 0..n {
@@ -361,13 +403,19 @@ pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
             hi = hi.max(o);
         }
     }
-    let ext = (hi - lo).max(Vec3::splat(1e-30));
-    let inv = Vec3::ONE / ext;
-    let mut keyed: Vec<(u64, u32)> = (0..n)
-        .map(|i| (sort_key(&rays.get(i), lo, inv), i as u32))
+    let inv = Vec3::ONE / (hi - lo).max(Vec3::splat(1e-30));
+    let mut keyed: Vec<u64> = (0..n)
+        .map(|i| {
+            let o = Vec3::new(rays.ox[i], rays.oy[i], rays.oz[i]);
+            let d = Vec3::new(rays.dx[i], rays.dy[i], rays.dz[i]);
+            sort_key(o, d, lo, inv) << INDEX_BITS | i as u64
+        })
         .collect();
-    keyed.sort_unstable();
-    keyed.into_iter().map(|(_, i)| i).collect()
+    radix_sort(&mut keyed, &mut Vec::new(), INDEX_BITS);
+    keyed
+        .into_iter()
+        .map(|k| (k & ((1 << INDEX_BITS) - 1)) as u32)
+        .collect()
 }
 
 /// Stage 2: reorders the queue for coherent packets.
@@ -375,6 +423,7 @@ pub fn sort(q: &mut PathQueue) {
     let perm = sort_order(&q.rays);
     q.rays = q.rays.permuted(&perm);
     q.pixel = perm.iter().map(|&i| q.pixel[i as usize]).collect();
+    // (weights follow the same permutation)
     q.weight = perm.iter().map(|&i| q.weight[i as usize]).collect();
 }
 
@@ -396,6 +445,16 @@ mod tests {
             ));
         }
         let p = sort_order(&b);
+        let keys: Vec<u64> = {
+            let lo = Vec3::ZERO;
+            p.iter()
+                .map(|&i| {
+                    let r = b.get(i as usize);
+                    sort_key(r.org, r.dir, lo, Vec3::ONE) >> 33
+                })
+                .collect()
+        };
+        assert!(keys.windows(2).all(|w| w[0] <= w[1]), "sorted by octant");
         let mut seen = p.clone();
         seen.sort();
         assert_eq!(seen, (0..500).collect::<Vec<u32>>());
@@ -408,5 +467,17 @@ mod tests {
             changes <= 7,
             "octants must be contiguous, {changes} changes"
         );
+    }
+
+    #[test]
+    fn radix_sort_equals_std_sort() {
+        let mut r = crate::math::rng::SplitMix(2);
+        let mut v: Vec<u64> = (0..10_000)
+            .map(|i| (r.next_u64() >> 28) << 28 | i)
+            .collect();
+        let mut w = v.clone();
+        w.sort_by_key(|x| x >> 28);
+        radix_sort(&mut v, &mut Vec::new(), 28);
+        assert_eq!(v, w, "stable on equal keys too");
     }
 }
