@@ -14,6 +14,7 @@ pub mod packet;
 pub mod single;
 pub mod stats;
 pub mod triangles;
+pub mod wide;
 
 use glam::Vec3;
 

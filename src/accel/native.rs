@@ -4,20 +4,27 @@ use super::bvh::{BuildError, BuildQuality, Bvh};
 use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
 use super::triangles::refine_bary;
+use super::wide::{collapse, WideNode};
 use super::{single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::math::lanes::LANES;
 use glam::Vec3;
 
 /// Native tracer over one BVH.
 pub struct NativeIntersector {
+    /// The BVH2 (packets) and the triangles.
     pub bvh: Bvh,
+    /// The same tree collapsed 8-wide (single rays).
+    pub wide: Vec<WideNode>,
     count: usize,
 }
 
 impl NativeIntersector {
     pub fn new(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Self, BuildError> {
+        let bvh = Bvh::build(tris, quality)?;
+        let wide = collapse(&bvh);
         Ok(Self {
-            bvh: Bvh::build(tris, quality)?,
+            bvh,
+            wide,
             count: tris.len(),
         })
     }
@@ -34,7 +41,10 @@ impl NativeIntersector {
         match mode {
             TraceMode::Single => {
                 for i in 0..rays.len() {
-                    hits.set(i, single::intersect(&self.bvh, &rays.get(i), stats));
+                    hits.set(
+                        i,
+                        single::intersect(&self.bvh, &self.wide, &rays.get(i), stats),
+                    );
                 }
             }
             TraceMode::Packets => {
@@ -78,7 +88,7 @@ impl NativeIntersector {
         match mode {
             TraceMode::Single => {
                 for (i, o) in out.iter_mut().enumerate() {
-                    *o = single::occluded(&self.bvh, &rays.get(i), stats);
+                    *o = single::occluded(&self.bvh, &self.wide, &rays.get(i), stats);
                 }
             }
             TraceMode::Packets => {
@@ -114,10 +124,10 @@ impl Intersector for NativeIntersector {
         self.count
     }
     fn intersect1(&self, ray: &Ray) -> Hit {
-        single::intersect(&self.bvh, ray, &mut NoStats)
+        single::intersect(&self.bvh, &self.wide, ray, &mut NoStats)
     }
     fn occluded1(&self, ray: &Ray) -> bool {
-        single::occluded(&self.bvh, ray, &mut NoStats)
+        single::occluded(&self.bvh, &self.wide, ray, &mut NoStats)
     }
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, _coh: Coherence) {
         self.intersect_with(rays, hits, mode, &mut NoStats)

@@ -89,11 +89,15 @@ impl Packet {
         let tz0 = (s(n.min[2]) - self.o.z) * self.inv.z;
         let tz1 = (s(n.max[2]) - self.o.z) * self.inv.z;
         let tmin = tx0
-            .min(tx1)
-            .max(ty0.min(ty1))
-            .max(tz0.min(tz1).max(self.tnear));
-        let tmax = tx0.max(tx1).min(ty0.max(ty1)).min(tz0.max(tz1)) * s(ROBUST_SCALE);
-        let tmax = tmax.min(tfar);
+            .fast_min(tx1)
+            .fast_max(ty0.fast_min(ty1))
+            .fast_max(tz0.fast_min(tz1).fast_max(self.tnear));
+        let tmax = tx0
+            .fast_max(tx1)
+            .fast_min(ty0.fast_max(ty1))
+            .fast_min(tz0.fast_max(tz1))
+            * s(ROBUST_SCALE);
+        let tmax = tmax.fast_min(tfar);
         (tmin.simd_le(tmax), tmin)
     }
 }
@@ -130,7 +134,7 @@ pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
         let am = mask_from_bits(active);
         for r in first..first + count {
             let tri = bvh.tris.splat_row(r);
-            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar);
+            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, active);
             let m = h.mask & am;
             let mut b = bits(m);
             if b != 0 {
@@ -160,7 +164,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
                 break;
             }
             let tri = bvh.tris.splat_row(r);
-            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar);
+            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, am);
             let b = bits(h.mask) & am;
             if b != 0 {
                 blocked |= b;

@@ -1,14 +1,18 @@
-//! Single-ray BVH2 traversal: ordered (near child first), with the far child's entry
-//! distance kept on the stack to skip it once a nearer hit is known. Leaves are tested
-//! `LANES` triangles at a time from the SoA columns.
+//! Single-ray traversal of the 8-wide BVH ([`super::wide`]): ordered (nearest child first),
+//! with each pending child's entry distance kept on the stack to skip it once a nearer hit
+//! is known. Leaves are tested eight triangles at a time straight from the SoA columns.
+//!
+//! [`intersect_lanes`]: super::triangles::intersect_lanes
 
 use glam::Vec3;
+use std::mem::MaybeUninit;
 
-use super::bvh::{Bvh, Node, MAX_DEPTH};
+use super::bvh::Bvh;
 use super::stats::Stats;
-use super::triangles::{intersect_lanes, refine_bary, ShearedRays};
+use super::triangles::{edge_f64, refine_bary, TriangleSoa};
+use super::wide::{WideNode, EMPTY, WIDTH};
 use super::{Hit, Ray};
-use crate::math::lanes::{bits, F32s, Vec3s, LANES};
+use wide::f32x8;
 
 /// `1 + 2γ₃`: scaling the far slab distance by it makes the box test conservative under
 /// rounding (Ize 2013, "Robust BVH ray traversal").
@@ -27,37 +31,158 @@ pub fn safe_inv(d: f32) -> f32 {
     }
 }
 
-/// Ray prepared for traversal.
+/// Ray prepared for traversal: origin and reciprocal direction splatted over the eight
+/// child slots of a wide node.
 struct Prepared {
     o: Vec3,
     d: Vec3,
-    inv: Vec3,
     tnear: f32,
+    ox: f32x8,
+    oy: f32x8,
+    oz: f32x8,
+    ix: f32x8,
+    iy: f32x8,
+    iz: f32x8,
 }
 
 impl Prepared {
     fn new(r: &Ray) -> Self {
+        let s = f32x8::splat;
         Self {
             o: r.org,
             d: r.dir,
-            inv: Vec3::new(safe_inv(r.dir.x), safe_inv(r.dir.y), safe_inv(r.dir.z)),
             tnear: r.tnear,
+            ox: s(r.org.x),
+            oy: s(r.org.y),
+            oz: s(r.org.z),
+            ix: s(safe_inv(r.dir.x)),
+            iy: s(safe_inv(r.dir.y)),
+            iz: s(safe_inv(r.dir.z)),
         }
     }
 
-    /// Entry distance into the node's box within `[tnear, tfar]`, if the ray meets it.
+    /// Entry distances into the eight child boxes within `[tnear, tfar]`, and the bit set of
+    /// children the ray meets. No operand can be NaN (finite origin, finite reciprocal), so
+    /// the plain min/max instructions serve.
+    ///
+    /// children the ray meets.
     #[inline(always)]
-    fn slab(&self, n: &Node, tfar: f32) -> Option<f32> {
-        let t0 = (Vec3::from(n.min) - self.o) * self.inv;
-        let t1 = (Vec3::from(n.max) - self.o) * self.inv;
-        let tmin = t0.min(t1).max_element().max(self.tnear);
-        let tmax = (t0.max(t1).min_element() * ROBUST_SCALE).min(tfar);
-        (tmin <= tmax).then_some(tmin)
+    fn slab8(&self, n: &WideNode, tfar: f32) -> (f32x8, u32) {
+        let tx0 = (n.lo(0) - self.ox) * self.ix;
+        let tx1 = (n.hi(0) - self.ox) * self.ix;
+        let ty0 = (n.lo(1) - self.oy) * self.iy;
+        let ty1 = (n.hi(1) - self.oy) * self.iy;
+        let tz0 = (n.lo(2) - self.oz) * self.iz;
+        let tz1 = (n.hi(2) - self.oz) * self.iz;
+        let tmin = tx0
+            .fast_min(tx1)
+            .fast_max(ty0.fast_min(ty1))
+            .fast_max(tz0.fast_min(tz1).fast_max(f32x8::splat(self.tnear)));
+        let tmax = (tx0
+            .fast_max(tx1)
+            .fast_min(ty0.fast_max(ty1))
+            .fast_min(tz0.fast_max(tz1))
+            * f32x8::splat(ROBUST_SCALE))
+        .fast_min(f32x8::splat(tfar));
+        (tmin, tmin.simd_le(tmax).to_bitmask())
     }
 }
 
+/// One ray prepared for the watertight test of [`intersect_lanes`]: its axes `kx, ky, kz`
+/// and shear as scalars, so the eight triangles of a leaf are read straight from the
+/// columns of those axes, without the per-lane selects a packet needs.
+struct Sheared1 {
+    o: [f32; 3],
+    k: [usize; 3],
+    s: [f32; 3],
+}
+
+impl Sheared1 {
+    fn new(o: Vec3, d: Vec3) -> Self {
+        let a = d.abs();
+        let kz = if a.x > a.y && a.x > a.z {
+            0
+        } else if !(a.x > a.y) && a.y > a.z {
+            1
+        } else {
+            2
+        };
+        let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
+        if d[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let dz = if d[kz] == 0.0 { 1.0 } else { d[kz] };
+        Self {
+            o: o.to_array(),
+            k: [kx, ky, kz],
+            s: [d[kx] / dz, d[ky] / dz, 1.0 / dz],
+        }
+    }
+}
+
+/// The test of [`intersect_lanes`] for one ray against the eight SoA rows from `start`, in
+/// the same arithmetic (so the same watertightness argument holds). Returns the hit lanes
+/// among `live`, t and barycentrics.
+#[inline(always)]
+fn leaf8(
+    tris: &TriangleSoa,
+    start: usize,
+    r: &Sheared1,
+    tnear: f32,
+    tfar: f32,
+    live: u32,
+) -> (u32, f32x8, f32x8, f32x8) {
+    let ld = |c: &[f32]| f32x8::new(c[start..start + 8].try_into().expect("padded SoA"));
+    let [kx, ky, kz] = r.k;
+    let sp = f32x8::splat;
+    let (sx, sy, sz) = (sp(r.s[0]), sp(r.s[1]), sp(r.s[2]));
+    let tf = |p: &[Vec<f32>; 3]| {
+        let az = ld(&p[kz]) - sp(r.o[kz]);
+        let ax = ld(&p[kx]) - sp(r.o[kx]);
+        let ay = ld(&p[ky]) - sp(r.o[ky]);
+        (ax - sx * az, ay - sy * az, az)
+    };
+    let (ax, ay, az) = tf(&tris.p0);
+    let (bx, by, bz) = tf(&tris.p1);
+    let (cx, cy, cz) = tf(&tris.p2);
+    let mut u = cx * by - cy * bx;
+    let mut v = ax * cy - ay * cx;
+    let mut w = bx * ay - by * ax;
+    let zero = f32x8::splat(0.0);
+    let zeros = (u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)).to_bitmask() & live;
+    if zeros != 0 {
+        let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
+        let (axa, aya, bxa, bya, cxa, cya) = (
+            ax.to_array(),
+            ay.to_array(),
+            bx.to_array(),
+            by.to_array(),
+            cx.to_array(),
+            cy.to_array(),
+        );
+        let mut b = zeros;
+        while b != 0 {
+            let l = b.trailing_zeros() as usize;
+            b &= b - 1;
+            ua[l] = edge_f64(cxa[l], cya[l], bxa[l], bya[l]);
+            va[l] = edge_f64(axa[l], aya[l], cxa[l], cya[l]);
+            wa[l] = edge_f64(bxa[l], bya[l], axa[l], aya[l]);
+        }
+        u = f32x8::new(ua);
+        v = f32x8::new(va);
+        w = f32x8::new(wa);
+    }
+    let neg = u.simd_lt(zero) | v.simd_lt(zero) | w.simd_lt(zero);
+    let pos = u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero);
+    let det = u + v + w;
+    let t = (u * az + v * bz + w * cz) * sz / det;
+    let ok = !(neg & pos) & det.simd_ne(zero) & t.simd_ge(sp(tnear)) & t.simd_le(sp(tfar));
+    let inv = sp(1.0) / det;
+    (ok.to_bitmask() & live, t, v * inv, w * inv)
+}
+
 /// Nearest hit of one ray.
-pub fn intersect<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> Hit {
+pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> Hit {
     let mut best = Hit::MISS;
     if !ray.is_valid() {
         return best;
@@ -65,28 +190,24 @@ pub fn intersect<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> Hit {
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
     let mut row = -1i64;
-    let sr = ShearedRays::new(Vec3s::splat(p.o), &Vec3s::splat(p.d));
-    walk(bvh, &p, &mut tfar, stats, |first, count, tfar| {
-        let mut found = false;
-        for start in (first..first + count).step_by(LANES) {
-            let left = (first + count - start).min(LANES);
-            let tri = bvh.tris.load_lanes(start);
-            let h = intersect_lanes(&sr, &tri, F32s::splat(p.tnear), F32s::splat(*tfar));
-            let mut m = bits(h.mask) & ((1u32 << left) - 1);
+    let sr = Sheared1::new(p.o, p.d);
+    walk(wide, &p, &mut tfar, stats, |first, count, tfar| {
+        for start in (first..first + count).step_by(8) {
+            let live = (1u32 << (first + count - start).min(8)) - 1;
+            let (mut m, t, u, v) = leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live);
             while m != 0 {
                 let l = m.trailing_zeros() as usize;
                 m &= m - 1;
-                let t = h.t.as_array()[l];
-                if t < *tfar || row < 0 {
-                    *tfar = t;
-                    best.u = h.u.as_array()[l];
-                    best.v = h.v.as_array()[l];
+                let tl = t.as_array()[l];
+                if tl < *tfar || row < 0 {
+                    *tfar = tl;
+                    best.u = u.as_array()[l];
+                    best.v = v.as_array()[l];
                     row = (start + l) as i64;
-                    found = true;
                 }
             }
         }
-        found
+        false
     });
     if row >= 0 {
         best.t = tfar;
@@ -102,23 +223,19 @@ pub fn intersect<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> Hit {
 }
 
 /// Whether anything lies within `[tnear, tfar]` along the ray.
-pub fn occluded<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> bool {
+pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> bool {
     if !ray.is_valid() {
         return false;
     }
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
-    let sr = ShearedRays::new(Vec3s::splat(p.o), &Vec3s::splat(p.d));
+    let sr = Sheared1::new(p.o, p.d);
     let mut hit = false;
-    walk(bvh, &p, &mut tfar, stats, |first, count, tfar| {
-        for start in (first..first + count).step_by(LANES) {
-            let left = (first + count - start).min(LANES);
-            let tri = bvh.tris.load_lanes(start);
-            let h = intersect_lanes(&sr, &tri, F32s::splat(p.tnear), F32s::splat(*tfar));
-            if bits(h.mask) & ((1u32 << left) - 1) != 0 {
+    walk(wide, &p, &mut tfar, stats, |first, count, tfar| {
+        for start in (first..first + count).step_by(8) {
+            let live = (1u32 << (first + count - start).min(8)) - 1;
+            if leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live).0 != 0 {
                 hit = true;
-                // An empty interval ends the walk.
-                *tfar = f32::NEG_INFINITY;
                 return true;
             }
         }
@@ -127,62 +244,66 @@ pub fn occluded<S: Stats>(bvh: &Bvh, ray: &Ray, stats: &mut S) -> bool {
     hit
 }
 
-/// Ordered traversal; `leaf(first, count, &mut tfar)` tests a leaf and may shrink `tfar`.
+/// Stack entries of the single-ray walk; a wide tree of depth D needs at most 7·D + 1, and
+/// depth ≤ [`super::bvh::MAX_DEPTH`] binary levels keeps D ≤ 125.
+const STACK: usize = 1024;
+
+/// Ordered traversal of the wide BVH: the children a ray meets are pushed farthest first,
+/// each with its entry distance, and skipped when popped behind the nearest hit. Leaves are
+/// tested as they are popped. `leaf(first, count, &mut tfar)` returns true to stop.
 #[inline(always)]
 fn walk<S: Stats>(
-    bvh: &Bvh,
+    wide: &[WideNode],
     p: &Prepared,
     tfar: &mut f32,
     stats: &mut S,
     mut leaf: impl FnMut(usize, usize, &mut f32) -> bool,
 ) {
-    let nodes = &bvh.nodes;
-    if p.slab(&nodes[0], *tfar).is_none() {
-        return;
-    }
-    let mut stack = [(0u32, 0f32); MAX_DEPTH + 2];
-    let mut sp = 0usize;
-    let mut node = 0usize;
-    loop {
-        let n = &nodes[node];
-        stats.node(1);
-        if n.is_leaf() {
-            stats.tris(n.count, 1);
-            leaf(n.first as usize, n.count as usize, tfar);
-        } else {
-            let l = n.first as usize;
-            let hl = p.slab(&nodes[l], *tfar);
-            let hr = p.slab(&nodes[l + 1], *tfar);
-            match (hl, hr) {
-                (Some(a), Some(b)) => {
-                    let (near, far, tf) = if a <= b { (l, l + 1, b) } else { (l + 1, l, a) };
-                    stack[sp] = (far as u32, tf);
-                    sp += 1;
-                    node = near;
-                    continue;
-                }
-                (Some(_), None) => {
-                    node = l;
-                    continue;
-                }
-                (None, Some(_)) => {
-                    node = l + 1;
-                    continue;
-                }
-                (None, None) => {}
-            }
+    // (node or first row, leaf row count (0: inner node), entry distance)
+    let mut stack = [const { MaybeUninit::<(u32, u32, f32)>::uninit() }; STACK];
+    stack[0].write((0, 0, f32::NEG_INFINITY));
+    let mut sp = 1usize;
+    while sp > 0 {
+        sp -= 1;
+        // SAFETY: entries 0..sp are written before sp grows past them (push below), so
+        // entry sp (< old sp) was written.
+        let (e, count, t) = unsafe { stack[sp].assume_init() };
+        if t > *tfar {
+            continue;
         }
-        // Pop the next node still in front of the nearest hit.
-        loop {
-            if sp == 0 {
+        if count > 0 {
+            stats.tris(count, 1);
+            if leaf(e as usize, count as usize, tfar) {
                 return;
             }
-            sp -= 1;
-            let (i, t) = stack[sp];
-            if t <= *tfar {
-                node = i as usize;
-                break;
+            continue;
+        }
+        let n = &wide[e as usize];
+        stats.node(1);
+        let (tmin, mut hits) = p.slab8(n, *tfar);
+        let ts = tmin.to_array();
+        // Farthest first: insertion by entry distance over at most eight children.
+        let mut order = [(0f32, 0usize); WIDTH];
+        let mut k = 0;
+        while hits != 0 {
+            let s = hits.trailing_zeros() as usize;
+            hits &= hits - 1;
+            // An empty slot's inverted box still passes the slab test.
+            if n.child[s] == EMPTY {
+                continue;
             }
+            let mut j = k;
+            while j > 0 && order[j - 1].0 < ts[s] {
+                order[j] = order[j - 1];
+                j -= 1;
+            }
+            order[j] = (ts[s], s);
+            k += 1;
+        }
+        debug_assert!(sp + k <= STACK);
+        for &(t, s) in &order[..k] {
+            stack[sp].write((n.child[s], n.count[s], t));
+            sp += 1;
         }
     }
 }

@@ -179,7 +179,7 @@ impl ShearedRays {
 /// The 2D edge function `b.x·a.y − b.y·a.x` in f64 (exact products, so the sign is exact),
 /// used where the f32 value is exactly zero.
 #[inline(never)]
-fn edge_f64(bx: f32, by: f32, ax: f32, ay: f32) -> f32 {
+pub fn edge_f64(bx: f32, by: f32, ax: f32, ay: f32) -> f32 {
     let e = bx as f64 * ay as f64 - by as f64 * ax as f64;
     e as f32
 }
@@ -197,7 +197,15 @@ fn edge_f64(bx: f32, by: f32, ax: f32, ay: f32) -> f32 {
 /// Embree's convention: `u = V/(U+V+W)` weighs p1 and `v = W/(U+V+W)` weighs p2;
 /// `t = (U·Az + V·Bz + W·Cz)·Sz / (U+V+W)`.
 #[inline(always)]
-pub fn intersect_lanes(r: &ShearedRays, tri: &[Vec3s; 3], tnear: F32s, tfar: F32s) -> LaneHits {
+/// `active`: the lanes whose result matters (bit i = lane i); only they get the f64
+/// recomputation of exactly-zero edge functions (padding lanes are all-zero triangles).
+pub fn intersect_lanes(
+    r: &ShearedRays,
+    tri: &[Vec3s; 3],
+    tnear: F32s,
+    tfar: F32s,
+    active: u32,
+) -> LaneHits {
     let (ax, ay, az) = r.transform(&tri[0]);
     let (bx, by, bz) = r.transform(&tri[1]);
     let (cx, cy, cz) = r.transform(&tri[2]);
@@ -205,7 +213,7 @@ pub fn intersect_lanes(r: &ShearedRays, tri: &[Vec3s; 3], tnear: F32s, tfar: F32
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
     let zero = F32s::splat(0.0);
-    let zeros = bits(u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero));
+    let zeros = bits(u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)) & active;
     if zeros != 0 {
         let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
         let arr = |x: F32s| x.to_array();
@@ -238,9 +246,10 @@ pub fn intersect_lanes(r: &ShearedRays, tri: &[Vec3s; 3], tnear: F32s, tfar: F32
 }
 
 /// Barycentrics `(u, v)` of the final hit, recomputed in f64 from the ray and the triangle
-/// (Möller–Trumbore), moved onto the triangle. Once per hit ray, after traversal: the f32 values
-/// of the sheared test lose digits when the origin is far from a small triangle (their
-/// error grows as distance / triangle size × 2⁻²⁴).
+/// (Möller–Trumbore), moved onto the triangle. Once per hit ray, after traversal: the f32
+/// values of the sheared test lose digits when the origin is far from a small triangle
+/// (their error grows as distance / triangle size × 2⁻²⁴), and so would any f32 formula
+/// through the hit point, whose error along the ray grows the same way.
 #[inline]
 pub fn refine_bary(o: Vec3, d: Vec3, p: &[Vec3; 3], fallback: (f32, f32)) -> (f32, f32) {
     let v = |q: Vec3| glam::DVec3::new(q.x as f64, q.y as f64, q.z as f64);
@@ -252,7 +261,8 @@ pub fn refine_bary(o: Vec3, d: Vec3, p: &[Vec3; 3], fallback: (f32, f32)) -> (f3
         return fallback;
     }
     let tv = v(o) - p0;
-    let (u, w) = super::compare::onto_triangle(tv.dot(pv) / det, dd.dot(tv.cross(e1)) / det);
+    let inv = 1.0 / det;
+    let (u, w) = super::compare::onto_triangle(tv.dot(pv) * inv, dd.dot(tv.cross(e1)) * inv);
     (u as f32, w as f32)
 }
 
@@ -271,6 +281,7 @@ pub fn intersect_one(
         &[Vec3s::splat(p[0]), Vec3s::splat(p[1]), Vec3s::splat(p[2])],
         F32s::splat(tnear),
         F32s::splat(tfar),
+        1,
     );
     if h.mask.to_bitmask() & 1 == 1 {
         Some((h.t.as_array()[0], h.u.as_array()[0], h.v.as_array()[0]))

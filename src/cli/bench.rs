@@ -247,48 +247,68 @@ fn bench_kind(
         seconds: secs,
         sort_seconds: sort,
     };
+    // Every configuration is measured once per round and the best round kept: rounds
+    // interleave the backends, so a noisy spell on the shared machine hits them alike.
+    type Job<'a> = Box<dyn Fn() -> (Duration, Duration) + 'a>;
+    let mut jobs: Vec<(
+        &'static str,
+        &'static str,
+        &'static str,
+        &'static str,
+        usize,
+        Job,
+    )> = Vec::new();
     for &t in &threads {
         if a.backend.contains(&super::Backend::Native) {
             for (path, mode) in [
                 ("single", TraceMode::Single),
                 ("packets", TraceMode::Packets),
             ] {
-                let s = best_of(a.reps, || trace_time(native, &given, occ, mode, coh, t));
-                rows.push(row("native", path, "given", "-", t, s, 0.0));
+                let given = &given;
+                jobs.push((
+                    "native",
+                    path,
+                    "given",
+                    "-",
+                    t,
+                    Box::new(move || {
+                        (trace_time(native, given, occ, mode, coh, t), Duration::ZERO)
+                    }),
+                ));
             }
             // Sorted wavefront: sort each chunk (as the renderer sorts a queue), then trace.
-            let mut sort_s = 0.0;
-            let s = best_of(a.reps, || {
-                let t0 = Instant::now();
-                let mut st = Duration::ZERO;
-                let work = |c: &RayBatch| {
-                    let ts = Instant::now();
-                    let p = sort_order(c);
-                    let sc = c.permuted(&p);
-                    let sd = ts.elapsed();
-                    trace_time(
-                        native,
-                        std::slice::from_ref(&sc),
-                        occ,
-                        TraceMode::Packets,
-                        coh,
-                        1,
-                    );
-                    sd
-                };
-                if t <= 1 {
-                    for c in &given {
-                        st += work(c);
-                    }
-                } else {
-                    use rayon::prelude::*;
-                    st =
-                        pool(t).install(|| given.par_iter().map(work).sum::<Duration>()) / t as u32;
-                }
-                sort_s = st.as_secs_f64();
-                t0.elapsed()
-            });
-            rows.push(row("native", "wavefront", "given", "-", t, s, sort_s));
+            let given = &given;
+            jobs.push((
+                "native",
+                "wavefront",
+                "given",
+                "-",
+                t,
+                Box::new(move || {
+                    let t0 = Instant::now();
+                    let work = |c: &RayBatch| {
+                        let ts = Instant::now();
+                        let sc = c.permuted(&sort_order(c));
+                        let sd = ts.elapsed();
+                        trace_time(
+                            native,
+                            std::slice::from_ref(&sc),
+                            occ,
+                            TraceMode::Packets,
+                            coh,
+                            1,
+                        );
+                        sd
+                    };
+                    let st = if t <= 1 {
+                        given.iter().map(work).sum::<Duration>()
+                    } else {
+                        use rayon::prelude::*;
+                        pool(t).install(|| given.par_iter().map(work).sum::<Duration>()) / t as u32
+                    };
+                    (t0.elapsed(), st)
+                }),
+            ));
         }
         for (flags, e) in embree {
             for (path, mode) in [
@@ -296,11 +316,30 @@ fn bench_kind(
                 ("packets", TraceMode::Packets),
             ] {
                 for (order, set) in [("given", &given), ("sorted", &sorted)] {
-                    let s = best_of(a.reps, || trace_time(e.as_ref(), set, occ, mode, coh, t));
-                    rows.push(row("embree", path, order, flags, t, s, 0.0));
+                    let e = e.as_ref();
+                    jobs.push((
+                        "embree",
+                        path,
+                        order,
+                        flags,
+                        t,
+                        Box::new(move || (trace_time(e, set, occ, mode, coh, t), Duration::ZERO)),
+                    ));
                 }
             }
         }
+    }
+    let mut best = vec![(f64::INFINITY, 0.0); jobs.len()];
+    for _ in 0..a.reps.max(1) {
+        for (j, job) in jobs.iter().enumerate() {
+            let (d, sort) = (job.5)();
+            if d.as_secs_f64() < best[j].0 {
+                best[j] = (d.as_secs_f64(), sort.as_secs_f64());
+            }
+        }
+    }
+    for (j, (backend, path, order, flags, t, _)) in jobs.iter().enumerate() {
+        rows.push(row(backend, path, order, flags, *t, best[j].0, best[j].1));
     }
     let per_ray = |c: Counters| PerRay {
         nodes_per_ray: c.nodes as f64 / n,

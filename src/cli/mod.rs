@@ -86,12 +86,17 @@ pub struct LoadArgs {
     /// Refuse scenes that tessellate to more triangles than this (a memory budget).
     #[arg(long, default_value_t = Limits::default().max_triangles, value_name = "N")]
     pub max_triangles: u64,
+    /// Tessellate every Bézier object on a uniform N×N grid per patch, whatever the scene
+    /// says (e.g. the teapot: 11 → 7.7 k, 45 → 130 k, 64 → 262 k, 125 → 1 M triangles).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
+    pub steps: Option<u32>,
 }
 
 impl LoadArgs {
     pub fn limits(&self) -> Limits {
         Limits {
             max_triangles: self.max_triangles,
+            steps_override: self.steps,
         }
     }
 }

@@ -343,7 +343,7 @@ pub fn sort_key(o: Vec3, d: Vec3, lo: Vec3, inv_ext: Vec3) -> u64 {
     let dq = q3(dn.x) << 6 | q3(dn.y) << 3 | q3(dn.z);
     let g = ((o - lo) * inv_ext * 255.0).clamp(Vec3::ZERO, Vec3::splat(255.0));
     let morton = spread8(g.x as u64) | spread8(g.y as u64) << 1 | spread8(g.z as u64) << 2;
-    oct << 33 | dq << 24 | morton
+    oct << 33 | morton << 9 | dq
 }
 
 /// Spreads 8 bits so that two zero bits follow each.
@@ -358,35 +358,35 @@ fn spread8(mut x: u64) -> u64 {
 /// Bits of the index packed under the key: queues of up to 2^28 rays.
 const INDEX_BITS: u32 = 28;
 
-/// LSD radix sort of `v` on bits `lo .. lo + 36` in three passes of 12-bit digits; a pass
-/// whose digit is the same for every element is skipped. Stable.
+/// LSD radix sort of `v` on bits `lo .. 64` in passes of 8-bit digits (256 buckets stay in
+/// L1 while scattering); a pass whose digit is the same for every element is skipped.
+/// Stable.
 pub fn radix_sort(v: &mut Vec<u64>, tmp: &mut Vec<u64>, lo: u32) {
-    const DIGIT: u32 = 12;
-    const BUCKETS: usize = 1 << DIGIT;
     tmp.clear();
     tmp.resize(v.len(), 0);
-    let mut counts = vec![0usize; BUCKETS];
-    for pass in 0..3 {
-        let shift = lo + pass * DIGIT;
-        counts.fill(0);
+    let mut shift = lo;
+    while shift < 64 {
+        let mut counts = [0usize; 256];
         for &x in v.iter() {
-            counts[(x >> shift) as usize & (BUCKETS - 1)] += 1;
+            counts[(x >> shift) as usize & 255] += 1;
         }
-        if counts.iter().any(|&c| c == v.len()) {
-            continue;
+        if !counts.contains(&v.len()) {
+            let mut sum = 0;
+            for c in counts.iter_mut() {
+                let n = *c;
+                *c = sum;
+                sum += n;
+            }
+            for &x in v.iter() {
+                let b = (x >> shift) as usize & 255;
+                // SAFETY: counts[b] starts at the number of smaller digits and is bumped once
+                // per element with digit b, so it stays below v.len() == tmp.len().
+                unsafe { *tmp.get_unchecked_mut(counts[b]) = x };
+                counts[b] += 1;
+            }
+            std::mem::swap(v, tmp);
         }
-        let mut sum = 0;
-        for c in counts.iter_mut() {
-            let n = *c;
-            *c = sum;
-            sum += n;
-        }
-        for &x in v.iter() {
-            let b = (x >> shift) as usize & (BUCKETS - 1);
-            tmp[counts[b]] = x;
-            counts[b] += 1;
-        }
-        std::mem::swap(v, tmp);
+        shift += 8;
     }
 }
 

@@ -21,12 +21,16 @@ use toml::Spanned;
 pub struct Limits {
     /// Most triangles a scene may tessellate to (about 100 bytes each with BVH and shading data).
     pub max_triangles: u64,
+    /// Tessellate every Bézier object on a uniform grid of this many steps instead of its
+    /// own setting (benchmarks at a chosen triangle count).
+    pub steps_override: Option<u32>,
 }
 
 impl Default for Limits {
     fn default() -> Self {
         Self {
             max_triangles: 20_000_000,
+            steps_override: None,
         }
     }
 }
@@ -481,12 +485,15 @@ fn object_mesh(
                 .iter()
                 .map(|p| p.map(|q| xf.transform_point3(q)))
                 .collect();
-            let tess = match (o.steps, o.flatness) {
-                (_, Some(f)) => Tessellation::Adaptive {
+            let tess = match (limits.steps_override, o.steps, o.flatness) {
+                (Some(s), _, _) => Tessellation::Uniform {
+                    steps: s.clamp(1, MAX_STEPS),
+                },
+                (None, _, Some(f)) => Tessellation::Adaptive {
                     flatness: f.0,
                     max_steps: o.max_steps.map_or(64, |n| n.0),
                 },
-                (s, None) => Tessellation::Uniform {
+                (None, s, None) => Tessellation::Uniform {
                     steps: s.map_or(8, |n| n.0),
                 },
             };
