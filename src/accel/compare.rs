@@ -260,6 +260,9 @@ pub fn compare(
                     }
                 } else if rel <= th.tie {
                     a.prim_ties += 1;
+                } else if edge_rays && (n.t - 1.0).abs() <= 1e-4 && (e.t - 1.0).abs() <= 1e-4 {
+                    // Both at the target (t = 1): neighbours of a vertex hit at a grazing angle.
+                    a.prim_ties += 1;
                 } else if edge_rays && (n.t - 1.0).abs() <= 1e-5 && e.t > 1.0 + 1e-5 {
                     a.embree_leaks += 1;
                 } else {

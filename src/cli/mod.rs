@@ -228,6 +228,7 @@ pub struct RaysArgs {
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
+    crate::render::film::install_interrupt_cleanup();
     match cli.cmd {
         Command::Render(a) => cmd_render(a),
         Command::Export(a) => cmd_export(a),
@@ -267,13 +268,10 @@ fn check_output_dir(p: &Path) -> Result<()> {
 
 /// Writes bytes atomically (temporary file beside the target, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = crate::render::film::temp_beside(path);
-    std::fs::write(&tmp, bytes)
-        .and_then(|_| std::fs::rename(&tmp, path))
-        .map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            CliError::runtime(format!("{}: cannot write: {e}", path.display()))
-        })
+    crate::render::film::write_atomically(path, |tmp| {
+        std::fs::write(tmp, bytes).map_err(|e| format!("{}: cannot write: {e}", path.display()))
+    })
+    .map_err(CliError::runtime)
 }
 
 fn cmd_render(a: RenderArgs) -> Result<()> {
@@ -313,6 +311,9 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     let build = tb.elapsed().as_secs_f64();
     let (film, st) = render(&scene, accel.as_ref(), &o);
     film.save(&a.output).map_err(CliError::runtime)?;
+    if st.nonfinite > 0 {
+        eprintln!("warning: {} NaN or infinite contributions were kept out of the image (a bug: please report the scene)", st.nonfinite);
+    }
     if !a.quiet {
         eprintln!(
             "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",

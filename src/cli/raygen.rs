@@ -5,7 +5,7 @@ use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::math::optics::{reflect, refract};
 use crate::math::rng::SplitMix;
 use crate::render::camera::{sample_offset, PinholeCamera};
-use crate::render::shade::{offset_origin, surface};
+use crate::render::shade::surface;
 use crate::scene::Scene;
 use glam::Vec3;
 use std::collections::HashMap;
@@ -61,11 +61,11 @@ pub fn bounce(
         let d = r.dir.normalize();
         match kind {
             BounceKind::Shadow => {
-                let o = offset_origin(s.p, s.ng);
+                let o = s.spawn_point(true);
                 out.push(Ray::new(o, light - o, 0.0, 1.0 - 1e-4));
             }
             BounceKind::Reflection => out.push(Ray::new(
-                offset_origin(s.p, s.ng),
+                s.spawn_point(true),
                 reflect(d, s.ns),
                 0.0,
                 f32::INFINITY,
@@ -75,7 +75,7 @@ pub fn bounce(
                 let ior = if m.kt > 0.0 { m.ior } else { 1.5 };
                 let eta = if s.entering { 1.0 / ior } else { ior };
                 if let Some(t) = refract(d, s.ns, eta) {
-                    out.push(Ray::new(offset_origin(s.p, -s.ng), t, 0.0, f32::INFINITY));
+                    out.push(Ray::new(s.spawn_point(false), t, 0.0, f32::INFINITY));
                 }
             }
         }
@@ -118,6 +118,12 @@ fn uniform_dir(r: &mut SplitMix) -> Vec3 {
 /// at `t <= 1`. A mesh without shared edges (a soup) gets rays at its own edges and
 /// corners instead, which carry no such guarantee.
 pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
+    edge_rays(scene, n, seed, false)
+}
+
+/// As [`edges`]; with `vertices_only` every target is a vertex, which (unlike a point of an
+/// edge) is exactly representable however far the scene lies from the origin.
+pub fn edge_rays(scene: &Scene, n: usize, seed: u64, vertices_only: bool) -> RayBatch {
     type Key = [u32; 3];
     let key = |p: Vec3| p.to_array().map(f32::to_bits);
     let mut edge: HashMap<(Key, Key), (u32, Vec3, Vec3, Vec<Vec3>)> = HashMap::new();
@@ -176,9 +182,15 @@ pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
         tries += 1;
         let (p, q, kp, kq, ns) = &interior[(r.next_u64() % interior.len() as u64) as usize];
         let o = c + uniform_dir(&mut r) * radius;
-        let (target, normals) = match r.next_u64() % 3 {
+        let pick = if vertices_only {
+            r.next_u64() % 2
+        } else {
+            r.next_u64() % 3
+        };
+        let (target, normals) = match pick {
             0 if !fan[kp].0 => (*p, &fan[kp].1),
             1 if !fan[kq].0 => (*q, &fan[kq].1),
+            _ if vertices_only => continue,
             // Away from the ends: near a vertex the fan around it decides, not this edge.
             _ => (*p + (*q - *p) * (0.01 + 0.98 * r.next_f32()), ns),
         };

@@ -4,6 +4,52 @@
 
 use glam::Vec3;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// Temporary files being written; an interrupt (see [`install_interrupt_cleanup`]) removes
+/// them, so a stopped run leaves neither a partial target nor a stray temporary.
+static PENDING: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+/// On SIGINT/SIGTERM: remove every pending temporary file and exit with status 130. The
+/// target of a write is only ever replaced by a rename of a complete file.
+pub fn install_interrupt_cleanup() {
+    let _ = ctrlc::set_handler(|| {
+        if let Ok(p) = PENDING.lock() {
+            for f in p.iter() {
+                let _ = std::fs::remove_file(f);
+            }
+        }
+        eprintln!("interrupted: no output written");
+        std::process::exit(130);
+    });
+}
+
+/// Writes a file atomically: `write` fills a temporary beside `path`, which is renamed over
+/// `path` when complete, or removed on error or interrupt.
+pub fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), String>,
+) -> Result<(), String> {
+    let tmp = temp_beside(path);
+    if let Ok(mut p) = PENDING.lock() {
+        p.push(tmp.clone());
+    }
+    let res = write(&tmp).and_then(|_| {
+        std::fs::rename(&tmp, path).map_err(|e| {
+            format!(
+                "{}: cannot move the finished file into place: {e}",
+                path.display()
+            )
+        })
+    });
+    if res.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    if let Ok(mut p) = PENDING.lock() {
+        p.retain(|f| f != &tmp);
+    }
+    res
+}
 
 /// Linear RGB pixels, row-major, top row first.
 #[derive(Clone, Debug, PartialEq)]
@@ -66,28 +112,19 @@ impl Film {
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let fmt = Format::from_path(path)
             .ok_or_else(|| format!("{}: unknown image type (use .png or .exr)", path.display()))?;
-        let tmp = temp_beside(path);
-        let res = match fmt {
-            Format::Png => image::RgbImage::from_raw(self.width, self.height, self.to_srgb8())
-                .expect("buffer size matches")
-                .save_with_format(&tmp, image::ImageFormat::Png),
-            Format::Exr => {
-                let data: Vec<f32> = self.pixels.iter().flat_map(|p| p.to_array()).collect();
-                image::Rgb32FImage::from_raw(self.width, self.height, data)
+        write_atomically(path, |tmp| {
+            let res = match fmt {
+                Format::Png => image::RgbImage::from_raw(self.width, self.height, self.to_srgb8())
                     .expect("buffer size matches")
-                    .save_with_format(&tmp, image::ImageFormat::OpenExr)
-            }
-        };
-        if let Err(e) = res {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(format!("{}: cannot write the image: {e}", path.display()));
-        }
-        std::fs::rename(&tmp, path).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            format!(
-                "{}: cannot move the finished image into place: {e}",
-                path.display()
-            )
+                    .save_with_format(tmp, image::ImageFormat::Png),
+                Format::Exr => {
+                    let data: Vec<f32> = self.pixels.iter().flat_map(|p| p.to_array()).collect();
+                    image::Rgb32FImage::from_raw(self.width, self.height, data)
+                        .expect("buffer size matches")
+                        .save_with_format(tmp, image::ImageFormat::OpenExr)
+                }
+            };
+            res.map_err(|e| format!("{}: cannot write the image: {e}", path.display()))
         })
     }
 }

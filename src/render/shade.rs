@@ -14,6 +14,8 @@ use glam::Vec3;
 pub struct Surface {
     /// Hit point from the barycentrics (more accurate than `o + t d`).
     pub p: Vec3,
+    /// Per-component bound on the rounding error of `p`.
+    pub p_err: Vec3,
     /// Unit geometric normal on the incident side.
     pub ng: Vec3,
     /// Unit shading normal on the incident side.
@@ -33,6 +35,8 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
     let [p0, p1, p2] = tri.map(|i| scene.mesh.positions[i as usize]);
     let w = 1.0 - hit.u - hit.v;
     let p = p0 * w + p1 * hit.u + p2 * hit.v;
+    // Interpolation error bound (pbrt-v4, §6.8): γ7 (|w p0| + |u p1| + |v p2|).
+    let p_err = GAMMA7 * ((p0 * w).abs() + (p1 * hit.u).abs() + (p2 * hit.v).abs());
     let obj = &scene.objects[scene.tri_object[prim] as usize];
     let raw_ng = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
     let ns_raw = if obj.flat {
@@ -56,11 +60,23 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
     };
     Surface {
         p,
+        p_err,
         ng,
         ns,
         entering,
         material: obj.material,
         color,
+    }
+}
+
+/// `γ7 = 7ε / (1 − 7ε)` with ε = 2⁻²⁴, the bound on seven chained roundings.
+const GAMMA7: f32 = 7.0 * (f32::EPSILON * 0.5) / (1.0 - 7.0 * (f32::EPSILON * 0.5));
+
+impl Surface {
+    /// Origin for a ray leaving on the side the geometric normal faces (`outside`) or the
+    /// other side: the hit point moved along the normal past its own error bound.
+    pub fn spawn_point(&self, outside: bool) -> Vec3 {
+        offset_origin(self.p, if outside { self.ng } else { -self.ng }, self.p_err)
     }
 }
 
@@ -133,23 +149,26 @@ pub fn bounce(m: &Material, s: &Surface, d: Vec3) -> Bounce {
     }
 }
 
-/// Moves `p` off the surface along `n` by a few ulps of its own magnitude (Wächter and
-/// Binder, Ray Tracing Gems ch. 6), so a secondary ray neither re-hits its own triangle nor
-/// starts visibly far from it, at any scene scale.
-pub fn offset_origin(p: Vec3, n: Vec3) -> Vec3 {
-    const ORIGIN: f32 = 1.0 / 32.0;
-    const FLOAT_SCALE: f32 = 1.0 / 65536.0;
-    const INT_SCALE: f32 = 256.0;
-    let f = |p: f32, n: f32| {
-        let of = (INT_SCALE * n) as i32;
-        let pi = f32::from_bits((p.to_bits() as i32 + if p < 0.0 { -of } else { of }) as u32);
-        if p.abs() < ORIGIN {
-            p + FLOAT_SCALE * n
+/// Moves `p` off the surface along the unit normal `n` by the projection of its error bound
+/// `err` onto `n` (at least γ7·max|p|), then one more ulp away per component (pbrt-v4, `OffsetRayOrigin`): a
+/// ray from there cannot re-hit the surface it leaves, at any scene scale or distance from
+/// the origin, and starts no farther off than the hit point's own uncertainty.
+pub fn offset_origin(p: Vec3, n: Vec3, err: Vec3) -> Vec3 {
+    // A floor of γ7·max|p|: a coordinate can be exact (a hit on the plane y = 0 has no error
+    // in y), yet the next intersection test computes t with the rounding of the largest
+    // coordinate; one ulp above the plane would leave a tracer a t of ±0.
+    let d = n.abs().dot(err).max(GAMMA7 * p.abs().max_element());
+    let o = p + n * d;
+    let away = |x: f32, dir: f32| {
+        if dir > 0.0 {
+            x.next_up()
+        } else if dir < 0.0 {
+            x.next_down()
         } else {
-            pi
+            x
         }
     };
-    Vec3::new(f(p.x, n.x), f(p.y, n.y), f(p.z, n.z))
+    Vec3::new(away(o.x, n.x), away(o.y, n.y), away(o.z, n.z))
 }
 
 #[cfg(test)]
@@ -195,6 +214,7 @@ mod tests {
     fn surf(entering: bool) -> Surface {
         Surface {
             p: Vec3::ZERO,
+            p_err: Vec3::ZERO,
             ng: Vec3::Y,
             ns: Vec3::Y,
             entering,
@@ -231,10 +251,11 @@ mod tests {
     fn offset_scales_with_magnitude() {
         for s in [1e-4f32, 1.0, 1e4, 1e6] {
             let p = Vec3::splat(s);
-            let o = offset_origin(p, Vec3::Y);
+            let err = GAMMA7 * p.abs() * 3.0;
+            let o = offset_origin(p, Vec3::Y, err);
             let moved = o.y - p.y;
-            assert!(moved > 0.0, "scale {s}");
-            assert!(moved <= s.max(1.0) * 1e-4, "scale {s}: moved {moved}");
+            assert!(moved > err.y, "scale {s}: must clear the error bound");
+            assert!(moved <= s * 1e-5, "scale {s}: moved {moved}");
             assert_eq!(o.x, p.x);
         }
     }

@@ -10,7 +10,7 @@
 
 use super::camera::{sample_offset, PinholeCamera};
 use super::film::Film;
-use super::shade::{ambient, bounce, direct, offset_origin, surface};
+use super::shade::{ambient, bounce, direct, surface};
 use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::scene::Scene;
 use glam::Vec3;
@@ -54,6 +54,9 @@ pub struct RenderStats {
     pub primary: u64,
     pub shadow: u64,
     pub secondary: u64,
+    /// Contributions that were NaN or infinite and were kept out of the framebuffer (a bug
+    /// if ever non-zero; the CLI warns).
+    pub nonfinite: u64,
     pub seconds: f64,
 }
 
@@ -65,6 +68,7 @@ impl RenderStats {
         self.primary += o.primary;
         self.shadow += o.shadow;
         self.secondary += o.secondary;
+        self.nonfinite += o.nonfinite;
     }
 }
 
@@ -222,6 +226,13 @@ fn render_tile(
                 acc[shadow.pixel[i] as usize] += shadow.radiance[i];
             }
         }
+        // Guard: a non-finite value never reaches the framebuffer.
+        for p in acc.iter_mut() {
+            if !p.is_finite() {
+                *p = Vec3::ZERO;
+                st.nonfinite += 1;
+            }
+        }
         std::mem::swap(&mut q, &mut next);
     }
     let inv = 1.0 / o.spp as f32;
@@ -253,6 +264,7 @@ fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQue
 /// Stage 3: shade every hit of the queue. Misses add `weight · background`; hits add
 /// `weight · ambient` at once, queue one shadow ray per light carrying `weight · direct`,
 /// and (when `recurse`) queue reflection/refraction rays whose weight stays above the cut.
+/// Returns the number of non-finite contributions dropped.
 fn shade(
     scene: &Scene,
     q: &PathQueue,
@@ -261,7 +273,8 @@ fn shade(
     acc: &mut [Vec3],
     shadow: &mut ShadowQueue,
     next: &mut PathQueue,
-) {
+) -> u64 {
+    let mut dropped = 0u64;
     shadow.rays.clear();
     shadow.pixel.clear();
     shadow.radiance.clear();
@@ -270,15 +283,15 @@ fn shade(
         let (px, w) = (q.pixel[i], q.weight[i]);
         let h = hits.get(i);
         if !h.is_hit() {
-            acc[px as usize] += w * scene.settings.background;
+            dropped += add(acc, px, w * scene.settings.background);
             continue;
         }
         let ray = q.rays.get(i);
         let d = ray.dir.normalize();
         let s = surface(scene, &ray, &h);
         let m = &scene.materials[s.material];
-        acc[px as usize] += w * ambient(m, s.color, scene.settings.ambient);
-        let lit_origin = offset_origin(s.p, s.ng);
+        dropped += add(acc, px, w * ambient(m, s.color, scene.settings.ambient));
+        let lit_origin = s.spawn_point(true);
         for l in &scene.lights {
             let to_light = l.position - lit_origin;
             let dist = to_light.length();
@@ -290,7 +303,8 @@ fn shade(
                 continue;
             }
             let c = direct(m, s.color, s.ns, -d, ld, l.color);
-            if c == Vec3::ZERO {
+            if c == Vec3::ZERO || !(w * c).is_finite() {
+                dropped += !(w * c).is_finite() as u64;
                 continue;
             }
             shadow
@@ -307,7 +321,7 @@ fn shade(
             let nw = w * k;
             if nw.max_element() >= min_w {
                 next.push(
-                    Ray::new(offset_origin(s.p, s.ng), dir, 0.0, f32::INFINITY),
+                    Ray::new(s.spawn_point(true), dir, 0.0, f32::INFINITY),
                     px,
                     nw,
                 );
@@ -317,12 +331,24 @@ fn shade(
             let nw = w * k;
             if nw.max_element() >= min_w {
                 next.push(
-                    Ray::new(offset_origin(s.p, -s.ng), dir, 0.0, f32::INFINITY),
+                    Ray::new(s.spawn_point(false), dir, 0.0, f32::INFINITY),
                     px,
                     nw,
                 );
             }
         }
+    }
+    dropped
+}
+
+/// Adds a contribution to a pixel unless it is NaN or infinite (returns 1 then).
+#[inline]
+fn add(acc: &mut [Vec3], px: u32, c: Vec3) -> u64 {
+    if c.is_finite() {
+        acc[px as usize] += c;
+        0
+    } else {
+        1
     }
 }
 

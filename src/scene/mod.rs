@@ -10,7 +10,7 @@ use glam::{Affine3A, Vec3};
 use std::path::Path;
 
 pub use error::SceneError;
-pub use toml_scene::{load_toml, Limits};
+pub use toml_scene::{load_toml, parse_toml, Limits};
 
 /// Pinhole camera.
 #[derive(Clone, Debug, PartialEq)]

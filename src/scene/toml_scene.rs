@@ -85,6 +85,21 @@ impl<'de, const LO: u32, const HI: u32> Deserialize<'de> for N<LO, HI> {
     }
 }
 
+/// A finite `f32` greater than zero.
+#[derive(Clone, Copy, Debug)]
+struct Pos(f32);
+impl<'de> Deserialize<'de> for Pos {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let F(v) = F::deserialize(d)?;
+        if v <= 0.0 {
+            return Err(D::Error::custom(format!(
+                "{v} is out of range: expected a number greater than 0"
+            )));
+        }
+        Ok(Pos(v))
+    }
+}
+
 type V3 = [F; 3];
 fn v3(a: V3) -> Vec3 {
     Vec3::new(a[0].0, a[1].0, a[2].0)
@@ -254,27 +269,32 @@ struct RawObject {
     file: Option<Spanned<String>>,
     patches: Option<Vec<Spanned<Vec<V3>>>>,
     steps: Option<N<1, MAX_STEPS>>,
-    flatness: Option<R<1, 1_000_000_000>>,
+    flatness: Option<Pos>,
     max_steps: Option<N<1, MAX_STEPS>>,
     // sphere
     center: Option<V3>,
-    radius: Option<R<1, 1_000_000_000_000>>,
+    radius: Option<Pos>,
     rings: Option<N<2, 4096>>,
     segments: Option<N<3, 8192>>,
     // plane / quad
-    size: Option<R<1, 1_000_000_000_000>>,
+    size: Option<Pos>,
     points: Option<[V3; 4]>,
 }
 
 /// Loads a TOML scene file and tessellates its objects.
 pub fn load_toml(path: &Path, limits: &Limits) -> Result<Scene, SceneError> {
     let text = read_text(path)?;
-    let raw: RawScene = toml::from_str(&text).map_err(|e| {
-        let pos = e.span().map(|s| super::error::line_col(&text, s.start));
+    parse_toml(&text, path, limits)
+}
+
+/// Parses scene text as if read from `path` (relative files resolve beside it).
+pub fn parse_toml(text: &str, path: &Path, limits: &Limits) -> Result<Scene, SceneError> {
+    let raw: RawScene = toml::from_str(text).map_err(|e| {
+        let pos = e.span().map(|s| super::error::line_col(text, s.start));
         SceneError::new(path, pos, e.message().trim().to_string())
     })?;
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    build(raw, path, &text, &dir, limits)
+    build(raw, path, text, &dir, limits)
 }
 
 fn build(
