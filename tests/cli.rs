@@ -434,3 +434,79 @@ fn bad_ray_files_exit_2_with_the_reason() {
     assert!(stderr(&o).contains("bad.npy"), "{}", stderr(&o));
     assert!(!out.exists());
 }
+
+/// A lit diffuse quad facing the camera: the centre pixel follows ambient + kd·(N·L) as the
+/// light swings away from the normal (linear EXR output, no specular).
+#[test]
+fn diffuse_quad_shading_follows_n_dot_l() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut prev = f32::INFINITY;
+    for deg in [0.0f32, 30.0, 60.0, 80.0] {
+        let a = deg.to_radians();
+        let light = [10.0 * a.sin(), 0.0, 10.0 * a.cos()];
+        let text = format!(
+            "[camera]\nposition = [0, 0, 5]\nlook_at = [0, 0, 0]\nfov = 20\n[image]\nwidth = 9\nheight = 9\nmax_depth = 0\n\
+             [world]\nambient = [0.1, 0.1, 0.1]\nbackground = [0, 0, 0]\n\
+             [[lights]]\nposition = [{}, {}, {}]\n\
+             [materials.m]\ncolor = [1, 1, 1]\nambient = 1.0\ndiffuse = 0.5\nspecular = 0.0\n\
+             [[objects]]\ntype = \"quad\"\npoints = [[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]]\nmaterial = \"m\"\n",
+            light[0], light[1], light[2]
+        );
+        let p = dir.path().join("q.toml");
+        std::fs::write(&p, text).unwrap();
+        let out = dir.path().join("q.exr");
+        let o = run(&[
+            "render",
+            p.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "-q",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let img = image::open(&out).unwrap().to_rgb32f();
+        let c = img.get_pixel(4, 4).0[0];
+        // N·L at the centre: the light direction from the origin.
+        let expect = 0.1 + 0.5 * a.cos();
+        assert!((c - expect).abs() < 2e-3, "{deg}°: {c} vs {expect}");
+        assert!(c < prev);
+        prev = c;
+    }
+}
+
+#[test]
+fn normal_modes_are_unit_and_consistent() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        scenes_dir().join("teapot.bpt"),
+        dir.path().join("teapot.bpt"),
+    )
+    .unwrap();
+    let mut meshes = Vec::new();
+    for mode in ["analytic", "averaged", "flat"] {
+        let p = dir.path().join(format!("{mode}.toml"));
+        std::fs::write(&p, format!("{GOOD}normals = \"{mode}\"\n")).unwrap();
+        let s = packtrace::scene::load(&p, &Default::default()).unwrap();
+        assert!(
+            s.mesh
+                .normals
+                .iter()
+                .all(|n| (n.length() - 1.0).abs() < 1e-4),
+            "{mode}"
+        );
+        assert_eq!(s.objects[0].flat, mode == "flat");
+        meshes.push(s.mesh);
+    }
+    // Averaged normals stay close to the analytic ones on the smooth body.
+    let close = meshes[0]
+        .normals
+        .iter()
+        .zip(&meshes[1].normals)
+        .filter(|(a, b)| a.dot(**b) > 0.95)
+        .count();
+    assert!(
+        close as f64 > 0.9 * meshes[0].normals.len() as f64,
+        "{close} of {}",
+        meshes[0].normals.len()
+    );
+    assert_eq!(meshes[0].tris.len(), meshes[2].tris.len());
+}

@@ -103,7 +103,14 @@ fn tiny_huge_and_far_scenes_agree_with_embree() {
     use packtrace::accel::embree::{EmbreeIntersector, SceneFlags};
     use packtrace::accel::{Coherence, HitBatch, Intersector, TraceMode};
     use packtrace::cli::{make_rays, RayKind};
-    for (s, off) in [(1e-4, [0.0; 3]), (1e4, [0.0; 3]), (1.0, [1e6, 0.0, 0.0])] {
+    // Far from the origin the ×100 scene, as in the render test: the unit scene is
+    // quantised to 1/16 there, below the size of its own features.
+    for (s, off) in [
+        (1e-4, [0.0; 3]),
+        (1e4, [0.0; 3]),
+        (100.0, [1e6, 0.0, 0.0]),
+        (100.0, [1e6, -1e6, 1e6]),
+    ] {
         let scene = load(s, off);
         let tris = scene.triangles();
         let n = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();

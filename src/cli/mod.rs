@@ -347,6 +347,18 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
 
 /// Reads a RAYS file; errors are bad input naming the file.
 pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
+    // Refuse an oversized file before reading it into memory.
+    let len = std::fs::metadata(p)
+        .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?
+        .len();
+    let max = npy::MAX_RAYS as u64 * 32 + 65536;
+    if len > max {
+        return Err(CliError::input(format!(
+            "{}: {len} bytes is more than {} rays can take ({max} bytes)",
+            p.display(),
+            npy::MAX_RAYS
+        )));
+    }
     let bytes = std::fs::read(p)
         .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?;
     npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))

@@ -36,7 +36,12 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
     let w = 1.0 - hit.u - hit.v;
     let p = p0 * w + p1 * hit.u + p2 * hit.v;
     // Interpolation error bound (pbrt-v4, §6.8): γ7 (|w p0| + |u p1| + |v p2|).
-    let p_err = GAMMA7 * ((p0 * w).abs() + (p1 * hit.u).abs() + (p2 * hit.v).abs());
+    // Floored per component by γ7·max|vertex|: a coordinate can be exact (a hit at the
+    // origin of a large quad), yet the next test computes t with the rounding of the
+    // vertex coordinates; a start one ulp off the plane would give a self-hit at t = ±0.
+    let floor = GAMMA7 * p0.abs().max(p1.abs()).max(p2.abs()).max_element();
+    let p_err = (GAMMA7 * ((p0 * w).abs() + (p1 * hit.u).abs() + (p2 * hit.v).abs()))
+        .max(Vec3::splat(floor));
     let obj = &scene.objects[scene.tri_object[prim] as usize];
     let raw_ng = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
     let ns_raw = if obj.flat {
