@@ -175,10 +175,19 @@ fn leaf8(
     let neg = u.simd_lt(zero) | v.simd_lt(zero) | w.simd_lt(zero);
     let pos = u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero);
     let det = u + v + w;
-    let t = (u * az + v * bz + w * cz) * sz / det;
-    let ok = !(neg & pos) & det.simd_ne(zero) & t.simd_ge(sp(tnear)) & t.simd_le(sp(tfar));
+    let tt = (u * az + v * bz + w * cz) * sz;
+    // As in intersect_lanes: no division unless some lane hits.
+    let (ts, adet) = (tt ^ (det & sp(-0.0)), det.abs());
+    let ok = !(neg & pos)
+        & det.simd_ne(zero)
+        & ts.simd_ge(sp(tnear) * adet)
+        & ts.simd_le(sp(tfar) * adet);
+    let m = ok.to_bitmask() & live;
+    if m == 0 {
+        return (0, zero, zero, zero);
+    }
     let inv = sp(1.0) / det;
-    (ok.to_bitmask() & live, t, v * inv, w * inv)
+    (m, tt * inv, v * inv, w * inv)
 }
 
 /// Nearest hit of one ray.

@@ -234,12 +234,24 @@ pub fn intersect_lanes(
     let pos = u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero);
     let det = u + v + w;
     let tt = (u * az + v * bz + w * cz) * r.sz;
-    let t = tt / det;
-    let mask = !(neg & pos) & det.simd_ne(zero) & t.simd_ge(tnear) & t.simd_le(tfar);
+    // Interval test without dividing: sign(det)·T against tnear·|det| and tfar·|det|; the
+    // divisions run only when some lane hits.
+    let sign = det & F32s::splat(-0.0);
+    let (ts, adet) = (tt ^ sign, det.abs());
+    let mask =
+        !(neg & pos) & det.simd_ne(zero) & ts.simd_ge(tnear * adet) & ts.simd_le(tfar * adet);
+    if bits(mask) & active == 0 {
+        return LaneHits {
+            mask: F32s::splat(0.0),
+            t: zero,
+            u: zero,
+            v: zero,
+        };
+    }
     let inv = F32s::splat(1.0) / det;
     LaneHits {
         mask,
-        t,
+        t: tt * inv,
         u: v * inv,
         v: w * inv,
     }

@@ -418,6 +418,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
     let sah_cost = native.bvh.sah_cost();
     #[allow(unused_mut)]
     let mut embree: Vec<(&'static str, Box<dyn Intersector>)> = Vec::new();
+    #[allow(unused_mut)]
     let mut build_target = None;
     if a.backend.contains(&super::Backend::Embree) {
         #[cfg(feature = "embree")]

@@ -352,74 +352,32 @@ fn add(acc: &mut [Vec3], px: u32, c: Vec3) -> u64 {
     }
 }
 
-/// Sort key of a ray, 36 bits: direction octant first (opposite octants never share a
-/// packet), then the direction quantised to 3 bits per axis (after dividing by its largest
-/// component, no square root), then the origin's 8-bit-per-axis Morton code within `[lo,
-/// lo + 1/inv_ext]`.
+/// Sort key of a ray, 12 bits: the direction octant first (opposite octants never share a
+/// packet), then the origin's 3-bit-per-axis Morton code within `[lo, lo + 1/inv_ext]`.
+/// 4096 cells hold about 16 rays each in a 64 k-ray queue: a packet's worth. Finer keys
+/// (7-bit Morton, quantised direction) measured no faster in packets and cost radix passes.
 #[inline]
-pub fn sort_key(o: Vec3, d: Vec3, lo: Vec3, inv_ext: Vec3) -> u64 {
-    let oct = (d.x < 0.0) as u64 | ((d.y < 0.0) as u64) << 1 | ((d.z < 0.0) as u64) << 2;
-    let m = d.abs().max_element();
-    let dn = if m > 0.0 && m.is_finite() {
-        d / m
-    } else {
-        Vec3::ZERO
-    };
-    let q3 = |c: f32| (((c + 1.0) * 3.999) as u64).min(7);
-    let dq = q3(dn.x) << 6 | q3(dn.y) << 3 | q3(dn.z);
-    let g = ((o - lo) * inv_ext * 255.0).clamp(Vec3::ZERO, Vec3::splat(255.0));
-    let morton = spread8(g.x as u64) | spread8(g.y as u64) << 1 | spread8(g.z as u64) << 2;
-    oct << 33 | morton << 9 | dq
+pub fn sort_key(o: Vec3, d: Vec3, lo: Vec3, inv_ext: Vec3) -> u32 {
+    let oct = (d.x < 0.0) as u32 | ((d.y < 0.0) as u32) << 1 | ((d.z < 0.0) as u32) << 2;
+    let g = ((o - lo) * inv_ext * 7.999).clamp(Vec3::ZERO, Vec3::splat(7.0));
+    let (x, y, z) = (g.x as u32, g.y as u32, g.z as u32);
+    let morton = spread3(x) | spread3(y) << 1 | spread3(z) << 2;
+    oct << 9 | morton
 }
 
-/// Spreads 8 bits so that two zero bits follow each.
+/// Spreads 3 bits so that two zero bits follow each.
 #[inline]
-fn spread8(mut x: u64) -> u64 {
-    x &= 0xff;
-    x = (x | x << 8) & 0xf00f;
-    x = (x | x << 4) & 0xc30c3;
-    (x | x << 2) & 0x249249
+fn spread3(x: u32) -> u32 {
+    (x & 1) | (x & 2) << 2 | (x & 4) << 4
 }
 
-/// Bits of the index packed under the key: queues of up to 2^28 rays.
-const INDEX_BITS: u32 = 28;
+/// Number of distinct keys.
+const CELLS: usize = 1 << 12;
 
-/// LSD radix sort of `v` on bits `lo .. 64` in passes of 8-bit digits (256 buckets stay in
-/// L1 while scattering); a pass whose digit is the same for every element is skipped.
-/// Stable.
-pub fn radix_sort(v: &mut Vec<u64>, tmp: &mut Vec<u64>, lo: u32) {
-    tmp.clear();
-    tmp.resize(v.len(), 0);
-    let mut shift = lo;
-    while shift < 64 {
-        let mut counts = [0usize; 256];
-        for &x in v.iter() {
-            counts[(x >> shift) as usize & 255] += 1;
-        }
-        if !counts.contains(&v.len()) {
-            let mut sum = 0;
-            for c in counts.iter_mut() {
-                let n = *c;
-                *c = sum;
-                sum += n;
-            }
-            for &x in v.iter() {
-                let b = (x >> shift) as usize & 255;
-                // SAFETY: counts[b] starts at the number of smaller digits and is bumped once
-                // per element with digit b, so it stays below v.len() == tmp.len().
-                unsafe { *tmp.get_unchecked_mut(counts[b]) = x };
-                counts[b] += 1;
-            }
-            std::mem::swap(v, tmp);
-        }
-        shift += 8;
-    }
-}
-
-/// The permutation that orders `rays` by [`sort_key`] (stable for equal keys).
+/// The permutation that orders `rays` by [`sort_key`]: one counting pass and one scatter
+/// pass (a stable counting sort over 4096 cells).
 pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
     let n = rays.len();
-    assert!(n < 1 << INDEX_BITS, "a queue holds at most 2^28 rays");
     let mut lo = Vec3::INFINITY;
     let mut hi = Vec3::NEG_INFINITY;
     for i in 0..n {
@@ -430,18 +388,27 @@ pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
         }
     }
     let inv = Vec3::ONE / (hi - lo).max(Vec3::splat(1e-30));
-    let mut keyed: Vec<u64> = (0..n)
+    let keys: Vec<u16> = (0..n)
         .map(|i| {
             let o = Vec3::new(rays.ox[i], rays.oy[i], rays.oz[i]);
             let d = Vec3::new(rays.dx[i], rays.dy[i], rays.dz[i]);
-            sort_key(o, d, lo, inv) << INDEX_BITS | i as u64
+            sort_key(o, d, lo, inv) as u16
         })
         .collect();
-    radix_sort(&mut keyed, &mut Vec::new(), INDEX_BITS);
-    keyed
-        .into_iter()
-        .map(|k| (k & ((1 << INDEX_BITS) - 1)) as u32)
-        .collect()
+    let mut start = vec![0u32; CELLS + 1];
+    for &k in &keys {
+        start[k as usize + 1] += 1;
+    }
+    for c in 0..CELLS {
+        start[c + 1] += start[c];
+    }
+    let mut out = vec![0u32; n];
+    for (i, &k) in keys.iter().enumerate() {
+        let slot = &mut start[k as usize];
+        out[*slot as usize] = i as u32;
+        *slot += 1;
+    }
+    out
 }
 
 /// Stage 2: reorders the queue for coherent packets.
@@ -471,12 +438,12 @@ mod tests {
             ));
         }
         let p = sort_order(&b);
-        let keys: Vec<u64> = {
+        let keys: Vec<u32> = {
             let lo = Vec3::ZERO;
             p.iter()
                 .map(|&i| {
                     let r = b.get(i as usize);
-                    sort_key(r.org, r.dir, lo, Vec3::ONE) >> 33
+                    sort_key(r.org, r.dir, lo, Vec3::ONE) >> 9
                 })
                 .collect()
         };
@@ -493,17 +460,5 @@ mod tests {
             changes <= 7,
             "octants must be contiguous, {changes} changes"
         );
-    }
-
-    #[test]
-    fn radix_sort_equals_std_sort() {
-        let mut r = crate::math::rng::SplitMix(2);
-        let mut v: Vec<u64> = (0..10_000)
-            .map(|i| (r.next_u64() >> 28) << 28 | i)
-            .collect();
-        let mut w = v.clone();
-        w.sort_by_key(|x| x >> 28);
-        radix_sort(&mut v, &mut Vec::new(), 28);
-        assert_eq!(v, w, "stable on equal keys too");
     }
 }
