@@ -263,6 +263,29 @@ mod tests {
         assert!(bvh.depth < 64, "depth {}", bvh.depth);
     }
 
+    /// The parallel PLOC build gives the same tree whatever the thread count, so renders
+    /// are bit-identical on any machine.
+    #[test]
+    fn build_is_deterministic_across_thread_counts() {
+        let tris = soup(20_000);
+        let build = |t: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| Bvh::build(&tris, BuildQuality::Medium).unwrap())
+        };
+        let (a, b, c) = (build(1), build(2), build(2));
+        for o in [&b, &c] {
+            assert_eq!(a.tris.prim, o.tris.prim);
+            assert_eq!(a.nodes.len(), o.nodes.len());
+            assert!(a.nodes.iter().zip(&o.nodes).all(|(x, y)| x.min == y.min
+                && x.max == y.max
+                && x.first == y.first
+                && x.count == y.count));
+        }
+    }
+
     #[test]
     fn non_finite_and_degenerate_triangles_do_not_break_the_build() {
         let mut tris = soup(100);
