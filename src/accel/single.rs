@@ -9,7 +9,7 @@ use std::mem::MaybeUninit;
 
 use super::bvh::Bvh;
 use super::stats::Stats;
-use super::triangles::{edge_f64, refine_bary, TriangleSoa};
+use super::triangles::{exact_zero_edges, refine_bary, TriangleSoa};
 use super::wide::{WideNode, EMPTY, WIDTH};
 use super::{Hit, Ray};
 use wide::f32x8;
@@ -152,22 +152,10 @@ fn leaf8(
     let zeros = (u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)).to_bitmask() & live;
     if zeros != 0 {
         let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
-        let (axa, aya, bxa, bya, cxa, cya) = (
-            ax.to_array(),
-            ay.to_array(),
-            bx.to_array(),
-            by.to_array(),
-            cx.to_array(),
-            cy.to_array(),
-        );
-        let mut b = zeros;
-        while b != 0 {
-            let l = b.trailing_zeros() as usize;
-            b &= b - 1;
-            ua[l] = edge_f64(cxa[l], cya[l], bxa[l], bya[l]);
-            va[l] = edge_f64(axa[l], aya[l], cxa[l], cya[l]);
-            wa[l] = edge_f64(bxa[l], bya[l], axa[l], aya[l]);
-        }
+        let a2 = [ax.to_array(), ay.to_array()];
+        let b2 = [bx.to_array(), by.to_array()];
+        let c2 = [cx.to_array(), cy.to_array()];
+        exact_zero_edges(zeros, &a2, &b2, &c2, [&mut ua, &mut va, &mut wa]);
         u = f32x8::new(ua);
         v = f32x8::new(va);
         w = f32x8::new(wa);

@@ -176,6 +176,27 @@ impl ShearedRays {
     }
 }
 
+/// Recomputes in f64 the edge functions `[U, V, W]` of the lanes in `zeros` (those whose
+/// f32 value is exactly zero), from the sheared 2D vertices `a, b, c` (`[x lanes, y lanes]`).
+#[cold]
+pub fn exact_zero_edges<const N: usize>(
+    zeros: u32,
+    a: &[[f32; N]; 2],
+    b: &[[f32; N]; 2],
+    c: &[[f32; N]; 2],
+    uvw: [&mut [f32; N]; 3],
+) {
+    let [u, v, w] = uvw;
+    let mut m = zeros;
+    while m != 0 {
+        let l = m.trailing_zeros() as usize;
+        m &= m - 1;
+        u[l] = edge_f64(c[0][l], c[1][l], b[0][l], b[1][l]);
+        v[l] = edge_f64(a[0][l], a[1][l], c[0][l], c[1][l]);
+        w[l] = edge_f64(b[0][l], b[1][l], a[0][l], a[1][l]);
+    }
+}
+
 /// The 2D edge function `b.x·a.y − b.y·a.x` in f64 (exact products, so the sign is exact),
 /// used where the f32 value is exactly zero.
 #[inline(never)]
@@ -216,16 +237,10 @@ pub fn intersect_lanes(
     let zeros = bits(u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)) & active;
     if zeros != 0 {
         let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
-        let arr = |x: F32s| x.to_array();
-        let (axa, aya, bxa, bya, cxa, cya) = (arr(ax), arr(ay), arr(bx), arr(by), arr(cx), arr(cy));
-        let mut b = zeros;
-        while b != 0 {
-            let l = b.trailing_zeros() as usize;
-            b &= b - 1;
-            ua[l] = edge_f64(cxa[l], cya[l], bxa[l], bya[l]);
-            va[l] = edge_f64(axa[l], aya[l], cxa[l], cya[l]);
-            wa[l] = edge_f64(bxa[l], bya[l], axa[l], aya[l]);
-        }
+        let a2 = [ax.to_array(), ay.to_array()];
+        let b2 = [bx.to_array(), by.to_array()];
+        let c2 = [cx.to_array(), cy.to_array()];
+        exact_zero_edges(zeros, &a2, &b2, &c2, [&mut ua, &mut va, &mut wa]);
         u = F32s::new(ua);
         v = F32s::new(va);
         w = F32s::new(wa);
