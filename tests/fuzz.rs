@@ -8,7 +8,6 @@ use packtrace::cli::npy;
 use packtrace::geometry::mesh::parse_obj;
 use packtrace::scene::{bpt::parse_bpt, parse_toml, Limits};
 use proptest::prelude::*;
-use std::path::Path;
 
 fn cases() -> u32 {
     std::env::var("PROPTEST_CASES")

@@ -483,12 +483,11 @@ pub fn make_rays(
                 _ => raygen::BounceKind::Refraction,
             };
             for g in 1..=generation {
-                let step = if g == generation {
-                    k
-                } else if k == raygen::BounceKind::Refraction {
-                    k
-                } else {
+                // Shadow rays of generation G leave the hits of G - 1 mirror bounces.
+                let step = if g < generation && k == raygen::BounceKind::Shadow {
                     raygen::BounceKind::Reflection
+                } else {
+                    k
                 };
                 rays = raygen::bounce(scene, &accel, &rays, step);
             }
