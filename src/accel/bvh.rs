@@ -79,7 +79,7 @@ impl Bvh {
                     first: 0,
                     count: 0,
                 }],
-                tris: TriangleSoa::gather(tris, std::iter::empty()),
+                tris: TriangleSoa::default(),
                 depth: 1,
                 build_time: start.elapsed(),
             });
@@ -122,7 +122,12 @@ impl Bvh {
                 return Err(BuildError::TooDeep(depth));
             }
         }
-        let soa = TriangleSoa::gather(tris, order.into_iter());
+        // One block per leaf, leaves renumbered to their block's first row.
+        let mut soa = TriangleSoa::default();
+        for n in nodes.iter_mut().filter(|n| n.is_leaf()) {
+            let leaf = &order[n.first as usize..(n.first + n.count) as usize];
+            n.first = soa.push_leaf(tris, leaf);
+        }
         Ok(Bvh {
             nodes,
             tris: soa,
@@ -294,6 +299,6 @@ mod tests {
         tris.extend(std::iter::repeat_n([Vec3::ZERO, Vec3::X, Vec3::Y], 500));
         let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
         assert_eq!(bvh.tris.len(), tris.len() - 1);
-        assert!(!bvh.tris.prim[..bvh.tris.len()].contains(&100));
+        assert!(!bvh.tris.prim.contains(&100));
     }
 }

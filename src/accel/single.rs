@@ -132,19 +132,19 @@ fn leaf8(
     tfar: f32,
     live: u32,
 ) -> (u32, f32x8, f32x8, f32x8) {
-    let ld = |c: &[f32]| f32x8::new(c[start..start + 8].try_into().expect("padded SoA"));
+    let ld = |col: usize| f32x8::new(*tris.column(start, col));
     let [kx, ky, kz] = r.k;
     let sp = f32x8::splat;
     let (sx, sy, sz) = (sp(r.s[0]), sp(r.s[1]), sp(r.s[2]));
-    let tf = |p: &[Vec<f32>; 3]| {
-        let az = ld(&p[kz]) - sp(r.o[kz]);
-        let ax = ld(&p[kx]) - sp(r.o[kx]);
-        let ay = ld(&p[ky]) - sp(r.o[ky]);
+    let tf = |v: usize| {
+        let az = ld(3 * v + kz) - sp(r.o[kz]);
+        let ax = ld(3 * v + kx) - sp(r.o[kx]);
+        let ay = ld(3 * v + ky) - sp(r.o[ky]);
         (ax - sx * az, ay - sy * az, az)
     };
-    let (ax, ay, az) = tf(&tris.p0);
-    let (bx, by, bz) = tf(&tris.p1);
-    let (cx, cy, cz) = tf(&tris.p2);
+    let (ax, ay, az) = tf(0);
+    let (bx, by, bz) = tf(1);
+    let (cx, cy, cz) = tf(2);
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;

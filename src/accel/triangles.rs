@@ -2,44 +2,54 @@
 //! ray–triangle test shared by the single-ray and the packet kernels.
 
 use crate::math::lanes::{bits, F32s, Mask, Vec3s, LANES};
+
 use glam::Vec3;
 
-/// Triangle vertices as nine contiguous `f32` columns, ordered so that every BVH leaf is a
-/// contiguous range. Each column is padded with `LANES` copies of a degenerate triangle so
-/// that a lane-wide load at any leaf start stays in bounds.
+/// Triangles per block: one BVH leaf is one block (leaves hold at most this many).
+pub const BLOCK: usize = 8;
+
+/// One leaf's triangles in SoA: column `3·vertex + axis` holds that coordinate of the
+/// block's eight rows. 288 contiguous bytes, so a leaf test touches 4-5 cache lines instead
+/// of one line in each of nine column arrays.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(32))]
+pub struct Block(pub [[f32; BLOCK]; 9]);
+
+/// Triangle vertices in blocks of [`BLOCK`] rows, one block per BVH leaf, short leaves padded
+/// with all-zero (degenerate) rows that kernels mask out.
 ///
-/// Invariant: `prim[i]` is the index of row `i` in the caller's input triangle list.
+/// Invariant: `prim[r]` is the caller's index of row `r` (row `r` = block `r / 8`, lane
+/// `r % 8`), `-1` on padding rows.
 #[derive(Clone, Debug, Default)]
 pub struct TriangleSoa {
-    pub p0: [Vec<f32>; 3],
-    pub p1: [Vec<f32>; 3],
-    pub p2: [Vec<f32>; 3],
+    pub blocks: Vec<Block>,
     pub prim: Vec<i32>,
     len: usize,
 }
 
 impl TriangleSoa {
-    /// Rows of `tris` in the order `order` (indices into `tris`).
-    pub fn gather(tris: &[[Vec3; 3]], order: impl Iterator<Item = u32>) -> Self {
-        let mut s = TriangleSoa::default();
-        for i in order {
-            let t = &tris[i as usize];
-            s.push_row(t, i as i32);
+    /// Appends one leaf (at most [`BLOCK`] triangles, indices into `tris`) and returns its
+    /// first row.
+    pub fn push_leaf(&mut self, tris: &[[Vec3; 3]], leaf: &[u32]) -> u32 {
+        assert!(
+            leaf.len() <= BLOCK,
+            "a leaf holds at most {BLOCK} triangles"
+        );
+        let first = (self.blocks.len() * BLOCK) as u32;
+        let mut b = Block([[0.0; BLOCK]; 9]);
+        for (l, &i) in leaf.iter().enumerate() {
+            for v in 0..3 {
+                for a in 0..3 {
+                    b.0[3 * v + a][l] = tris[i as usize][v][a];
+                }
+            }
         }
-        s.len = s.prim.len();
-        for _ in 0..LANES {
-            s.push_row(&[Vec3::ZERO; 3], -1);
-        }
-        s
-    }
-
-    fn push_row(&mut self, t: &[Vec3; 3], id: i32) {
-        for a in 0..3 {
-            self.p0[a].push(t[0][a]);
-            self.p1[a].push(t[1][a]);
-            self.p2[a].push(t[2][a]);
-        }
-        self.prim.push(id);
+        self.blocks.push(b);
+        self.prim.extend(leaf.iter().map(|&i| i as i32));
+        self.prim
+            .extend(std::iter::repeat_n(-1, BLOCK - leaf.len()));
+        self.len += leaf.len();
+        first
     }
 
     /// Number of real (unpadded) rows.
@@ -50,32 +60,34 @@ impl TriangleSoa {
         self.len == 0
     }
 
-    /// `LANES` triangles starting at row `i`, as lanes.
+    /// Column `3·vertex + axis` of the block holding row `first` (a leaf's first row).
     #[inline(always)]
-    pub fn load_lanes(&self, i: usize) -> [Vec3s; 3] {
-        use crate::math::lanes::load;
-        let v = |c: &[Vec<f32>; 3]| Vec3s::new(load(&c[0], i), load(&c[1], i), load(&c[2], i));
-        [v(&self.p0), v(&self.p1), v(&self.p2)]
+    pub fn column(&self, first: usize, col: usize) -> &[f32; BLOCK] {
+        &self.blocks[first / BLOCK].0[col]
     }
 
     /// The three vertices of row `i`.
     #[inline]
     pub fn row(&self, i: usize) -> [Vec3; 3] {
-        let g = |c: &[Vec<f32>; 3]| Vec3::new(c[0][i], c[1][i], c[2][i]);
-        [g(&self.p0), g(&self.p1), g(&self.p2)]
+        let b = &self.blocks[i / BLOCK].0;
+        let l = i % BLOCK;
+        let g = |v: usize| Vec3::new(b[3 * v][l], b[3 * v + 1][l], b[3 * v + 2][l]);
+        [g(0), g(1), g(2)]
     }
 
     /// Row `i` splatted into every lane.
     #[inline(always)]
     pub fn splat_row(&self, i: usize) -> [Vec3s; 3] {
-        let s = |c: &[Vec<f32>; 3]| {
+        let b = &self.blocks[i / BLOCK].0;
+        let l = i % BLOCK;
+        let g = |v: usize| {
             Vec3s::new(
-                F32s::splat(c[0][i]),
-                F32s::splat(c[1][i]),
-                F32s::splat(c[2][i]),
+                F32s::splat(b[3 * v][l]),
+                F32s::splat(b[3 * v + 1][l]),
+                F32s::splat(b[3 * v + 2][l]),
             )
         };
-        [s(&self.p0), s(&self.p1), s(&self.p2)]
+        [g(0), g(1), g(2)]
     }
 }
 

@@ -120,7 +120,7 @@ mod tests {
             .collect();
         let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
         let w = collapse(&bvh);
-        let mut rows = vec![0u32; bvh.tris.len()];
+        let mut rows = vec![0u32; bvh.tris.prim.len()];
         let mut stack = vec![0usize];
         while let Some(i) = stack.pop() {
             let n = &w[i];
@@ -134,7 +134,9 @@ mod tests {
                 }
             }
         }
-        assert!(rows.iter().all(|&c| c == 1));
+        for (r, &c) in rows.iter().enumerate() {
+            assert_eq!(c, (bvh.tris.prim[r] >= 0) as u32, "row {r}");
+        }
         assert!(
             w.len() * 4 < bvh.nodes.len(),
             "{} wide nodes for {} binary",
