@@ -151,7 +151,7 @@ pub struct ExportArgs {
 pub enum Order {
     /// Trace in file order.
     Given,
-    /// Sort by the wavefront key first; hits come back in file order.
+    /// Sort by the wavefront key first (in queues of 64 k rays); hits come back in file order.
     Sorted,
 }
 
@@ -418,7 +418,19 @@ fn cmd_trace(a: TraceArgs) -> Result<()> {
     let hits = match a.order {
         Order::Given => trace_parallel(accel.as_ref(), &rays, mode, a.threads),
         Order::Sorted => {
-            let perm = crate::render::wavefront::sort_order(&rays);
+            // Sorted a queue at a time, as the renderer does (a whole file at once misses
+            // the cache: ~100 ns/ray at 2 M rays against ~30 ns/ray in 64 k queues).
+            const QUEUE: usize = 1 << 16;
+            let mut perm = Vec::with_capacity(rays.len());
+            for s in (0..rays.len()).step_by(QUEUE) {
+                let e = (s + QUEUE).min(rays.len());
+                let q = rays.permuted(&(s as u32..e as u32).collect::<Vec<_>>());
+                perm.extend(
+                    crate::render::wavefront::sort_order(&q)
+                        .into_iter()
+                        .map(|i| i + s as u32),
+                );
+            }
             let sorted = rays.permuted(&perm);
             let hs = trace_parallel(accel.as_ref(), &sorted, mode, a.threads);
             let mut out = HitBatch::misses(rays.len());
