@@ -191,27 +191,31 @@ impl EmbreeIntersector {
         })
     }
 
-    fn args(coh: Coherence) -> sys::RTCIntersectArguments {
-        // SAFETY: all-zero is a valid RTCIntersectArguments (null context, no callbacks).
-        let mut a: sys::RTCIntersectArguments = unsafe { std::mem::zeroed() };
-        a.flags = sys::RTCRayQueryFlags(if coh == Coherence::Coherent {
+    /// Ray-query flags (the coherence hint) and the all-features mask, shared by both
+    /// argument structs.
+    fn query(coh: Coherence) -> (sys::RTCRayQueryFlags, sys::RTCFeatureFlags) {
+        let flags = if coh == Coherence::Coherent {
             QUERY_FLAG_COHERENT
         } else {
             0
-        });
-        a.feature_mask = sys::RTCFeatureFlags(FEATURE_FLAG_ALL);
+        };
+        (
+            sys::RTCRayQueryFlags(flags),
+            sys::RTCFeatureFlags(FEATURE_FLAG_ALL),
+        )
+    }
+
+    fn args(coh: Coherence) -> sys::RTCIntersectArguments {
+        // SAFETY: all-zero is a valid RTCIntersectArguments (null context, no callbacks).
+        let mut a: sys::RTCIntersectArguments = unsafe { std::mem::zeroed() };
+        (a.flags, a.feature_mask) = Self::query(coh);
         a
     }
 
     fn occ_args(coh: Coherence) -> sys::RTCOccludedArguments {
         // SAFETY: all-zero is a valid RTCOccludedArguments (null context, no callbacks).
         let mut a: sys::RTCOccludedArguments = unsafe { std::mem::zeroed() };
-        a.flags = sys::RTCRayQueryFlags(if coh == Coherence::Coherent {
-            QUERY_FLAG_COHERENT
-        } else {
-            0
-        });
-        a.feature_mask = sys::RTCFeatureFlags(FEATURE_FLAG_ALL);
+        (a.flags, a.feature_mask) = Self::query(coh);
         a
     }
 
