@@ -95,13 +95,30 @@ fn kinds(s: &Scene) -> Vec<(&'static str, RayBatch, bool, Coherence)> {
     ]
 }
 
-fn run(acc: &dyn Intersector, rays: &RayBatch, occ: bool, mode: TraceMode, coh: Coherence) {
-    if occ {
-        let mut o = Vec::new();
-        acc.occluded(rays, &mut o, mode, coh);
-    } else {
-        let mut h = HitBatch::default();
-        acc.intersect(rays, &mut h, mode, coh);
+/// Queue size of the sorted paths: the renderer's and `packtrace bench`'s.
+const QUEUE: usize = 1 << 16;
+
+/// Traces every queue as given.
+fn run(acc: &dyn Intersector, qs: &[RayBatch], occ: bool, mode: TraceMode, coh: Coherence) {
+    for q in qs {
+        if occ {
+            acc.occluded(q, &mut Vec::new(), mode, coh);
+        } else {
+            acc.intersect(q, &mut HitBatch::default(), mode, coh);
+        }
+    }
+}
+
+/// The native sorted wavefront: each queue sorted, then traced in that order.
+fn wavefront(acc: &NativeIntersector, qs: &[RayBatch], occ: bool, coh: Coherence) {
+    let mode = TraceMode::Packets;
+    for q in qs {
+        let order = sort_order(q);
+        if occ {
+            acc.occluded_ordered(q, &order, &mut Vec::new(), mode, coh);
+        } else {
+            acc.intersect_ordered(q, &order, &mut HitBatch::default(), mode, coh);
+        }
     }
 }
 
@@ -141,29 +158,30 @@ fn benches(c: &mut Criterion) {
             ]
         };
         for (kind, rays, occ, coh) in kinds(&scene) {
-            let sorted = rays.permuted(&sort_order(&rays));
+            let queues: Vec<RayBatch> = (0..rays.len())
+                .step_by(QUEUE)
+                .map(|s| rays.range(s, (s + QUEUE).min(rays.len())))
+                .collect();
+            let sorted: Vec<RayBatch> = queues.iter().map(|q| q.permuted(&sort_order(q))).collect();
             let mut g = c.benchmark_group(format!("{name}/{kind}"));
             g.sample_size(10)
                 .measurement_time(Duration::from_secs(3))
                 .throughput(Throughput::Elements(rays.len() as u64));
             g.bench_function("native-single", |b| {
-                b.iter(|| run(&native, &rays, occ, TraceMode::Single, coh))
+                b.iter(|| run(&native, &queues, occ, TraceMode::Single, coh))
             });
             g.bench_function("native-packets", |b| {
-                b.iter(|| run(&native, &rays, occ, TraceMode::Packets, coh))
+                b.iter(|| run(&native, &queues, occ, TraceMode::Packets, coh))
             });
             g.bench_function("native-wavefront(sort included)", |b| {
-                b.iter(|| {
-                    let s = rays.permuted(&sort_order(&rays));
-                    run(&native, &s, occ, TraceMode::Packets, coh)
-                })
+                b.iter(|| wavefront(&native, &queues, occ, coh))
             });
             g.bench_function("sort-only", |b| {
-                b.iter(|| rays.permuted(&sort_order(&rays)))
+                b.iter(|| queues.iter().map(|q| sort_order(q).len()).sum::<usize>())
             });
             #[cfg(feature = "embree")]
             for (flags, e) in &embree {
-                for (order, set) in [("given", &rays), ("sorted", &sorted)] {
+                for (order, set) in [("given", &queues), ("sorted", &sorted)] {
                     g.bench_function(
                         BenchmarkId::new(format!("embree-{flags}-rtcIntersect1"), order),
                         |b| b.iter(|| run(e, set, occ, TraceMode::Single, coh)),

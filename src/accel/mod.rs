@@ -144,18 +144,25 @@ impl RayBatch {
             &mut self.tfar,
         ]
     }
+    /// A copy of the rays `start .. end`.
+    pub fn range(&self, start: usize, end: usize) -> RayBatch {
+        self.map_columns(|c| c[start..end].to_vec())
+    }
     /// The rays in the order `perm` gives (`out[i] = self[perm[i]]`).
     pub fn permuted(&self, perm: &[u32]) -> RayBatch {
-        let g = |c: &[f32]| perm.iter().map(|&p| c[p as usize]).collect();
+        self.map_columns(|c| perm.iter().map(|&p| c[p as usize]).collect())
+    }
+    /// The batch whose every column is `f` of this batch's column.
+    fn map_columns(&self, f: impl Fn(&[f32]) -> Vec<f32>) -> RayBatch {
         RayBatch {
-            ox: g(&self.ox),
-            oy: g(&self.oy),
-            oz: g(&self.oz),
-            dx: g(&self.dx),
-            dy: g(&self.dy),
-            dz: g(&self.dz),
-            tnear: g(&self.tnear),
-            tfar: g(&self.tfar),
+            ox: f(&self.ox),
+            oy: f(&self.oy),
+            oz: f(&self.oz),
+            dx: f(&self.dx),
+            dy: f(&self.dy),
+            dz: f(&self.dz),
+            tnear: f(&self.tnear),
+            tfar: f(&self.tfar),
         }
     }
     pub fn from_rays(rays: &[Ray]) -> Self {
@@ -254,4 +261,52 @@ pub trait Intersector: Sync {
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence);
     /// Occlusion of a batch (out is resized to the batch).
     fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence);
+    /// Nearest hits, traced in the order `order` (a permutation of `0..rays.len()`, e.g. a
+    /// sort for coherence); `hits[i]` is ray `i`'s hit whatever the order. The default
+    /// copies the rays into that order, traces them and puts the hits back.
+    fn intersect_ordered(
+        &self,
+        rays: &RayBatch,
+        order: &[u32],
+        hits: &mut HitBatch,
+        mode: TraceMode,
+        coh: Coherence,
+    ) {
+        check_order(rays, order);
+        let mut sorted = HitBatch::default();
+        self.intersect(&rays.permuted(order), &mut sorted, mode, coh);
+        hits.reset(rays.len());
+        for (j, &i) in order.iter().enumerate() {
+            hits.set(i as usize, sorted.get(j));
+        }
+    }
+    /// Occlusion traced in the order `order`; `out[i]` is ray `i`'s answer.
+    fn occluded_ordered(
+        &self,
+        rays: &RayBatch,
+        order: &[u32],
+        out: &mut Vec<bool>,
+        mode: TraceMode,
+        coh: Coherence,
+    ) {
+        check_order(rays, order);
+        let mut sorted = Vec::new();
+        self.occluded(&rays.permuted(order), &mut sorted, mode, coh);
+        out.clear();
+        out.resize(rays.len(), false);
+        for (j, &i) in order.iter().enumerate() {
+            out[i as usize] = sorted[j];
+        }
+    }
+}
+
+/// An order must name every ray of its batch (it is not checked to be a permutation: a
+/// repeated index only traces that ray twice).
+#[inline]
+fn check_order(rays: &RayBatch, order: &[u32]) {
+    assert_eq!(
+        order.len(),
+        rays.len(),
+        "an order names every ray of its batch"
+    );
 }

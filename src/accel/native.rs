@@ -5,7 +5,7 @@ use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
 use super::triangles::refine_bary;
 use super::wide::{collapse, WideNode};
-use super::{single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
+use super::{check_order, single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::math::lanes::LANES;
 use glam::Vec3;
 
@@ -37,30 +37,55 @@ impl NativeIntersector {
         mode: TraceMode,
         stats: &mut S,
     ) {
+        self.intersect_in(rays, Order::Given, hits, mode, stats)
+    }
+
+    /// Nearest hits, traced in the order `order` (a permutation of the batch, e.g. from
+    /// [`sort_order`](crate::render::wavefront::sort_order)): packets gather their lanes
+    /// through it, and `hits[i]` is still ray `i`'s hit.
+    pub fn intersect_ordered_with<S: Stats>(
+        &self,
+        rays: &RayBatch,
+        order: &[u32],
+        hits: &mut HitBatch,
+        mode: TraceMode,
+        stats: &mut S,
+    ) {
+        self.intersect_in(rays, Order::By(order), hits, mode, stats)
+    }
+
+    fn intersect_in<S: Stats>(
+        &self,
+        rays: &RayBatch,
+        order: Order,
+        hits: &mut HitBatch,
+        mode: TraceMode,
+        stats: &mut S,
+    ) {
         hits.reset(rays.len());
         match mode {
             TraceMode::Single => {
-                for i in 0..rays.len() {
-                    hits.set(
-                        i,
-                        single::intersect(&self.bvh, &self.wide, &rays.get(i), stats),
-                    );
+                for j in 0..rays.len() {
+                    let i = order.ray(j);
+                    let h = single::intersect(&self.bvh, &self.wide, &rays.get(i), stats);
+                    hits.set(i, h);
                 }
             }
             TraceMode::Packets => {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
-                    let p = Packet::load(rays, start, n);
+                    let p = order.packet(rays, start, n);
                     let h = packet::intersect(&self.bvh, &p, stats);
                     for l in 0..n {
                         let row = h.row[l];
                         if row >= 0 {
-                            let r = rays.get(start + l);
+                            let i = order.ray(start + l);
+                            let r = rays.get(i);
                             let fb = (h.u.as_array()[l], h.v.as_array()[l]);
                             let (u, v) =
                                 refine_bary(r.org, r.dir, &self.bvh.tris.row(row as usize), fb);
                             hits.set(
-                                start + l,
+                                i,
                                 Hit {
                                     t: h.t.as_array()[l],
                                     u,
@@ -83,21 +108,45 @@ impl NativeIntersector {
         mode: TraceMode,
         stats: &mut S,
     ) {
+        self.occluded_in(rays, Order::Given, out, mode, stats)
+    }
+
+    /// Occlusion traced in the order `order`; `out[i]` is still ray `i`'s answer.
+    pub fn occluded_ordered_with<S: Stats>(
+        &self,
+        rays: &RayBatch,
+        order: &[u32],
+        out: &mut Vec<bool>,
+        mode: TraceMode,
+        stats: &mut S,
+    ) {
+        self.occluded_in(rays, Order::By(order), out, mode, stats)
+    }
+
+    fn occluded_in<S: Stats>(
+        &self,
+        rays: &RayBatch,
+        order: Order,
+        out: &mut Vec<bool>,
+        mode: TraceMode,
+        stats: &mut S,
+    ) {
         out.clear();
         out.resize(rays.len(), false);
         match mode {
             TraceMode::Single => {
-                for (i, o) in out.iter_mut().enumerate() {
-                    *o = single::occluded(&self.bvh, &self.wide, &rays.get(i), stats);
+                for j in 0..rays.len() {
+                    let i = order.ray(j);
+                    out[i] = single::occluded(&self.bvh, &self.wide, &rays.get(i), stats);
                 }
             }
             TraceMode::Packets => {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
-                    let p = Packet::load(rays, start, n);
+                    let p = order.packet(rays, start, n);
                     let b = packet::occluded(&self.bvh, &p, stats);
                     for l in 0..n {
-                        out[start + l] = b >> l & 1 == 1;
+                        out[order.ray(start + l)] = b >> l & 1 == 1;
                     }
                 }
             }
@@ -113,6 +162,32 @@ impl NativeIntersector {
             self.intersect_with(rays, &mut HitBatch::default(), mode, &mut c);
         }
         c
+    }
+}
+
+/// The order in which a batch is traced: as given, or through a permutation.
+#[derive(Clone, Copy)]
+enum Order<'a> {
+    Given,
+    By(&'a [u32]),
+}
+
+impl Order<'_> {
+    /// The batch index of the `j`-th ray traced.
+    #[inline(always)]
+    fn ray(self, j: usize) -> usize {
+        match self {
+            Order::Given => j,
+            Order::By(o) => o[j] as usize,
+        }
+    }
+    /// The packet of the traced rays `start .. start + n`.
+    #[inline(always)]
+    fn packet(self, rays: &RayBatch, start: usize, n: usize) -> Packet {
+        match self {
+            Order::Given => Packet::load(rays, start, n),
+            Order::By(o) => Packet::gather(rays, &o[start..start + n]),
+        }
     }
 }
 
@@ -134,6 +209,28 @@ impl Intersector for NativeIntersector {
     }
     fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, _coh: Coherence) {
         self.occluded_with(rays, out, mode, &mut NoStats)
+    }
+    fn intersect_ordered(
+        &self,
+        rays: &RayBatch,
+        order: &[u32],
+        hits: &mut HitBatch,
+        mode: TraceMode,
+        _coh: Coherence,
+    ) {
+        check_order(rays, order);
+        self.intersect_ordered_with(rays, order, hits, mode, &mut NoStats)
+    }
+    fn occluded_ordered(
+        &self,
+        rays: &RayBatch,
+        order: &[u32],
+        out: &mut Vec<bool>,
+        mode: TraceMode,
+        _coh: Coherence,
+    ) {
+        check_order(rays, order);
+        self.occluded_ordered_with(rays, order, out, mode, &mut NoStats)
     }
 }
 
@@ -254,5 +351,67 @@ mod tests {
             acc.occluded(&b, &mut o, mode, Coherence::Incoherent);
             assert!(o.iter().all(|x| !x));
         }
+    }
+
+    /// Wraps the native backend but keeps the trait's default (copying) ordered methods.
+    struct Copying<'a>(&'a NativeIntersector);
+    impl Intersector for Copying<'_> {
+        fn name(&self) -> &'static str {
+            "copying"
+        }
+        fn triangle_count(&self) -> usize {
+            self.0.triangle_count()
+        }
+        fn intersect1(&self, ray: &Ray) -> Hit {
+            self.0.intersect1(ray)
+        }
+        fn occluded1(&self, ray: &Ray) -> bool {
+            self.0.occluded1(ray)
+        }
+        fn intersect(&self, r: &RayBatch, h: &mut HitBatch, m: TraceMode, c: Coherence) {
+            self.0.intersect(r, h, m, c)
+        }
+        fn occluded(&self, r: &RayBatch, o: &mut Vec<bool>, m: TraceMode, c: Coherence) {
+            self.0.occluded(r, o, m, c)
+        }
+    }
+
+    #[test]
+    fn ordered_tracing_answers_each_ray_in_its_own_slot() {
+        let tris = soup(1500, 4);
+        let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+        let mut rays = random_rays(1203, 8);
+        for t in rays.tfar.iter_mut().step_by(3) {
+            *t = 0.9;
+        }
+        // A scrambled order: reversed, then every pair swapped.
+        let mut order: Vec<u32> = (0..rays.len() as u32).rev().collect();
+        for p in order.chunks_mut(2) {
+            p.reverse();
+        }
+        let copying = Copying(&acc);
+        let backends: [&dyn Intersector; 2] = [&acc, &copying];
+        let inc = Coherence::Incoherent;
+        let (mut hits, mut occ) = (0, 0);
+        for mode in [TraceMode::Single, TraceMode::Packets] {
+            let mut want = HitBatch::default();
+            acc.intersect(&rays, &mut want, mode, inc);
+            let mut want_o = Vec::new();
+            acc.occluded(&rays, &mut want_o, mode, inc);
+            for b in backends {
+                let mut h = HitBatch::default();
+                b.intersect_ordered(&rays, &order, &mut h, mode, inc);
+                assert_eq!(h, want, "{} {mode:?}", b.name());
+                let mut o = Vec::new();
+                b.occluded_ordered(&rays, &order, &mut o, mode, inc);
+                assert_eq!(o, want_o, "{} {mode:?}", b.name());
+            }
+            hits += want.prim.iter().filter(|&&p| p >= 0).count();
+            occ += want_o.iter().filter(|&&x| x).count();
+        }
+        assert!(
+            hits > 300 && occ > 300,
+            "the set must hit: {hits} hits, {occ} occluded"
+        );
     }
 }

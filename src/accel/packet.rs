@@ -36,6 +36,27 @@ impl Packet {
                 F32s::new(a)
             }
         };
+        Self::from_lanes(rays, n, col)
+    }
+
+    /// Loads the rays `idx` of the batch (`idx.len() <= LANES`; lane i holds ray `idx[i]`),
+    /// so that a sorted queue is traced through its order without being copied.
+    #[inline(always)]
+    pub fn gather(rays: &RayBatch, idx: &[u32]) -> Packet {
+        let col = |c: &[f32], fill: f32| -> F32s {
+            let mut a = [fill; LANES];
+            for (x, &i) in a.iter_mut().zip(idx) {
+                *x = c[i as usize];
+            }
+            F32s::new(a)
+        };
+        Self::from_lanes(rays, idx.len(), col)
+    }
+
+    /// The packet of `n` lanes whose columns `col(column, fill)` reads (`fill` in the
+    /// lanes past `n`).
+    #[inline(always)]
+    fn from_lanes(rays: &RayBatch, n: usize, col: impl Fn(&[f32], f32) -> F32s) -> Packet {
         let o = Vec3s::new(col(&rays.ox, 0.0), col(&rays.oy, 0.0), col(&rays.oz, 0.0));
         let d = Vec3s::new(col(&rays.dx, 1.0), col(&rays.dy, 1.0), col(&rays.dz, 1.0));
         let (tnear, tfar) = (col(&rays.tnear, 1.0), col(&rays.tfar, 0.0));

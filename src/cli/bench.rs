@@ -288,16 +288,15 @@ fn bench_kind(
                     let t0 = Instant::now();
                     let work = |c: &RayBatch| {
                         let ts = Instant::now();
-                        let sc = c.permuted(&sort_order(c));
+                        let order = sort_order(c);
                         let sd = ts.elapsed();
-                        trace_time(
-                            native,
-                            std::slice::from_ref(&sc),
-                            occ,
-                            TraceMode::Packets,
-                            coh,
-                            1,
-                        );
+                        let packets = TraceMode::Packets;
+                        if occ {
+                            native.occluded_ordered(c, &order, &mut Vec::new(), packets, coh);
+                        } else {
+                            let mut h = HitBatch::default();
+                            native.intersect_ordered(c, &order, &mut h, packets, coh);
+                        }
                         sd
                     };
                     let st = if t <= 1 {

@@ -364,25 +364,34 @@ pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
     npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))
 }
 
-/// Traces a batch on `threads` threads in chunks, preserving order.
+/// Traces a batch on `threads` threads in chunks; `hits[i]` is ray `i`'s hit. With `sorted`,
+/// each chunk is traced in its [`sort_order`](crate::render::wavefront::sort_order).
 pub fn trace_parallel(
     accel: &dyn Intersector,
     rays: &RayBatch,
     mode: TraceMode,
     threads: usize,
+    sorted: bool,
 ) -> HitBatch {
-    const CHUNK: usize = 4096;
+    // Sorted queues are sorted one at a time, as the renderer does (a whole file at once
+    // misses the cache: ~100 ns/ray at 2 M rays against ~5 ns/ray in 64 k queues).
+    let chunk = if sorted { 1 << 16 } else { 4096 };
     let chunks: Vec<(usize, usize)> = (0..rays.len())
-        .step_by(CHUNK)
-        .map(|s| (s, (s + CHUNK).min(rays.len())))
+        .step_by(chunk)
+        .map(|s| (s, (s + chunk).min(rays.len())))
         .collect();
     let run = || {
         chunks
             .par_iter()
             .map(|&(s, e)| {
-                let part = RayBatch::from_rays(&(s..e).map(|i| rays.get(i)).collect::<Vec<_>>());
+                let part = rays.range(s, e);
                 let mut h = HitBatch::default();
-                accel.intersect(&part, &mut h, mode, Coherence::Incoherent);
+                if sorted {
+                    let order = crate::render::wavefront::sort_order(&part);
+                    accel.intersect_ordered(&part, &order, &mut h, mode, Coherence::Incoherent);
+                } else {
+                    accel.intersect(&part, &mut h, mode, Coherence::Incoherent);
+                }
                 h
             })
             .collect::<Vec<_>>()
@@ -415,31 +424,8 @@ fn cmd_trace(a: TraceArgs) -> Result<()> {
         TraceMode::Packets
     };
     let tt = Instant::now();
-    let hits = match a.order {
-        Order::Given => trace_parallel(accel.as_ref(), &rays, mode, a.threads),
-        Order::Sorted => {
-            // Sorted a queue at a time, as the renderer does (a whole file at once misses
-            // the cache: ~100 ns/ray at 2 M rays against ~30 ns/ray in 64 k queues).
-            const QUEUE: usize = 1 << 16;
-            let mut perm = Vec::with_capacity(rays.len());
-            for s in (0..rays.len()).step_by(QUEUE) {
-                let e = (s + QUEUE).min(rays.len());
-                let q = rays.permuted(&(s as u32..e as u32).collect::<Vec<_>>());
-                perm.extend(
-                    crate::render::wavefront::sort_order(&q)
-                        .into_iter()
-                        .map(|i| i + s as u32),
-                );
-            }
-            let sorted = rays.permuted(&perm);
-            let hs = trace_parallel(accel.as_ref(), &sorted, mode, a.threads);
-            let mut out = HitBatch::misses(rays.len());
-            for (k, &i) in perm.iter().enumerate() {
-                out.set(i as usize, hs.get(k));
-            }
-            out
-        }
-    };
+    let sorted = matches!(a.order, Order::Sorted);
+    let hits = trace_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
     let trace = tt.elapsed().as_secs_f64();
     write_atomic(&a.output, &npy::write_hits(&hits))?;
     let hit_count = hits.prim.iter().filter(|&&p| p >= 0).count();

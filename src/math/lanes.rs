@@ -10,6 +10,8 @@ use std::ops::{Add, Mul, Neg, Sub};
 mod width {
     /// One SIMD register of `f32` lanes.
     pub type F32s = wide::f32x16;
+    /// One SIMD register of `i32` lanes, as many as [`F32s`].
+    pub type I32s = wide::i32x16;
     /// Number of lanes in [`F32s`].
     pub const LANES: usize = 16;
 }
@@ -17,10 +19,12 @@ mod width {
 mod width {
     /// One SIMD register of `f32` lanes.
     pub type F32s = wide::f32x8;
+    /// One SIMD register of `i32` lanes, as many as [`F32s`].
+    pub type I32s = wide::i32x8;
     /// Number of lanes in [`F32s`].
     pub const LANES: usize = 8;
 }
-pub use width::{F32s, LANES};
+pub use width::{F32s, I32s, LANES};
 
 /// A lane mask: all bits set in a lane that is true (the result of a `simd_*` comparison).
 pub type Mask = F32s;
