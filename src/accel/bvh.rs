@@ -2,9 +2,10 @@
 
 use glam::{Vec3, Vec3A};
 use obvhs::{bvh2::builder::build_bvh2_from_tris, triangle::Triangle, BvhBuildParams};
+use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
-use super::triangles::TriangleSoa;
+use super::triangles::{TriangleSoa, BLOCK};
 
 /// Deepest tree the fixed-size traversal stacks accept.
 pub const MAX_DEPTH: usize = 250;
@@ -40,7 +41,15 @@ impl BuildQuality {
     fn params(self) -> BvhBuildParams {
         match self {
             BuildQuality::Fast => BvhBuildParams::fast_build(),
-            BuildQuality::Medium => BvhBuildParams::medium_build(),
+            // obvhs' medium preset with lighter reinsertion (0.05 → 0.02 of the nodes) and
+            // none after the leaf collapse. Teapot at 1 M triangles, 1 thread: build
+            // 0.69-1.07 → 0.56-0.91 s (Embree HIGH robust 0.34-0.56 s in the same runs),
+            // nodes and triangles tested per ray within 1 % of the preset on every ray kind.
+            BuildQuality::Medium => BvhBuildParams {
+                reinsertion_batch_ratio: 0.02,
+                post_collapse_reinsertion_batch_ratio_multiplier: 0.0,
+                ..BvhBuildParams::medium_build()
+            },
             BuildQuality::High => BvhBuildParams::slow_build(),
         }
     }
@@ -69,6 +78,7 @@ impl Bvh {
     pub fn build(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Bvh, BuildError> {
         let start = Instant::now();
         let keep: Vec<u32> = (0..tris.len() as u32)
+            .into_par_iter()
             .filter(|&i| tris[i as usize].iter().all(|p| p.is_finite()))
             .collect();
         if keep.is_empty() {
@@ -85,7 +95,7 @@ impl Bvh {
             });
         }
         let input: Vec<Triangle> = keep
-            .iter()
+            .par_iter()
             .map(|&i| {
                 let t = &tris[i as usize];
                 Triangle {
@@ -123,11 +133,12 @@ impl Bvh {
             }
         }
         // One block per leaf, leaves renumbered to their block's first row.
-        let mut soa = TriangleSoa::default();
+        let mut leaves = Vec::new();
         for n in nodes.iter_mut().filter(|n| n.is_leaf()) {
-            let leaf = &order[n.first as usize..(n.first + n.count) as usize];
-            n.first = soa.push_leaf(tris, leaf);
+            leaves.push(&order[n.first as usize..(n.first + n.count) as usize]);
+            n.first = ((leaves.len() - 1) * BLOCK) as u32;
         }
+        let soa = TriangleSoa::from_leaves(tris, &leaves);
         Ok(Bvh {
             nodes,
             tris: soa,

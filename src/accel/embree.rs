@@ -83,6 +83,9 @@ pub struct EmbreeIntersector {
     count: usize,
     pub version: isize,
     pub flags: SceneFlags,
+    /// Wall time from the new scene to its commit: buffers filled and BVH built (device
+    /// creation, which starts Embree's thread pool, is not in it).
+    pub build_time: std::time::Duration,
 }
 
 // SAFETY: after rtcCommitScene an Embree scene is immutable and Embree documents
@@ -121,6 +124,7 @@ impl EmbreeIntersector {
                 "Embree library version {version} is not supported: its RTCRayHit layout is known for 4.3 to 4.x only (run scripts/setup-embree for Embree 4.4)"
             ));
         }
+        let start = std::time::Instant::now();
         // SAFETY: every call below uses handles created here and buffers Embree allocated
         // with exactly the sizes written; the scene is committed before use.
         let scene = unsafe {
@@ -172,6 +176,7 @@ impl EmbreeIntersector {
             sys::rtcCommitScene(scene);
             scene
         };
+        let build_time = start.elapsed();
         // SAFETY: device is live.
         let err = unsafe { sys::rtcGetDeviceError(device) };
         if err != sys::RTCError::NONE {
@@ -188,6 +193,7 @@ impl EmbreeIntersector {
             count: tris.len(),
             version,
             flags,
+            build_time,
         })
     }
 

@@ -28,28 +28,41 @@ pub struct TriangleSoa {
 }
 
 impl TriangleSoa {
-    /// Appends one leaf (at most [`BLOCK`] triangles, indices into `tris`) and returns its
-    /// first row.
-    pub fn push_leaf(&mut self, tris: &[[Vec3; 3]], leaf: &[u32]) -> u32 {
-        assert!(
-            leaf.len() <= BLOCK,
-            "a leaf holds at most {BLOCK} triangles"
-        );
-        let first = (self.blocks.len() * BLOCK) as u32;
-        let mut b = Block([[0.0; BLOCK]; 9]);
-        for (l, &i) in leaf.iter().enumerate() {
-            for v in 0..3 {
-                for a in 0..3 {
-                    b.0[3 * v + a][l] = tris[i as usize][v][a];
+    /// One block per leaf, in the order given (leaf `k` is block `k`, first row `8k`); each
+    /// leaf holds at most [`BLOCK`] indices into `tris`. Blocks are filled in parallel.
+    pub fn from_leaves(tris: &[[Vec3; 3]], leaves: &[&[u32]]) -> Self {
+        use rayon::prelude::*;
+        let blocks: Vec<Block> = leaves
+            .par_iter()
+            .map(|leaf| {
+                assert!(
+                    leaf.len() <= BLOCK,
+                    "a leaf holds at most {BLOCK} triangles"
+                );
+                let mut b = Block([[0.0; BLOCK]; 9]);
+                for (l, &i) in leaf.iter().enumerate() {
+                    for v in 0..3 {
+                        for a in 0..3 {
+                            b.0[3 * v + a][l] = tris[i as usize][v][a];
+                        }
+                    }
                 }
-            }
+                b
+            })
+            .collect();
+        let mut prim = vec![-1; leaves.len() * BLOCK];
+        prim.par_chunks_mut(BLOCK)
+            .zip(leaves)
+            .for_each(|(p, leaf)| {
+                for (p, &i) in p.iter_mut().zip(leaf.iter()) {
+                    *p = i as i32;
+                }
+            });
+        Self {
+            blocks,
+            prim,
+            len: leaves.iter().map(|l| l.len()).sum(),
         }
-        self.blocks.push(b);
-        self.prim.extend(leaf.iter().map(|&i| i as i32));
-        self.prim
-            .extend(std::iter::repeat_n(-1, BLOCK - leaf.len()));
-        self.len += leaf.len();
-        first
     }
 
     /// Number of real (unpadded) rows.

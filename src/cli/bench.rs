@@ -2,7 +2,7 @@
 //! in the same run, with the native/Embree ratios of the speed targets.
 
 use super::{make_rays, CliError, LoadArgs, RayKind};
-use crate::accel::bvh::{BuildQuality, Bvh};
+use crate::accel::bvh::BuildQuality;
 use crate::accel::stats::Counters;
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::render::wavefront::sort_order;
@@ -397,15 +397,21 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
     if a.threads > 1 {
         threads.push(a.threads);
     }
+    // The target compares single-threaded builds; the whole native structure is timed
+    // (the BVH2 with its triangle blocks, and the 8-wide tree for single rays).
     let mut native_secs = f64::INFINITY;
     for &t in &threads {
+        let workers = pool(t);
         let s = best_of(a.reps, || {
             let t0 = Instant::now();
-            let b = pool(t).install(|| Bvh::build(&tris, BuildQuality::Medium));
+            let b = workers.install(|| NativeIntersector::new(&tris, BuildQuality::Medium));
+            let d = t0.elapsed();
             drop(b);
-            t0.elapsed()
+            d
         });
-        native_secs = native_secs.min(s);
+        if t == 1 {
+            native_secs = s;
+        }
         build.push(BuildRow {
             backend: "native",
             flags: "-",
@@ -430,12 +436,11 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
             ] {
                 for &t in &threads {
                     let s = best_of(a.reps, || {
-                        let t0 = Instant::now();
+                        // Scene build and commit only: a device is made once per program.
                         let e = EmbreeIntersector::with_threads(&tris, flags, Some(t));
-                        drop(e);
-                        t0.elapsed()
+                        e.map_or(Duration::MAX, |e| e.build_time)
                     });
-                    if t == *threads.last().unwrap() {
+                    if t == 1 {
                         best_e = best_e.min(s);
                     }
                     build.push(BuildRow {
@@ -512,7 +517,7 @@ fn print_table(r: &SceneReport) {
     }
     if let Some(t) = &r.build_target {
         println!(
-            "  build ratio (embree time / native time): {:.2} (target >= {})",
+            "  build ratio, 1 thread (embree time / native time): {:.2} (target >= {})",
             t.ratio, t.required
         );
     }
