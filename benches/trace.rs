@@ -14,6 +14,10 @@ use packtrace::scene::{load, Limits, Scene};
 use std::path::Path;
 use std::time::Duration;
 
+/// The allocator of the packtrace binary, so that the benches measure what it runs.
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn teapot(steps: u32) -> Scene {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/teapot.toml");
     load(

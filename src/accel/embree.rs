@@ -278,17 +278,17 @@ impl EmbreeIntersector {
         }
     }
 
-    /// Packet of up to 16 rays from `start`.
+    /// Packet of up to 16 rays from `start`. `rh` is reused across the packets of a batch:
+    /// every field Embree reads is rewritten for the valid lanes, and the others are masked.
     fn intersect16(
         &self,
         rays: &RayBatch,
         start: usize,
         hits: &mut HitBatch,
+        rh: &mut RtcRayHit16,
         args: &mut sys::RTCIntersectArguments,
     ) {
         let n = (rays.len() - start).min(16);
-        // SAFETY: all-zero is a valid RTCRayHit16 bit pattern (plain floats and ints).
-        let mut rh: Box<RtcRayHit16> = Box::new(unsafe { std::mem::zeroed() });
         let mut valid = [0i32; 16];
         for l in 0..n {
             let r = rays.get(start + l);
@@ -314,7 +314,7 @@ impl EmbreeIntersector {
             sys::rtcIntersect16(
                 valid.as_ptr(),
                 self.scene,
-                &mut *rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
+                rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
                 args,
             )
         };
@@ -333,16 +333,16 @@ impl EmbreeIntersector {
         }
     }
 
+    /// Occlusion of up to 16 rays from `start`; `r16` is reused as in [`Self::intersect16`].
     fn occluded16(
         &self,
         rays: &RayBatch,
         start: usize,
         out: &mut [bool],
+        r16: &mut sys::RTCRay16,
         args: &mut sys::RTCOccludedArguments,
     ) {
         let n = (rays.len() - start).min(16);
-        // SAFETY: all-zero is a valid RTCRay16.
-        let mut r16: Box<sys::RTCRay16> = Box::new(unsafe { std::mem::zeroed() });
         let mut valid = [0i32; 16];
         for l in 0..n {
             let r = rays.get(start + l);
@@ -361,7 +361,7 @@ impl EmbreeIntersector {
             r16.mask[l] = u32::MAX;
         }
         // SAFETY: RTCRay16's layout did not change in 4.3; valid has 16 entries.
-        unsafe { sys::rtcOccluded16(valid.as_ptr(), self.scene, &mut *r16, args) };
+        unsafe { sys::rtcOccluded16(valid.as_ptr(), self.scene, r16, args) };
         for l in 0..n {
             out[start + l] = valid[l] != 0 && r16.tfar[l] == f32::NEG_INFINITY;
         }
@@ -413,8 +413,13 @@ impl Intersector for EmbreeIntersector {
                 }
             }
             TraceMode::Packets => {
+                // One packet struct per batch (a heap allocation per packet cost Embree
+                // up to a third of its shadow-packet rate under glibc malloc).
+                // SAFETY: all-zero is a valid RTCRayHit16 bit pattern (plain floats and
+                // ints); Box honours its 64-byte alignment.
+                let mut rh: Box<RtcRayHit16> = Box::new(unsafe { std::mem::zeroed() });
                 for start in (0..rays.len()).step_by(16) {
-                    self.intersect16(rays, start, hits, &mut args);
+                    self.intersect16(rays, start, hits, &mut rh, &mut args);
                 }
             }
         }
@@ -436,8 +441,10 @@ impl Intersector for EmbreeIntersector {
                 }
             }
             TraceMode::Packets => {
+                // SAFETY: all-zero is a valid RTCRay16 (plain floats and ints).
+                let mut r16: Box<sys::RTCRay16> = Box::new(unsafe { std::mem::zeroed() });
                 for start in (0..rays.len()).step_by(16) {
-                    self.occluded16(rays, start, out, &mut args);
+                    self.occluded16(rays, start, out, &mut r16, &mut args);
                 }
             }
         }

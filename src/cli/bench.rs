@@ -36,9 +36,12 @@ pub struct BenchArgs {
     /// Repetitions per measurement (the best is kept).
     #[arg(long, default_value_t = 3)]
     pub reps: u32,
-    /// Loop one native kernel of this kind (packets) for `--seconds`, for a profiler.
+    /// Loop one native kernel of this kind for `--seconds`, for a profiler.
     #[arg(long)]
     pub kernel: Option<Kind>,
+    /// Path of the `--kernel` loop: single rays, packets, or sorted wavefront.
+    #[arg(long, value_enum, default_value_t = KernelPath::Packets)]
+    pub kernel_path: KernelPath,
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
     /// Print one JSON object instead of the table.
@@ -201,6 +204,30 @@ fn chunks(rays: &RayBatch, n: usize) -> Vec<RayBatch> {
 
 const CHUNK: usize = 1 << 16;
 
+/// The path a `--kernel` loop runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum KernelPath {
+    Single,
+    Packets,
+    /// Sort each 64 k-ray chunk, then trace packets in that order.
+    Wavefront,
+}
+
+/// The native sorted wavefront over one queue: sort, then packets in that order. Returns
+/// the sort's share of the time.
+fn wavefront(native: &NativeIntersector, q: &RayBatch, occ: bool, coh: Coherence) -> Duration {
+    let ts = Instant::now();
+    let order = sort_order(q);
+    let sort = ts.elapsed();
+    let packets = TraceMode::Packets;
+    if occ {
+        native.occluded_ordered(q, &order, &mut Vec::new(), packets, coh);
+    } else {
+        native.intersect_ordered(q, &order, &mut HitBatch::default(), packets, coh);
+    }
+    sort
+}
+
 fn bench_kind(
     a: &BenchArgs,
     scene: &Scene,
@@ -286,19 +313,7 @@ fn bench_kind(
                 t,
                 Box::new(move || {
                     let t0 = Instant::now();
-                    let work = |c: &RayBatch| {
-                        let ts = Instant::now();
-                        let order = sort_order(c);
-                        let sd = ts.elapsed();
-                        let packets = TraceMode::Packets;
-                        if occ {
-                            native.occluded_ordered(c, &order, &mut Vec::new(), packets, coh);
-                        } else {
-                            let mut h = HitBatch::default();
-                            native.intersect_ordered(c, &order, &mut h, packets, coh);
-                        }
-                        sd
-                    };
+                    let work = |c: &RayBatch| wavefront(native, c, occ, coh);
                     let st = if t <= 1 {
                         given.iter().map(work).sum::<Duration>()
                     } else {
@@ -571,14 +586,20 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
         let mut traced = 0usize;
         let t0 = Instant::now();
         while Instant::now() < end {
-            trace_time(
-                &native,
-                &set,
-                k.occlusion(),
-                TraceMode::Packets,
-                k.coherence(),
-                1,
-            );
+            let (occ, coh) = (k.occlusion(), k.coherence());
+            match a.kernel_path {
+                KernelPath::Single => {
+                    trace_time(&native, &set, occ, TraceMode::Single, coh, 1);
+                }
+                KernelPath::Packets => {
+                    trace_time(&native, &set, occ, TraceMode::Packets, coh, 1);
+                }
+                KernelPath::Wavefront => {
+                    for c in &set {
+                        wavefront(&native, c, occ, coh);
+                    }
+                }
+            }
             traced += rays.len();
         }
         eprintln!(
