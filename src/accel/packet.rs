@@ -7,7 +7,7 @@ use super::single::ROBUST_SCALE;
 use super::stats::Stats;
 use super::triangles::{intersect_lanes, ShearedRays};
 use super::RayBatch;
-use crate::math::lanes::{bits, load, mask_from_bits, F32s, Mask, Vec3s, LANES};
+use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
 /// `valid` and never report a hit.
@@ -131,20 +131,6 @@ pub struct PacketHits {
     pub row: [i32; LANES],
 }
 
-/// Smallest entry distance among the lanes in `m`.
-#[inline(always)]
-fn min_lane(t: F32s, m: u32) -> f32 {
-    let a = t.as_array();
-    let mut best = f32::INFINITY;
-    let mut b = m;
-    while b != 0 {
-        let l = b.trailing_zeros() as usize;
-        b &= b - 1;
-        best = best.min(a[l]);
-    }
-    best
-}
-
 /// Nearest hits of the packet.
 pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
     let mut u = F32s::splat(0.0);
@@ -216,7 +202,7 @@ fn walk<S: Stats>(
         return;
     }
     let mut stack = [(0u32, 0u32, 0f32); MAX_DEPTH + 2];
-    stack[0] = (0, root, min_lane(t, root));
+    stack[0] = (0, root, min_in(t, root));
     let mut sp = 1usize;
     let mut done = 0u32;
     while sp > 0 {
@@ -224,7 +210,7 @@ fn walk<S: Stats>(
         let (mut node, mut active, tmin) = stack[sp];
         active &= !done;
         // Skip when every lane that reached it already has a nearer hit.
-        if active == 0 || tmin > max_lane(*tfar, active) {
+        if active == 0 || tmin > max_in(*tfar, active) {
             continue;
         }
         loop {
@@ -253,7 +239,7 @@ fn walk<S: Stats>(
                         } else {
                             (l + 1, l, bl, tl, br)
                         };
-                    stack[sp] = (far as u32, fm, min_lane(ft, fm));
+                    stack[sp] = (far as u32, fm, min_in(ft, fm));
                     sp += 1;
                     node = near as u32;
                     active = nm;
@@ -270,18 +256,4 @@ fn walk<S: Stats>(
             }
         }
     }
-}
-
-/// Largest current tfar among the lanes in `m`.
-#[inline(always)]
-fn max_lane(t: F32s, m: u32) -> f32 {
-    let a = t.as_array();
-    let mut best = f32::NEG_INFINITY;
-    let mut b = m;
-    while b != 0 {
-        let l = b.trailing_zeros() as usize;
-        b &= b - 1;
-        best = best.max(a[l]);
-    }
-    best
 }

@@ -35,16 +35,57 @@ pub fn bits(m: Mask) -> u32 {
     m.to_bitmask()
 }
 
-/// The all-true or all-false mask.
+/// `1 << i` in lane `i`.
+const LANE_BITS: [i32; LANES] = {
+    let mut a = [0i32; LANES];
+    let mut i = 0;
+    while i < LANES {
+        a[i] = 1 << i;
+        i += 1;
+    }
+    a
+};
+
+/// The mask whose lane i is true when bit i of `b` is set (the inverse of [`bits`]): one
+/// AND and one compare.
 #[inline(always)]
 pub fn mask_from_bits(b: u32) -> Mask {
-    let mut a = [0.0f32; LANES];
-    for (i, x) in a.iter_mut().enumerate() {
-        if b >> i & 1 == 1 {
-            *x = f32::from_bits(u32::MAX);
-        }
+    let lane = I32s::new(LANE_BITS);
+    let m = (I32s::splat(b as i32) & lane).simd_eq(lane);
+    wide::bytemuck::cast(m)
+}
+
+/// Largest lane of `x`.
+#[inline(always)]
+pub fn hmax(x: F32s) -> f32 {
+    #[cfg(target_feature = "avx512f")]
+    {
+        // SAFETY: AVX-512F is enabled at compile time (this branch's cfg), so the
+        // instruction exists on every CPU this build runs on.
+        unsafe { std::arch::x86_64::_mm512_reduce_max_ps(x.into()) }
     }
-    F32s::new(a)
+    #[cfg(not(target_feature = "avx512f"))]
+    {
+        x.to_array().into_iter().fold(f32::NEG_INFINITY, f32::max)
+    }
+}
+
+/// Smallest lane of `x`.
+#[inline(always)]
+pub fn hmin(x: F32s) -> f32 {
+    -hmax(-x)
+}
+
+/// Largest lane of `x` among the lanes in `m` (−∞ when `m` is empty): no loop over lanes.
+#[inline(always)]
+pub fn max_in(x: F32s, m: u32) -> f32 {
+    hmax(mask_from_bits(m).select(x, F32s::splat(f32::NEG_INFINITY)))
+}
+
+/// Smallest lane of `x` among the lanes in `m` (+∞ when `m` is empty).
+#[inline(always)]
+pub fn min_in(x: F32s, m: u32) -> f32 {
+    hmin(mask_from_bits(m).select(x, F32s::splat(f32::INFINITY)))
 }
 
 /// Loads `LANES` floats starting at `i`; the slice must hold `i + LANES` values.
@@ -138,6 +179,28 @@ mod tests {
             assert_eq!(c.lane(i), a.cross(b));
             assert!((d.as_array()[i] - a.dot(b)).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn masked_lane_extremes_match_a_scalar_scan() {
+        let mut r = crate::math::rng::SplitMix(3);
+        for _ in 0..200 {
+            let a: [f32; LANES] = std::array::from_fn(|_| r.next_f32() * 200.0 - 100.0);
+            let m = (r.next_f32() * (1u64 << LANES) as f32) as u32 & ((1u64 << LANES) - 1) as u32;
+            let x = F32s::new(a);
+            let want_max = (0..LANES)
+                .filter(|i| m >> i & 1 == 1)
+                .map(|i| a[i])
+                .fold(f32::NEG_INFINITY, f32::max);
+            let want_min = (0..LANES)
+                .filter(|i| m >> i & 1 == 1)
+                .map(|i| a[i])
+                .fold(f32::INFINITY, f32::min);
+            assert_eq!(max_in(x, m), want_max, "{a:?} {m:b}");
+            assert_eq!(min_in(x, m), want_min, "{a:?} {m:b}");
+        }
+        assert_eq!(max_in(F32s::splat(1.0), 0), f32::NEG_INFINITY);
+        assert_eq!(hmax(F32s::splat(-0.5)), -0.5);
     }
 
     #[test]
