@@ -186,9 +186,25 @@ impl Order<'_> {
     fn packet(self, rays: &RayBatch, start: usize, n: usize) -> Packet {
         match self {
             Order::Given => Packet::load(rays, start, n),
-            Order::By(o) => Packet::gather(rays, &o[start..start + n]),
+            Order::By(o) => {
+                let idx = &o[start..start + n];
+                // A sorted coherent queue keeps long runs of consecutive rays (the sort is
+                // stable): those load as contiguous columns instead of lane by lane.
+                if n == LANES && is_run(idx) {
+                    Packet::load(rays, idx[0] as usize, n)
+                } else {
+                    Packet::gather(rays, idx)
+                }
+            }
         }
     }
+}
+
+/// Whether `idx` (LANES entries) is `first, first + 1, ...`.
+#[inline(always)]
+fn is_run(idx: &[u32]) -> bool {
+    let first = idx[0];
+    idx.iter().enumerate().all(|(l, &i)| i == first.wrapping_add(l as u32))
 }
 
 impl Intersector for NativeIntersector {
