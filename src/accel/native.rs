@@ -3,11 +3,12 @@
 use super::bvh::{BuildError, BuildQuality, Bvh};
 use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
-use super::triangles::refine_bary;
+use super::triangles::refine_bary8;
 use super::wide::{collapse, WideNode};
 use super::{check_order, single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::math::lanes::LANES;
 use glam::Vec3;
+use wide::f64x8;
 
 /// Native tracer over one BVH.
 pub struct NativeIntersector {
@@ -63,12 +64,17 @@ impl NativeIntersector {
         stats: &mut S,
     ) {
         hits.reset(rays.len());
+        // Hits whose barycentrics are refined at the end, eight at a time: (ray, SoA row).
+        let mut pending: Vec<(u32, u32)> = Vec::new();
         match mode {
             TraceMode::Single => {
                 for j in 0..rays.len() {
                     let i = order.ray(j);
-                    let h = single::intersect(&self.bvh, &self.wide, &rays.get(i), stats);
-                    hits.set(i, h);
+                    let (h, row) = single::nearest(&self.bvh, &self.wide, &rays.get(i), stats);
+                    if row >= 0 {
+                        hits.set(i, h);
+                        pending.push((i as u32, row as u32));
+                    }
                 }
             }
             TraceMode::Packets => {
@@ -80,22 +86,50 @@ impl NativeIntersector {
                         let row = h.row[l];
                         if row >= 0 {
                             let i = order.ray(start + l);
-                            let r = rays.get(i);
-                            let fb = (h.u.as_array()[l], h.v.as_array()[l]);
-                            let (u, v) =
-                                refine_bary(r.org, r.dir, &self.bvh.tris.row(row as usize), fb);
                             hits.set(
                                 i,
                                 Hit {
                                     t: h.t.as_array()[l],
-                                    u,
-                                    v,
+                                    u: h.u.as_array()[l],
+                                    v: h.v.as_array()[l],
                                     prim: self.bvh.tris.prim[row as usize],
                                 },
                             );
+                            pending.push((i as u32, row as u32));
                         }
                     }
                 }
+            }
+        }
+        self.refine(rays, &pending, hits);
+    }
+
+    /// Stage after traversal: the f64 barycentrics of every hit in `pending` (ray, SoA row),
+    /// eight hits per [`refine_bary8`] call. Primary single rays: refining one hit at a
+    /// time took 22 % of the kernel.
+    fn refine(&self, rays: &RayBatch, pending: &[(u32, u32)], hits: &mut HitBatch) {
+        for group in pending.chunks(8) {
+            let z = [[0.0f64; 8]; 3];
+            let (mut o, mut d, mut p) = (z, z, [z; 3]);
+            let mut fb = ([0.0f32; 8], [0.0f32; 8]);
+            for (l, &(i, row)) in group.iter().enumerate() {
+                let (i, r) = (i as usize, rays.get(i as usize));
+                let tri = self.bvh.tris.row(row as usize);
+                for a in 0..3 {
+                    o[a][l] = r.org[a] as f64;
+                    d[a][l] = r.dir[a] as f64;
+                    for (v, pv) in p.iter_mut().enumerate() {
+                        pv[a][l] = tri[v][a] as f64;
+                    }
+                }
+                fb.0[l] = hits.u[i];
+                fb.1[l] = hits.v[i];
+            }
+            let x = |c: [[f64; 8]; 3]| c.map(f64x8::new);
+            let (u, v) = refine_bary8(x(o), x(d), p.map(x), fb);
+            for (l, &(i, _)) in group.iter().enumerate() {
+                hits.u[i as usize] = u[l];
+                hits.v[i as usize] = v[l];
             }
         }
     }
@@ -204,7 +238,9 @@ impl Order<'_> {
 #[inline(always)]
 fn is_run(idx: &[u32]) -> bool {
     let first = idx[0];
-    idx.iter().enumerate().all(|(l, &i)| i == first.wrapping_add(l as u32))
+    idx.iter()
+        .enumerate()
+        .all(|(l, &i)| i == first.wrapping_add(l as u32))
 }
 
 impl Intersector for NativeIntersector {

@@ -180,9 +180,20 @@ fn leaf8(
 
 /// Nearest hit of one ray.
 pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> Hit {
+    let (mut h, row) = nearest(bvh, wide, ray, stats);
+    if row >= 0 {
+        (h.u, h.v) = refine_bary(ray.org, ray.dir, &bvh.tris.row(row as usize), (h.u, h.v));
+    }
+    h
+}
+
+/// Nearest hit of one ray with the f32 barycentrics of the leaf test, and the SoA row hit
+/// (-1: miss); the caller refines the barycentrics ([`refine_bary`] or, for many hits,
+/// [`super::triangles::refine_bary8`]).
+pub fn nearest<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> (Hit, i64) {
     let mut best = Hit::MISS;
     if !ray.is_valid() {
-        return best;
+        return (best, -1);
     }
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
@@ -209,14 +220,8 @@ pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut 
     if row >= 0 {
         best.t = tfar;
         best.prim = bvh.tris.prim[row as usize];
-        (best.u, best.v) = refine_bary(
-            ray.org,
-            ray.dir,
-            &bvh.tris.row(row as usize),
-            (best.u, best.v),
-        );
     }
-    best
+    (best, row)
 }
 
 /// Whether anything lies within `[tnear, tfar]` along the ray.

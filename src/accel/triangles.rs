@@ -4,6 +4,7 @@
 use crate::math::lanes::{bits, F32s, Mask, Vec3s, LANES};
 
 use glam::Vec3;
+use wide::f64x8;
 
 /// Triangles per block: one BVH leaf is one block (leaves hold at most this many).
 pub const BLOCK: usize = 8;
@@ -301,21 +302,84 @@ pub fn intersect_lanes(
 /// (Möller–Trumbore), moved onto the triangle. Once per hit ray, after traversal: the f32
 /// values of the sheared test lose digits when the origin is far from a small triangle
 /// (their error grows as distance / triangle size × 2⁻²⁴), and so would any f32 formula
-/// through the hit point, whose error along the ray grows the same way.
+/// through the hit point, whose error along the ray grows the same way. [`refine_bary8`]
+/// computes the same, bit for bit, eight hits at a time.
 #[inline]
 pub fn refine_bary(o: Vec3, d: Vec3, p: &[Vec3; 3], fallback: (f32, f32)) -> (f32, f32) {
-    let v = |q: Vec3| glam::DVec3::new(q.x as f64, q.y as f64, q.z as f64);
-    let (p0, e1, e2) = (v(p[0]), v(p[1]) - v(p[0]), v(p[2]) - v(p[0]));
-    let dd = v(d);
-    let pv = dd.cross(e2);
-    let det = e1.dot(pv);
-    if det == 0.0 || !det.is_finite() {
-        return fallback;
+    let f = |q: Vec3| [q.x as f64, q.y as f64, q.z as f64];
+    let (u, v, ok) = mt_f64(f(o), f(d), [f(p[0]), f(p[1]), f(p[2])]);
+    if ok {
+        (u as f32, v as f32)
+    } else {
+        fallback
     }
-    let tv = v(o) - p0;
+}
+
+/// The f64 Möller–Trumbore barycentrics of [`refine_bary`] over any lane type `T` (f64 or
+/// f64x8): `(u, v, det)`, and whether `det` is usable (non-zero, finite). Written once so that
+/// the scalar and the SIMD version perform the same operations in the same order.
+#[inline(always)]
+fn mt<T>(o: [T; 3], d: [T; 3], p: [[T; 3]; 3]) -> (T, T, T)
+where
+    T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
+{
+    let sub = |a: [T; 3], b: [T; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let cross = |a: [T; 3], b: [T; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let dot = |a: [T; 3], b: [T; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (e1, e2) = (sub(p[1], p[0]), sub(p[2], p[0]));
+    let pv = cross(d, e2);
+    let det = dot(e1, pv);
+    let tv = sub(o, p[0]);
+    (dot(tv, pv), dot(d, cross(tv, e1)), det)
+}
+
+/// Scalar [`mt`], divided by det and moved onto the triangle.
+#[inline]
+fn mt_f64(o: [f64; 3], d: [f64; 3], p: [[f64; 3]; 3]) -> (f64, f64, bool) {
+    let (nu, nv, det) = mt(o, d, p);
+    if det == 0.0 || !det.is_finite() {
+        return (0.0, 0.0, false);
+    }
     let inv = 1.0 / det;
-    let (u, w) = super::compare::onto_triangle(tv.dot(pv) * inv, dd.dot(tv.cross(e1)) * inv);
-    (u as f32, w as f32)
+    let (u, v) = super::compare::onto_triangle(nu * inv, nv * inv);
+    (u, v, true)
+}
+
+/// [`refine_bary`] for eight hits in f64 lanes: rays `o`, `d` and triangles `p` by lane
+/// (`p[vertex][axis]`), `fallback` where the determinant is unusable. Lanes past the real
+/// hits may hold anything; their results are ignored.
+#[inline]
+pub fn refine_bary8(
+    o: [f64x8; 3],
+    d: [f64x8; 3],
+    p: [[f64x8; 3]; 3],
+    fallback: ([f32; 8], [f32; 8]),
+) -> ([f32; 8], [f32; 8]) {
+    let (nu, nv, det) = mt(o, d, p);
+    let (zero, one) = (f64x8::splat(0.0), f64x8::splat(1.0));
+    let ok = det.simd_ne(zero) & det.is_finite();
+    let inv = one / det;
+    // onto_triangle: clamp to [0, 1], then scale onto u + v <= 1.
+    let u = (nu * inv).clamp(zero, one);
+    let v = (nv * inv).clamp(zero, one);
+    let s = u + v;
+    let over = s.simd_gt(one);
+    let (u, v) = (over.select(u / s, u), over.select(v / s, v));
+    let (u, v, ok) = (u.to_array(), v.to_array(), ok.to_bitmask());
+    let mut out = fallback;
+    for l in 0..8 {
+        if ok >> l & 1 == 1 {
+            out.0[l] = u[l] as f32;
+            out.1[l] = v[l] as f32;
+        }
+    }
+    out
 }
 
 /// Scalar version of [`intersect_lanes`] for one ray and one triangle (tests and tools):
@@ -351,6 +415,60 @@ mod tests {
         Vec3::new(1.0, 0.0, 0.0),
         Vec3::new(0.0, 1.0, 0.0),
     ];
+
+    #[test]
+    fn eight_lane_refinement_is_bit_identical_to_the_scalar_one() {
+        let mut r = crate::math::rng::SplitMix(17);
+        let v3 = |r: &mut crate::math::rng::SplitMix, s: f32| {
+            Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * s - s / 2.0
+        };
+        let mut checked = 0;
+        for round in 0..400 {
+            let scale = [1e-4, 1.0, 1e4][round % 3];
+            let mut rays = Vec::new();
+            let mut tris = Vec::new();
+            for l in 0..8 {
+                let p0 = v3(&mut r, scale);
+                let mut t = [p0, p0 + v3(&mut r, scale), p0 + v3(&mut r, scale)];
+                if l == 3 {
+                    t[2] = t[0]; // e2 = 0, so det = 0: the fallback must come back
+                }
+                let o = v3(&mut r, scale * 4.0);
+                // Aim near the triangle, sometimes outside it (clamping, u + v > 1).
+                let target =
+                    t[0] + (t[1] - t[0]) * r.next_f32() * 1.4 + (t[2] - t[0]) * r.next_f32() * 0.6;
+                rays.push((o, target - o));
+                tris.push(t);
+            }
+            let fb = (
+                std::array::from_fn(|l| l as f32 * 0.1),
+                std::array::from_fn(|l| l as f32 * 0.01),
+            );
+            let lanes = |f: &dyn Fn(usize) -> f32| f64x8::new(std::array::from_fn(|l| f(l) as f64));
+            let o = [0, 1, 2].map(|a| lanes(&|l| rays[l].0[a]));
+            let d = [0, 1, 2].map(|a| lanes(&|l| rays[l].1[a]));
+            let p = [0, 1, 2].map(|v| [0, 1, 2].map(|a| lanes(&|l| tris[l][v][a])));
+            let (u8s, v8s) = refine_bary8(o, d, p, fb);
+            for l in 0..8 {
+                let (u, v) = refine_bary(rays[l].0, rays[l].1, &tris[l], (fb.0[l], fb.1[l]));
+                assert_eq!(
+                    (u.to_bits(), v.to_bits()),
+                    (u8s[l].to_bits(), v8s[l].to_bits()),
+                    "lane {l} round {round}"
+                );
+                assert!(
+                    (0.0..=1.0).contains(&u) && (0.0..=1.0).contains(&v) && u + v <= 1.0 + 1e-6
+                );
+                checked += 1;
+            }
+            assert_eq!(
+                (u8s[3], v8s[3]),
+                (fb.0[3], fb.1[3]),
+                "degenerate lane keeps its fallback"
+            );
+        }
+        assert_eq!(checked, 3200);
+    }
 
     #[test]
     fn known_hit_gives_t_and_embree_barycentrics() {

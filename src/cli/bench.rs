@@ -414,7 +414,6 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
     }
     // The target compares single-threaded builds; the whole native structure is timed
     // (the BVH2 with its triangle blocks, and the 8-wide tree for single rays).
-    let mut native_secs = f64::INFINITY;
     for &t in &threads {
         let workers = pool(t);
         let s = best_of(a.reps, || {
@@ -424,9 +423,6 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
             drop(b);
             d
         });
-        if t == 1 {
-            native_secs = s;
-        }
         build.push(BuildRow {
             backend: "native",
             flags: "-",
@@ -473,6 +469,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
                     ),
                 ));
             }
+            let native_secs = build[0].seconds; // the single-threaded native build
             build_target = Some(Target {
                 native: "native build".into(),
                 embree: "embree HIGH build (faster flags)".into(),
