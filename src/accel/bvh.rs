@@ -28,6 +28,60 @@ impl Node {
     }
 }
 
+/// Two sibling nodes: one 64-byte cache line.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct NodePair([Node; 2]);
+
+/// The BVH2 nodes in 64-byte-aligned storage, read as a `[Node]` slice.
+///
+/// Invariant: node 0 is the root and node 1 an unused pad, so that every sibling pair
+/// `(first, first + 1)` starts at an even index and shares one cache line. (obvhs puts
+/// pairs at odd indices: every child-box fetch of a walk then touched two lines.)
+#[derive(Clone, Debug, Default)]
+pub struct Nodes {
+    pairs: Vec<NodePair>,
+    len: usize,
+}
+
+impl Nodes {
+    /// Stores a tree whose root is node 0 and whose sibling pairs start at odd indices
+    /// (obvhs' layout, and [`median_build`]'s): a pad goes in after the root, and every
+    /// inner node's `first` moves up by one.
+    fn pair_aligned(mut nodes: Vec<Node>) -> Nodes {
+        // A lone root (a leaf, or the empty tree's empty box) has no children to move.
+        if nodes.len() > 1 {
+            for n in nodes.iter_mut().filter(|n| !n.is_leaf()) {
+                debug_assert!(n.first % 2 == 1, "sibling pairs start at odd indices");
+                n.first += 1;
+            }
+        }
+        let pad = Node {
+            min: [f32::INFINITY; 3],
+            max: [f32::NEG_INFINITY; 3],
+            first: 0,
+            count: 0,
+        };
+        nodes.insert(1.min(nodes.len()), pad);
+        let len = nodes.len();
+        let pairs = nodes
+            .chunks(2)
+            .map(|c| NodePair([c[0], c.get(1).copied().unwrap_or_default()]))
+            .collect();
+        Nodes { pairs, len }
+    }
+}
+
+impl std::ops::Deref for Nodes {
+    type Target = [Node];
+    fn deref(&self) -> &[Node] {
+        // SAFETY: NodePair is repr(C) over [Node; 2] and 64 bytes (two 32-byte nodes, no
+        // padding), so the buffer of `pairs` holds 2·pairs.len() consecutive, initialised
+        // Nodes, and len <= 2·pairs.len() by construction.
+        unsafe { std::slice::from_raw_parts(self.pairs.as_ptr() as *const Node, self.len) }
+    }
+}
+
 /// Build quality presets of obvhs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
 pub enum BuildQuality {
@@ -58,7 +112,7 @@ impl BuildQuality {
 /// The acceleration structure: nodes, and the triangles in leaf order.
 #[derive(Clone, Debug)]
 pub struct Bvh {
-    pub nodes: Vec<Node>,
+    pub nodes: Nodes,
     pub tris: TriangleSoa,
     pub depth: usize,
     /// Wall time of the obvhs build proper.
@@ -83,12 +137,12 @@ impl Bvh {
             .collect();
         if keep.is_empty() {
             return Ok(Bvh {
-                nodes: vec![Node {
+                nodes: Nodes::pair_aligned(vec![Node {
                     min: [f32::INFINITY; 3],
                     max: [f32::NEG_INFINITY; 3],
                     first: 0,
                     count: 0,
-                }],
+                }]),
                 tris: TriangleSoa::default(),
                 depth: 1,
                 build_time: start.elapsed(),
@@ -139,6 +193,7 @@ impl Bvh {
             n.first = ((leaves.len() - 1) * BLOCK) as u32;
         }
         let soa = TriangleSoa::from_leaves(tris, &leaves);
+        let nodes = Nodes::pair_aligned(nodes);
         Ok(Bvh {
             nodes,
             tris: soa,
@@ -279,6 +334,18 @@ mod tests {
         assert!(bvh.depth < 64, "depth {}", bvh.depth);
     }
 
+    #[test]
+    fn sibling_pairs_share_a_cache_line() {
+        for tris in [soup(3000), soup(1)] {
+            let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+            assert_eq!(bvh.nodes.as_ptr() as usize % 64, 0);
+            assert!(!bvh.nodes[0].is_leaf() || bvh.nodes.len() <= 2);
+            for n in bvh.nodes.iter().filter(|n| !n.is_leaf() && n.first != 0) {
+                assert_eq!(n.first % 2, 0, "pair at an odd index");
+            }
+        }
+    }
+
     /// The parallel PLOC build gives the same tree whatever the thread count, so renders
     /// are bit-identical on any machine.
     #[test]
@@ -295,10 +362,14 @@ mod tests {
         for o in [&b, &c] {
             assert_eq!(a.tris.prim, o.tris.prim);
             assert_eq!(a.nodes.len(), o.nodes.len());
-            assert!(a.nodes.iter().zip(&o.nodes).all(|(x, y)| x.min == y.min
-                && x.max == y.max
-                && x.first == y.first
-                && x.count == y.count));
+            assert!(a
+                .nodes
+                .iter()
+                .zip(o.nodes.iter())
+                .all(|(x, y)| x.min == y.min
+                    && x.max == y.max
+                    && x.first == y.first
+                    && x.count == y.count));
         }
     }
 

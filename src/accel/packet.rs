@@ -137,7 +137,7 @@ pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
     let mut v = F32s::splat(0.0);
     let mut row = [-1i32; LANES];
     let mut tfar = p.tfar;
-    walk(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
+    walk::<S, true>(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
         let am = mask_from_bits(active);
         for r in first..first + count {
             let tri = bvh.tris.splat_row(r);
@@ -164,7 +164,7 @@ pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
 pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
     let mut blocked = 0u32;
     let mut tfar = p.tfar;
-    walk(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
+    walk::<S, false>(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
         let mut am = active & !blocked;
         for r in first..first + count {
             if am == 0 {
@@ -187,8 +187,12 @@ pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
 
 /// Packet walk. `leaf(first, count, active_lanes, &mut tfar)` tests a leaf and returns the
 /// lanes that are finished (occlusion); the walk ends when every valid lane is finished.
+/// `NEAREST`: lanes shorten their `tfar` as they hit, so a popped node is skipped when it
+/// lies behind every active lane's `tfar` (its entry distance rides on the stack). Without
+/// it (occlusion) a lane's `tfar` never shrinks while it is active, and that test, with its
+/// two lane reductions per node, is left out: shadow packets +x %.
 #[inline(always)]
-fn walk<S: Stats>(
+fn walk<S: Stats, const NEAREST: bool>(
     bvh: &Bvh,
     p: &Packet,
     tfar: &mut F32s,
@@ -210,7 +214,7 @@ fn walk<S: Stats>(
         let (mut node, mut active, tmin) = stack[sp];
         active &= !done;
         // Skip when every lane that reached it already has a nearer hit.
-        if active == 0 || tmin > max_in(*tfar, active) {
+        if active == 0 || (NEAREST && tmin > max_in(*tfar, active)) {
             continue;
         }
         loop {
@@ -239,7 +243,8 @@ fn walk<S: Stats>(
                         } else {
                             (l + 1, l, bl, tl, br)
                         };
-                    stack[sp] = (far as u32, fm, min_in(ft, fm));
+                    let t = if NEAREST { min_in(ft, fm) } else { 0.0 };
+                    stack[sp] = (far as u32, fm, t);
                     sp += 1;
                     node = near as u32;
                     active = nm;
