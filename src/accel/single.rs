@@ -10,7 +10,7 @@ use std::mem::MaybeUninit;
 use super::bvh::Bvh;
 use super::stats::Stats;
 use super::triangles::{exact_zero_edges, refine_bary, TriangleSoa};
-use super::wide::{WideNode, EMPTY, WIDTH};
+use super::wide::{WideNode, WIDTH};
 use super::{Hit, Ray};
 use wide::f32x8;
 
@@ -282,7 +282,9 @@ fn walk<S: Stats>(
         }
         let n = &wide[e as usize];
         stats.node(1);
-        let (tmin, mut hits) = p.slab8(n, *tfar);
+        let (tmin, hits) = p.slab8(n, *tfar);
+        // An empty slot's inverted box still passes the slab test: mask it out.
+        let mut hits = hits & n.filled();
         let ts = tmin.to_array();
         // Farthest first: insertion by entry distance over at most eight children.
         let mut order = [(0f32, 0usize); WIDTH];
@@ -290,10 +292,6 @@ fn walk<S: Stats>(
         while hits != 0 {
             let s = hits.trailing_zeros() as usize;
             hits &= hits - 1;
-            // An empty slot's inverted box still passes the slab test.
-            if n.child[s] == EMPTY {
-                continue;
-            }
             let mut j = k;
             while j > 0 && order[j - 1].0 < ts[s] {
                 order[j] = order[j - 1];

@@ -33,6 +33,13 @@ impl WideNode {
         }
     }
 
+    /// Bit set of the slots that hold a child (not [`EMPTY`]).
+    #[inline(always)]
+    pub fn filled(&self) -> u32 {
+        let c = wide::u32x8::new(self.child);
+        (!c.simd_eq(wide::u32x8::splat(EMPTY))).to_bitmask()
+    }
+
     #[inline(always)]
     pub fn lo(&self, axis: usize) -> f32x8 {
         f32x8::new(self.min[axis])
