@@ -206,6 +206,9 @@ impl Bvh {
     /// (1 per inner node visit, 1 per triangle test): a build-quality figure for reports.
     pub fn sah_cost(&self) -> f64 {
         let area = |n: &Node| {
+            if n.min[0] > n.max[0] {
+                return 0.0; // the pad node, or an empty tree
+            }
             let d = Vec3::from(n.max) - Vec3::from(n.min);
             (d.x * d.y + d.y * d.z + d.z * d.x).max(0.0) as f64
         };
@@ -331,6 +334,8 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&c| c == 1));
+        let sah = bvh.sah_cost();
+        assert!(sah.is_finite() && sah >= 1.0, "SAH cost {sah}");
         assert!(bvh.depth < 64, "depth {}", bvh.depth);
     }
 
