@@ -4,7 +4,7 @@ use super::bvh::{BuildError, BuildQuality, Bvh};
 use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
 use super::triangles::refine_bary8;
-use super::wide::{collapse, WideNode};
+use super::wide::{collapse_mapped, WideNode};
 use super::{check_order, single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use crate::math::lanes::LANES;
 use glam::Vec3;
@@ -16,16 +16,19 @@ pub struct NativeIntersector {
     pub bvh: Bvh,
     /// The same tree collapsed 8-wide (single rays).
     pub wide: Vec<WideNode>,
+    /// For each BVH2 node, the wide node of the same subtree (or `EMPTY`).
+    pub wide_of: Vec<u32>,
     count: usize,
 }
 
 impl NativeIntersector {
     pub fn new(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Self, BuildError> {
         let bvh = Bvh::build(tris, quality)?;
-        let wide = collapse(&bvh);
+        let (wide, wide_of) = collapse_mapped(&bvh);
         Ok(Self {
             bvh,
             wide,
+            wide_of,
             count: tris.len(),
         })
     }
@@ -81,7 +84,16 @@ impl NativeIntersector {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
-                    let h = packet::intersect(&self.bvh, &p, stats);
+                    let hand = packet::Handover {
+                        wide: &self.wide,
+                        wide_of: &self.wide_of,
+                    };
+                    let h = packet::intersect_hybrid(
+                        &self.bvh,
+                        Some((hand, packet::SWITCH)),
+                        &p,
+                        stats,
+                    );
                     for l in 0..n {
                         let row = h.row[l];
                         if row >= 0 {
@@ -360,6 +372,46 @@ mod tests {
             hits += b.is_hit() as usize;
         }
         assert!(hits > 500, "the test set must actually hit things: {hits}");
+    }
+
+    /// Handing lanes over to the wide tree (at the root, at 4 lanes, at 1) finds the same
+    /// nearest hits as packets that never hand over.
+    #[test]
+    fn hybrid_packets_find_the_hits_of_plain_packets() {
+        let tris = soup(3000, 12);
+        let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+        let rays = random_rays(2001, 13);
+        let hand = packet::Handover {
+            wide: &acc.wide,
+            wide_of: &acc.wide_of,
+        };
+        let mut hits = 0;
+        for start in (0..rays.len()).step_by(LANES) {
+            let n = (rays.len() - start).min(LANES);
+            let p = Packet::load(&rays, start, n);
+            let plain = packet::intersect(&acc.bvh, &p, &mut NoStats);
+            for switch in [LANES as u32, 4, 1] {
+                let h = packet::intersect_hybrid(&acc.bvh, Some((hand, switch)), &p, &mut NoStats);
+                for l in 0..n {
+                    assert_eq!(
+                        h.row[l] >= 0,
+                        plain.row[l] >= 0,
+                        "ray {} switch {switch}",
+                        start + l
+                    );
+                    if plain.row[l] >= 0 {
+                        let (a, b) = (h.t.as_array()[l], plain.t.as_array()[l]);
+                        assert!(
+                            (a - b).abs() <= 1e-6 * b.max(1.0),
+                            "ray {}: t {a} vs {b}",
+                            start + l
+                        );
+                    }
+                }
+            }
+            hits += plain.row[..n].iter().filter(|&&r| r >= 0).count();
+        }
+        assert!(hits > 500, "the set must hit: {hits}");
     }
 
     #[test]

@@ -3,10 +3,12 @@
 //! of the lanes that hit it, so leaves only test rays that reached them.
 
 use super::bvh::{Bvh, Node, MAX_DEPTH};
+use super::single;
 use super::single::ROBUST_SCALE;
 use super::stats::Stats;
 use super::triangles::{intersect_lanes, ShearedRays};
-use super::RayBatch;
+use super::wide::{WideNode, EMPTY};
+use super::{Ray, RayBatch};
 use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
@@ -131,32 +133,87 @@ pub struct PacketHits {
     pub row: [i32; LANES],
 }
 
+/// Where a packet with few active lanes hands them over to the single-ray walk: the 8-wide
+/// tree, and for each BVH2 node the wide node of the same subtree ([`EMPTY`] if none).
+#[derive(Clone, Copy)]
+pub struct Handover<'a> {
+    pub wide: &'a [WideNode],
+    pub wide_of: &'a [u32],
+}
+
+/// A packet hands its lanes over once at most this many are active. Embree's hybrid mode
+/// switches incoherent BVH8 packets at 14 of 16 lanes; our single-ray walk costs more per
+/// ray than our packets on coherent sets, so only a lone lane goes. `bench --kernel`,
+/// teapot 262 k, three interleaved 2 s runs against no handover: random rays 12.5-14.5 ->
+/// 15.3-17.7 Mrays/s, reflection unchanged (10.5-13.2 against 11.0-11.9); at 2 or 4 lanes
+/// random gains as much and reflection loses 4-10 %.
+pub const SWITCH: u32 = 1;
+
 /// Nearest hits of the packet.
 pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
+    intersect_hybrid(bvh, None, p, stats)
+}
+
+/// Nearest hits of the packet; with `hand = Some((tree, switch))`, lanes continue one by one
+/// on the wide tree once at most `switch` of them (e.g. [`SWITCH`]) are active at a node
+/// that has a wide counterpart.
+pub fn intersect_hybrid<S: Stats>(
+    bvh: &Bvh,
+    hand: Option<(Handover, u32)>,
+    p: &Packet,
+    stats: &mut S,
+) -> PacketHits {
     let mut u = F32s::splat(0.0);
     let mut v = F32s::splat(0.0);
     let mut row = [-1i32; LANES];
     let mut tfar = p.tfar;
-    walk::<S, true>(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
-        let am = mask_from_bits(active);
-        for r in first..first + count {
-            let tri = bvh.tris.splat_row(r);
-            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, active);
-            let m = h.mask & am;
-            let mut b = bits(m);
-            if b != 0 {
-                *tfar = m.select(h.t, *tfar);
-                u = m.select(h.u, u);
-                v = m.select(h.v, v);
-                while b != 0 {
-                    let l = b.trailing_zeros() as usize;
-                    b &= b - 1;
-                    row[l] = r as i32;
+    let (wide_of, switch) = hand.map_or((&[][..], 0), |(h, s)| (h.wide_of, s));
+    walk::<S, true>(
+        bvh,
+        (wide_of, switch),
+        p,
+        &mut tfar,
+        stats,
+        |visit, active, tfar, stats| {
+            let (first, count) = match visit {
+                Visit::Leaf(first, count) => (first, count),
+                Visit::Hand(w) => {
+                    let wide = hand.expect("handover without a wide tree").0.wide;
+                    let (mut ta, mut ua, mut va) = (tfar.to_array(), u.to_array(), v.to_array());
+                    let mut b = active;
+                    while b != 0 {
+                        let l = b.trailing_zeros() as usize;
+                        b &= b - 1;
+                        let ray = Ray::new(p.o.lane(l), p.d.lane(l), p.tnear.as_array()[l], ta[l]);
+                        let (h, r) = single::nearest_from(bvh, wide, w, &ray, stats);
+                        if r >= 0 {
+                            (ta[l], ua[l], va[l], row[l]) = (h.t, h.u, h.v, r as i32);
+                        }
+                    }
+                    (*tfar, u, v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
+                    return 0;
+                }
+            };
+            let am = mask_from_bits(active);
+            for r in first..first + count {
+                let tri = bvh.tris.splat_row(r);
+                let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, active);
+                let m = h.mask & am;
+                let mut b = bits(m);
+                if b != 0 {
+                    *tfar = m.select(h.t, *tfar);
+                    u = m.select(h.u, u);
+                    v = m.select(h.v, v);
+                    while b != 0 {
+                        let l = b.trailing_zeros() as usize;
+                        b &= b - 1;
+                        row[l] = r as i32;
+                    }
                 }
             }
-        }
-        0
-    });
+            0
+        },
+    );
     PacketHits { t: tfar, u, v, row }
 }
 
@@ -164,40 +221,62 @@ pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
 pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
     let mut blocked = 0u32;
     let mut tfar = p.tfar;
-    walk::<S, false>(bvh, p, &mut tfar, stats, |first, count, active, tfar| {
-        let mut am = active & !blocked;
-        for r in first..first + count {
-            if am == 0 {
-                break;
+    walk::<S, false>(
+        bvh,
+        (&[], 0),
+        p,
+        &mut tfar,
+        stats,
+        |visit, active, tfar, _| {
+            let Visit::Leaf(first, count) = visit else {
+                unreachable!("occlusion packets hand nothing over")
+            };
+            let mut am = active & !blocked;
+            for r in first..first + count {
+                if am == 0 {
+                    break;
+                }
+                let tri = bvh.tris.splat_row(r);
+                let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, am);
+                let b = bits(h.mask) & am;
+                if b != 0 {
+                    blocked |= b;
+                    am &= !b;
+                    // Blocked lanes get an empty interval: they drop out of every later box test.
+                    *tfar = mask_from_bits(b).select(F32s::splat(f32::NEG_INFINITY), *tfar);
+                }
             }
-            let tri = bvh.tris.splat_row(r);
-            let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, am);
-            let b = bits(h.mask) & am;
-            if b != 0 {
-                blocked |= b;
-                am &= !b;
-                // Blocked lanes get an empty interval: they drop out of every later box test.
-                *tfar = mask_from_bits(b).select(F32s::splat(f32::NEG_INFINITY), *tfar);
-            }
-        }
-        blocked
-    });
+            blocked
+        },
+    );
     blocked
 }
 
-/// Packet walk. `leaf(first, count, active_lanes, &mut tfar)` tests a leaf and returns the
-/// lanes that are finished (occlusion); the walk ends when every valid lane is finished.
+/// What the walk asks its visitor to do with the active lanes.
+enum Visit {
+    /// Test the leaf's rows `first .. first + count`.
+    Leaf(usize, usize),
+    /// Finish the lanes' walk one by one in this wide node's subtree.
+    Hand(u32),
+}
+
+/// Packet walk. `visit(Visit, active_lanes, &mut tfar)` tests a leaf (or finishes lanes on
+/// the wide tree, where `hand.0` names a wide node and at most `hand.1` lanes are active)
+/// and returns the lanes that are finished (occlusion); the walk ends when every valid lane
+/// is finished.
 /// `NEAREST`: lanes shorten their `tfar` as they hit, so a popped node is skipped when it
 /// lies behind every active lane's `tfar` (its entry distance rides on the stack). Without
 /// it (occlusion) a lane's `tfar` never shrinks while it is active, and that test, with its
-/// two lane reductions per node, is left out: shadow packets +x %.
+/// two lane reductions per node, is left out (with the cache-line pairing of siblings:
+/// shadow packets 19-21 → 25-26 Mrays/s).
 #[inline(always)]
 fn walk<S: Stats, const NEAREST: bool>(
     bvh: &Bvh,
+    hand: (&[u32], u32),
     p: &Packet,
     tfar: &mut F32s,
     stats: &mut S,
-    mut leaf: impl FnMut(usize, usize, u32, &mut F32s) -> u32,
+    mut visit: impl FnMut(Visit, u32, &mut F32s, &mut S) -> u32,
 ) {
     let nodes = &bvh.nodes;
     let (m, t) = p.slab(&nodes[0], *tfar);
@@ -218,11 +297,24 @@ fn walk<S: Stats, const NEAREST: bool>(
             continue;
         }
         loop {
+            let (wide_of, switch) = hand;
+            if !wide_of.is_empty()
+                && active.count_ones() <= switch
+                && wide_of[node as usize] != EMPTY
+            {
+                done |= visit(Visit::Hand(wide_of[node as usize]), active, tfar, stats);
+                break;
+            }
             let n = &nodes[node as usize];
             stats.node(active.count_ones());
             if n.is_leaf() {
                 stats.tris(n.count, active.count_ones());
-                done |= leaf(n.first as usize, n.count as usize, active, tfar);
+                done |= visit(
+                    Visit::Leaf(n.first as usize, n.count as usize),
+                    active,
+                    tfar,
+                    stats,
+                );
                 if done & p.valid == p.valid {
                     return;
                 }

@@ -191,6 +191,18 @@ pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut 
 /// (-1: miss); the caller refines the barycentrics ([`refine_bary`] or, for many hits,
 /// [`super::triangles::refine_bary8`]).
 pub fn nearest<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> (Hit, i64) {
+    nearest_from(bvh, wide, 0, ray, stats)
+}
+
+/// [`nearest`] over the subtree of wide node `root` only (a packet hands a lane over to
+/// it there).
+pub fn nearest_from<S: Stats>(
+    bvh: &Bvh,
+    wide: &[WideNode],
+    root: u32,
+    ray: &Ray,
+    stats: &mut S,
+) -> (Hit, i64) {
     let mut best = Hit::MISS;
     if !ray.is_valid() {
         return (best, -1);
@@ -199,7 +211,7 @@ pub fn nearest<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S)
     let mut tfar = ray.tfar;
     let mut row = -1i64;
     let sr = Sheared1::new(p.o, p.d);
-    walk(wide, &p, &mut tfar, stats, |first, count, tfar| {
+    walk(wide, root, &p, &mut tfar, stats, |first, count, tfar| {
         for start in (first..first + count).step_by(8) {
             let live = (1u32 << (first + count - start).min(8)) - 1;
             let (mut m, t, u, v) = leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live);
@@ -233,7 +245,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S
     let mut tfar = ray.tfar;
     let sr = Sheared1::new(p.o, p.d);
     let mut hit = false;
-    walk(wide, &p, &mut tfar, stats, |first, count, tfar| {
+    walk(wide, 0, &p, &mut tfar, stats, |first, count, tfar| {
         for start in (first..first + count).step_by(8) {
             let live = (1u32 << (first + count - start).min(8)) - 1;
             if leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live).0 != 0 {
@@ -256,6 +268,7 @@ const STACK: usize = 1024;
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
+    root: u32,
     p: &Prepared,
     tfar: &mut f32,
     stats: &mut S,
@@ -263,7 +276,7 @@ fn walk<S: Stats>(
 ) {
     // (node or first row, leaf row count (0: inner node), entry distance)
     let mut stack = [const { MaybeUninit::<(u32, u32, f32)>::uninit() }; STACK];
-    stack[0].write((0, 0, f32::NEG_INFINITY));
+    stack[0].write((root, 0, f32::NEG_INFINITY));
     let mut sp = 1usize;
     while sp > 0 {
         sp -= 1;

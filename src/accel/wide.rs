@@ -64,7 +64,16 @@ fn half_area(n: &Node) -> f32 {
 /// or only leaves remain. The root is node 0. A BVH2 that is a single leaf becomes one
 /// node with one leaf child.
 pub fn collapse(bvh: &Bvh) -> Vec<WideNode> {
+    collapse_mapped(bvh).0
+}
+
+/// [`collapse`], and for every BVH2 node the wide node that covers exactly its subtree
+/// ([`EMPTY`] for the BVH2 nodes folded into a wide node's interior): where a packet may
+/// hand its lanes over to the single-ray walk.
+pub fn collapse_mapped(bvh: &Bvh) -> (Vec<WideNode>, Vec<u32>) {
     let nodes = &bvh.nodes;
+    let mut wide_of = vec![EMPTY; nodes.len()];
+    wide_of[0] = 0;
     let mut out = vec![WideNode::empty()];
     let mut work = vec![(0usize, 0usize)]; // (wide index, bvh2 node)
     while let Some((wi, ni)) = work.pop() {
@@ -102,12 +111,13 @@ pub fn collapse(bvh: &Bvh) -> Vec<WideNode> {
                 let idx = out.len();
                 out.push(WideNode::empty());
                 w.child[s] = idx as u32;
+                wide_of[k] = idx as u32;
                 work.push((idx, k));
             }
         }
         out[wi] = w;
     }
-    out
+    (out, wide_of)
 }
 
 #[cfg(test)]
