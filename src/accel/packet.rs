@@ -3,8 +3,8 @@
 //! of the lanes that hit it, so leaves only test rays that reached them.
 
 use super::bvh::{Bvh, Node, MAX_DEPTH};
-use super::single;
 use super::single::ROBUST_SCALE;
+use super::single::{self, leaf8, Sheared1};
 use super::stats::Stats;
 use super::triangles::{intersect_lanes, ShearedRays};
 use super::wide::{WideNode, EMPTY};
@@ -194,6 +194,20 @@ pub fn intersect_hybrid<S: Stats>(
                     return 0;
                 }
             };
+            if active.count_ones() < count as u32 {
+                // Fewer lanes than rows: each lane meets the whole leaf in one 8-wide test.
+                let (mut ta, mut ua, mut va) = (tfar.to_array(), u.to_array(), v.to_array());
+                let mut b = active;
+                while b != 0 {
+                    let l = b.trailing_zeros() as usize;
+                    b &= b - 1;
+                    if let Some((r, t, hu, hv)) = nearest_in_leaf(bvh, p, l, first, count, ta[l]) {
+                        (ta[l], ua[l], va[l], row[l]) = (t, hu, hv, r as i32);
+                    }
+                }
+                (*tfar, u, v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
+                return 0;
+            }
             let am = mask_from_bits(active);
             for r in first..first + count {
                 let tri = bvh.tris.splat_row(r);
@@ -231,25 +245,88 @@ pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
             let Visit::Leaf(first, count) = visit else {
                 unreachable!("occlusion packets hand nothing over")
             };
-            let mut am = active & !blocked;
-            for r in first..first + count {
-                if am == 0 {
-                    break;
-                }
-                let tri = bvh.tris.splat_row(r);
-                let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, am);
-                let b = bits(h.mask) & am;
-                if b != 0 {
-                    blocked |= b;
-                    am &= !b;
-                    // Blocked lanes get an empty interval: they drop out of every later box test.
-                    *tfar = mask_from_bits(b).select(F32s::splat(f32::NEG_INFINITY), *tfar);
-                }
-            }
+            let hit = occlude_leaf(bvh, p, first, count, active & !blocked);
+            // Blocked lanes get an empty interval: they drop out of every later box test.
+            *tfar = mask_from_bits(hit).select(F32s::splat(f32::NEG_INFINITY), *tfar);
+            blocked |= hit;
             blocked
         },
     );
     blocked
+}
+
+/// Lane `l`'s nearest hit among the leaf's rows `first .. first + count` within its
+/// `tfar`: (row, t, u, v). One 8-wide test of the single-ray kernel; of equal distances
+/// the later row wins, as when the rows are tested one after another across the lanes.
+#[inline(always)]
+fn nearest_in_leaf(
+    bvh: &Bvh,
+    p: &Packet,
+    l: usize,
+    first: usize,
+    count: usize,
+    tfar: f32,
+) -> Option<(usize, f32, f32, f32)> {
+    let r = Sheared1::from_lane(&p.sheared, l);
+    let live = (1u32 << count) - 1;
+    let (mut m, t, u, v) = leaf8(&bvh.tris, first, &r, p.tnear.as_array()[l], tfar, live);
+    let mut best = None;
+    let mut bt = tfar;
+    while m != 0 {
+        let k = m.trailing_zeros() as usize;
+        m &= m - 1;
+        let tk = t.as_array()[k];
+        if tk <= bt {
+            bt = tk;
+            best = Some((first + k, tk, u.as_array()[k], v.as_array()[k]));
+        }
+    }
+    best
+}
+
+/// The lanes of `am` that a triangle of the leaf (rows `first .. first + count`) blocks.
+/// Rows are tested one at a time across the lanes, or, with fewer lanes than rows, each
+/// lane against all rows at once (the single-ray leaf kernel: same arithmetic, same
+/// watertightness).
+#[inline(always)]
+fn occlude_leaf(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
+    if am.count_ones() < count as u32 {
+        occlude_by_lane(bvh, p, first, count, am)
+    } else {
+        occlude_by_row(bvh, p, first, count, am)
+    }
+}
+
+#[inline(always)]
+fn occlude_by_lane(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
+    let (tn, tf) = (p.tnear.as_array(), p.tfar.as_array());
+    let live = (1u32 << count) - 1;
+    let (mut b, mut hit) = (am, 0u32);
+    while b != 0 {
+        let l = b.trailing_zeros() as usize;
+        b &= b - 1;
+        let r = Sheared1::from_lane(&p.sheared, l);
+        if leaf8(&bvh.tris, first, &r, tn[l], tf[l], live).0 != 0 {
+            hit |= 1 << l;
+        }
+    }
+    hit
+}
+
+#[inline(always)]
+fn occlude_by_row(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
+    let (mut am, mut hit) = (am, 0u32);
+    for r in first..first + count {
+        if am == 0 {
+            break;
+        }
+        let tri = bvh.tris.splat_row(r);
+        let h = intersect_lanes(&p.sheared, &tri, p.tnear, p.tfar, am);
+        let b = bits(h.mask) & am;
+        hit |= b;
+        am &= !b;
+    }
+    hit
 }
 
 /// What the walk asks its visitor to do with the active lanes.
@@ -352,5 +429,50 @@ fn walk<S: Stats, const NEAREST: bool>(
                 (false, false) => break,
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accel::bvh::BuildQuality;
+    use crate::math::rng::SplitMix;
+    use glam::Vec3;
+
+    /// Both leaf strategies (rows across lanes, lanes across rows) block the same lanes, on
+    /// every leaf of a soup, for packets aimed into it.
+    #[test]
+    fn leaf_strategies_agree_on_every_leaf() {
+        let mut r = SplitMix(31);
+        let mut v = |s: f32| Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * s;
+        let tris: Vec<[Vec3; 3]> = (0..4000)
+            .map(|_| {
+                let c = v(10.0);
+                [c, c + v(1.0) - 0.5, c + v(1.0) - 0.5]
+            })
+            .collect();
+        let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+        let mut blocked = 0;
+        for k in 0..40 {
+            let mut b = RayBatch::default();
+            for _ in 0..LANES {
+                let o = v(12.0) - 1.0;
+                b.push(Ray::new(o, v(10.0) - o, 0.0, 1.0 + k as f32 * 0.05));
+            }
+            let p = Packet::load(&b, 0, LANES);
+            for n in bvh.nodes.iter().filter(|n| n.is_leaf()) {
+                let (f, c) = (n.first as usize, n.count as usize);
+                let all = (1u32 << LANES) - 1;
+                let rows = occlude_by_row(&bvh, &p, f, c, all);
+                assert_eq!(occlude_by_lane(&bvh, &p, f, c, all), rows, "leaf {f}");
+                assert_eq!(
+                    occlude_by_lane(&bvh, &p, f, c, 0b101),
+                    rows & 0b101,
+                    "leaf {f}"
+                );
+                blocked += rows.count_ones();
+            }
+        }
+        assert!(blocked > 100, "the packets must meet triangles: {blocked}");
     }
 }

@@ -9,7 +9,7 @@ use std::mem::MaybeUninit;
 
 use super::bvh::Bvh;
 use super::stats::Stats;
-use super::triangles::{exact_zero_edges, refine_bary, TriangleSoa};
+use super::triangles::{exact_zero_edges, refine_bary, ShearedRays, TriangleSoa};
 use super::wide::{WideNode, WIDTH};
 use super::{Hit, Ray};
 use wide::f32x8;
@@ -91,13 +91,20 @@ impl Prepared {
 /// One ray prepared for the watertight test of [`intersect_lanes`]: its axes `kx, ky, kz`
 /// and shear as scalars, so the eight triangles of a leaf are read straight from the
 /// columns of those axes, without the per-lane selects a packet needs.
-struct Sheared1 {
+pub(crate) struct Sheared1 {
     o: [f32; 3],
     k: [usize; 3],
     s: [f32; 3],
 }
 
 impl Sheared1 {
+    /// Lane `l` of a packet's setup: the same axes and shear [`Sheared1::new`] computes.
+    #[inline(always)]
+    pub(crate) fn from_lane(r: &ShearedRays, l: usize) -> Self {
+        let (o, k, s) = r.lane(l);
+        Self { o, k, s }
+    }
+
     fn new(o: Vec3, d: Vec3) -> Self {
         let a = d.abs();
         let kz = if a.x > a.y && a.x > a.z {
@@ -124,7 +131,7 @@ impl Sheared1 {
 /// the same arithmetic (so the same watertightness argument holds). Returns the hit lanes
 /// among `live`, t and barycentrics.
 #[inline(always)]
-fn leaf8(
+pub(crate) fn leaf8(
     tris: &TriangleSoa,
     start: usize,
     r: &Sheared1,

@@ -190,6 +190,23 @@ impl ShearedRays {
         Some([idx(kx)?, idx(ky)?, idx(kz)?])
     }
 
+    /// Lane `l` as scalars: origin, axes `[kx, ky, kz]` and shear `[sx, sy, sz]`.
+    #[inline(always)]
+    pub fn lane(&self, l: usize) -> ([f32; 3], [usize; 3], [f32; 3]) {
+        let axis = |k: &[Mask; 2]| {
+            if bits(k[0]) >> l & 1 == 1 {
+                0
+            } else if bits(k[1]) >> l & 1 == 1 {
+                1
+            } else {
+                2
+            }
+        };
+        let o = self.o.lane(l).to_array();
+        let s = [self.sx, self.sy, self.sz].map(|c| c.as_array()[l]);
+        (o, [axis(&self.kx), axis(&self.ky), axis(&self.kz)], s)
+    }
+
     /// Vertex relative to the origin, permuted and sheared: `(x, y, z_unscaled)`.
     #[inline(always)]
     fn transform(&self, p: &Vec3s) -> (F32s, F32s, F32s) {
