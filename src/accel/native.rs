@@ -55,6 +55,21 @@ impl NativeIntersector {
         mode: TraceMode,
         stats: &mut S,
     ) {
+        if !mostly_runs(order) {
+            let mut sorted = HitBatch::default();
+            self.intersect_in(
+                &rays.permuted(order),
+                Order::Given,
+                &mut sorted,
+                mode,
+                stats,
+            );
+            hits.reset(rays.len());
+            for (j, &i) in order.iter().enumerate() {
+                hits.set(i as usize, sorted.get(j));
+            }
+            return;
+        }
         self.intersect_in(rays, Order::By(order), hits, mode, stats)
     }
 
@@ -166,6 +181,22 @@ impl NativeIntersector {
         mode: TraceMode,
         stats: &mut S,
     ) {
+        if !mostly_runs(order) {
+            let mut sorted = Vec::new();
+            self.occluded_in(
+                &rays.permuted(order),
+                Order::Given,
+                &mut sorted,
+                mode,
+                stats,
+            );
+            out.clear();
+            out.resize(rays.len(), false);
+            for (j, &i) in order.iter().enumerate() {
+                out[i as usize] = sorted[j];
+            }
+            return;
+        }
         self.occluded_in(rays, Order::By(order), out, mode, stats)
     }
 
@@ -244,6 +275,15 @@ impl Order<'_> {
             }
         }
     }
+}
+
+/// Whether at least half the packets of `order` are runs of consecutive rays. If not, the
+/// rays are copied into the order first: gathering sixteen scattered lanes per packet from a
+/// queue that does not fit in L2 waits on memory far longer than one streaming copy.
+fn mostly_runs(order: &[u32]) -> bool {
+    let packets = order.chunks_exact(LANES);
+    let total = packets.len();
+    2 * packets.filter(|p| is_run(p)).count() >= total
 }
 
 /// Whether `idx` (LANES entries) is `first, first + 1, ...`.
@@ -488,26 +528,44 @@ mod tests {
         for t in rays.tfar.iter_mut().step_by(3) {
             *t = 0.9;
         }
-        // A scrambled order: reversed, then every pair swapped.
-        let mut order: Vec<u32> = (0..rays.len() as u32).rev().collect();
-        for p in order.chunks_mut(2) {
+        // A scrambled order (reversed, then every pair swapped: copied before tracing), and
+        // one of mostly runs (packets of 16 in reverse order, every fourth one reversed
+        // inside: traced by gathering lanes).
+        let mut scrambled: Vec<u32> = (0..rays.len() as u32).rev().collect();
+        for p in scrambled.chunks_mut(2) {
             p.reverse();
         }
+        let all: Vec<u32> = (0..rays.len() as u32).collect();
+        let blocks = all.chunks_exact(LANES);
+        let tail = blocks.remainder();
+        let mut runs: Vec<u32> = Vec::new();
+        for (k, b) in blocks.rev().enumerate() {
+            let mut b = b.to_vec();
+            if k % 4 == 3 {
+                b.reverse();
+            }
+            runs.extend(b);
+        }
+        runs.extend(tail);
+        assert!(!mostly_runs(&scrambled) && mostly_runs(&runs));
         let copying = Copying(&acc);
         let backends: [&dyn Intersector; 2] = [&acc, &copying];
         let inc = Coherence::Incoherent;
         let (mut hits, mut occ) = (0, 0);
-        for mode in [TraceMode::Single, TraceMode::Packets] {
+        for (mode, order) in [TraceMode::Single, TraceMode::Packets]
+            .into_iter()
+            .flat_map(|m| [(m, &scrambled), (m, &runs)])
+        {
             let mut want = HitBatch::default();
             acc.intersect(&rays, &mut want, mode, inc);
             let mut want_o = Vec::new();
             acc.occluded(&rays, &mut want_o, mode, inc);
             for b in backends {
                 let mut h = HitBatch::default();
-                b.intersect_ordered(&rays, &order, &mut h, mode, inc);
+                b.intersect_ordered(&rays, order, &mut h, mode, inc);
                 assert_eq!(h, want, "{} {mode:?}", b.name());
                 let mut o = Vec::new();
-                b.occluded_ordered(&rays, &order, &mut o, mode, inc);
+                b.occluded_ordered(&rays, order, &mut o, mode, inc);
                 assert_eq!(o, want_o, "{} {mode:?}", b.name());
             }
             hits += want.prim.iter().filter(|&&p| p >= 0).count();
