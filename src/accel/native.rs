@@ -473,6 +473,36 @@ mod tests {
         }
     }
 
+    /// A hit at t = 0 lies before any tnear > 0, even when tnear·|det| underflows to zero
+    /// (found by the ray fuzzer: the teapot's bottom centre, tnear = 2.6e-32).
+    #[test]
+    fn hits_before_a_tiny_tnear_are_rejected_in_every_kernel() {
+        let e = 1e-18f32;
+        let tris = [[
+            Vec3::new(-e, -e, 0.0),
+            Vec3::new(e, -e, 0.0),
+            Vec3::new(0.0, e, 0.0),
+        ]];
+        let acc = NativeIntersector::new(&tris, BuildQuality::Fast).unwrap();
+        let before = Ray::new(Vec3::ZERO, Vec3::Z, 1e-30, f32::INFINITY);
+        let at = Ray::new(Vec3::ZERO, Vec3::Z, 0.0, f32::INFINITY);
+        assert!(
+            intersect_one(before.org, before.dir, &tris[0], before.tnear, before.tfar).is_none()
+        );
+        assert!(intersect_one(at.org, at.dir, &tris[0], at.tnear, at.tfar).is_some());
+        assert!(!acc.intersect1(&before).is_hit() && !acc.occluded1(&before));
+        assert!(acc.intersect1(&at).is_hit() && acc.occluded1(&at));
+        let b = RayBatch::from_rays(&[before, at]);
+        for mode in [TraceMode::Single, TraceMode::Packets] {
+            let mut h = HitBatch::default();
+            acc.intersect(&b, &mut h, mode, Coherence::Incoherent);
+            assert_eq!(h.prim, vec![-1, 0], "{mode:?}");
+            let mut o = Vec::new();
+            acc.occluded(&b, &mut o, mode, Coherence::Incoherent);
+            assert_eq!(o, vec![false, true], "{mode:?}");
+        }
+    }
+
     #[test]
     fn invalid_rays_are_misses() {
         let tris = soup(50, 1);

@@ -182,7 +182,11 @@ pub(crate) fn leaf8(
         return (0, zero, zero, zero);
     }
     let inv = sp(1.0) / det;
-    (m, tt * inv, v * inv, w * inv)
+    let t = tt * inv;
+    // tnear·|det| can underflow to 0 (tiny tnear, tiny det), and products of huge
+    // coordinates overflow: the divided t decides, and must be finite.
+    let m = m & (t.simd_ge(sp(tnear)) & t.simd_le(sp(tfar)) & t.is_finite()).to_bitmask();
+    (m, t, v * inv, w * inv)
 }
 
 /// Nearest hit of one ray.

@@ -307,9 +307,12 @@ pub fn intersect_lanes(
         };
     }
     let inv = F32s::splat(1.0) / det;
+    let t = tt * inv;
+    // tnear·|det| can underflow to 0 (tiny tnear, tiny det), and products of huge
+    // coordinates overflow: the divided t decides, and must be finite.
     LaneHits {
-        mask,
-        t: tt * inv,
+        mask: mask & t.simd_ge(tnear) & t.simd_le(tfar) & t.is_finite(),
+        t,
         u: v * inv,
         v: w * inv,
     }

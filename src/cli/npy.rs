@@ -53,11 +53,13 @@ pub fn parse_header(b: &[u8]) -> Result<Header, String> {
         d[..=close].to_string()
     };
     let fortran = field("fortran_order")?.starts_with("True");
-    let s = field("shape")?;
+    let s = field("shape")?
+        .strip_prefix('(')
+        .ok_or_else(|| format!("byte {start}: shape is not a tuple"))?;
     let close = s
         .find(')')
         .ok_or_else(|| format!("byte {start}: unterminated shape"))?;
-    let shape = s[1..close]
+    let shape = s[..close]
         .split(',')
         .map(str::trim)
         .filter(|x| !x.is_empty())
@@ -237,5 +239,8 @@ mod tests {
         assert!(read_rays(&h).unwrap_err().contains("dtype"));
         let h = header("'<f4'", "(1, 7)");
         assert!(read_rays(&h).unwrap_err().contains("shape"));
+        // Found by the long fuzz run: a shape with ')' first used to panic on slicing.
+        let h = header("'<f4'", ")(4, 8");
+        assert!(read_rays(&h).unwrap_err().contains("shape is not a tuple"));
     }
 }
