@@ -1,7 +1,10 @@
 //! Generated inputs for every input path (scene TOML, .bpt, OBJ, RAYS .npy, command line):
 //! none may panic, hang or allocate without bound; bad ones are errors with a position.
-//! The normal suite runs a bounded number of cases; a long run is
-//! `PROPTEST_CASES=20000 cargo test --release --test fuzz`.
+//! The normal suite runs 256 cases per property from a fixed seed, so that CI is
+//! reproducible; a long run with fresh inputs is
+//! `PROPTEST_SEED=random PROPTEST_CASES=20000 cargo test --release --test fuzz`
+//! (`PROPTEST_SEED=N` replays seed N). Failures found that way go to
+//! `fuzz.proptest-regressions`, which every run replays first.
 
 mod common;
 use packtrace::cli::npy;
@@ -14,6 +17,15 @@ fn cases() -> u32 {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(256)
+}
+
+fn seed() -> proptest::test_runner::RngSeed {
+    use proptest::test_runner::RngSeed;
+    match std::env::var("PROPTEST_SEED").ok().as_deref() {
+        Some("random") => RngSeed::Random,
+        Some(n) => RngSeed::Fixed(n.parse().expect("PROPTEST_SEED: a number or 'random'")),
+        None => RngSeed::Fixed(0x7061_636b_7472),
+    }
 }
 
 fn limits() -> Limits {
@@ -65,7 +77,7 @@ const TOKENS: &[&str] = &[
 
 proptest! {
     // PROPTEST_CASES raises the count for a long run.
-    #![proptest_config(ProptestConfig { cases: cases(), .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(), rng_seed: seed(), .. ProptestConfig::default() })]
 
     #[test]
     fn scene_toml_never_panics(edits in proptest::collection::vec((any::<usize>(), any::<u8>(), any::<u8>()), 1..12)) {
