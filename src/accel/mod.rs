@@ -275,10 +275,7 @@ pub trait Intersector: Sync {
         check_order(rays, order);
         let mut sorted = HitBatch::default();
         self.intersect(&rays.permuted(order), &mut sorted, mode, coh);
-        hits.reset(rays.len());
-        for (j, &i) in order.iter().enumerate() {
-            hits.set(i as usize, sorted.get(j));
-        }
+        unpermute_hits(order, &sorted, hits);
     }
     /// Occlusion traced in the order `order`; `out[i]` is ray `i`'s answer.
     fn occluded_ordered(
@@ -292,11 +289,24 @@ pub trait Intersector: Sync {
         check_order(rays, order);
         let mut sorted = Vec::new();
         self.occluded(&rays.permuted(order), &mut sorted, mode, coh);
-        out.clear();
-        out.resize(rays.len(), false);
-        for (j, &i) in order.iter().enumerate() {
-            out[i as usize] = sorted[j];
-        }
+        unpermute(order, &sorted, out);
+    }
+}
+
+/// Hits traced in the order `order` put back in ray order: `hits[order[j]] = sorted[j]`.
+pub fn unpermute_hits(order: &[u32], sorted: &HitBatch, hits: &mut HitBatch) {
+    hits.reset(order.len());
+    for (j, &i) in order.iter().enumerate() {
+        hits.set(i as usize, sorted.get(j));
+    }
+}
+
+/// Answers traced in the order `order` put back in ray order: `out[order[j]] = sorted[j]`.
+pub fn unpermute<T: Copy + Default>(order: &[u32], sorted: &[T], out: &mut Vec<T>) {
+    out.clear();
+    out.resize(order.len(), T::default());
+    for (j, &i) in order.iter().enumerate() {
+        out[i as usize] = sorted[j];
     }
 }
 

@@ -5,7 +5,10 @@ use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
 use super::triangles::refine_bary8;
 use super::wide::{collapse_mapped, WideNode};
-use super::{check_order, single, Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
+use super::{
+    check_order, single, unpermute, unpermute_hits, Coherence, Hit, HitBatch, Intersector, Ray,
+    RayBatch, TraceMode,
+};
 use crate::math::lanes::LANES;
 use glam::Vec3;
 use wide::f64x8;
@@ -64,10 +67,7 @@ impl NativeIntersector {
                 mode,
                 stats,
             );
-            hits.reset(rays.len());
-            for (j, &i) in order.iter().enumerate() {
-                hits.set(i as usize, sorted.get(j));
-            }
+            unpermute_hits(order, &sorted, hits);
             return;
         }
         self.intersect_in(rays, Order::By(order), hits, mode, stats)
@@ -190,11 +190,7 @@ impl NativeIntersector {
                 mode,
                 stats,
             );
-            out.clear();
-            out.resize(rays.len(), false);
-            for (j, &i) in order.iter().enumerate() {
-                out[i as usize] = sorted[j];
-            }
+            unpermute(order, &sorted, out);
             return;
         }
         self.occluded_in(rays, Order::By(order), out, mode, stats)
