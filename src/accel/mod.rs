@@ -9,6 +9,7 @@ pub mod bvh;
 pub mod compare;
 #[cfg(feature = "embree")]
 pub mod embree;
+pub mod frustum;
 pub mod native;
 pub mod packet;
 pub mod single;

@@ -1,6 +1,7 @@
 //! The native backend: our BVH, single-ray and packet kernels behind [`Intersector`].
 
 use super::bvh::{BuildError, BuildQuality, Bvh};
+use super::frustum::{self, Frustum};
 use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
 use super::triangles::refine_bary8;
@@ -42,9 +43,10 @@ impl NativeIntersector {
         rays: &RayBatch,
         hits: &mut HitBatch,
         mode: TraceMode,
+        coh: Coherence,
         stats: &mut S,
     ) {
-        self.intersect_in(rays, Order::Given, hits, mode, stats)
+        self.intersect_in(rays, Order::Given, hits, mode, coh, stats)
     }
 
     /// Nearest hits, traced in the order `order` (a permutation of the batch, e.g. from
@@ -56,6 +58,7 @@ impl NativeIntersector {
         order: &[u32],
         hits: &mut HitBatch,
         mode: TraceMode,
+        coh: Coherence,
         stats: &mut S,
     ) {
         if !mostly_runs(order) {
@@ -65,12 +68,13 @@ impl NativeIntersector {
                 Order::Given,
                 &mut sorted,
                 mode,
+                coh,
                 stats,
             );
             unpermute_hits(order, &sorted, hits);
             return;
         }
-        self.intersect_in(rays, Order::By(order), hits, mode, stats)
+        self.intersect_in(rays, Order::By(order), hits, mode, coh, stats)
     }
 
     fn intersect_in<S: Stats>(
@@ -79,6 +83,7 @@ impl NativeIntersector {
         order: Order,
         hits: &mut HitBatch,
         mode: TraceMode,
+        coh: Coherence,
         stats: &mut S,
     ) {
         hits.reset(rays.len());
@@ -99,16 +104,15 @@ impl NativeIntersector {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
-                    let hand = packet::Handover {
-                        wide: &self.wide,
-                        wide_of: &self.wide_of,
+                    let h = if let Some(f) = Frustum::for_packet(&p, coh) {
+                        frustum::intersect(&self.bvh, &self.wide, &p, &f, stats)
+                    } else {
+                        let hand = packet::Handover {
+                            wide: &self.wide,
+                            wide_of: &self.wide_of,
+                        };
+                        packet::intersect_hybrid(&self.bvh, Some((hand, packet::SWITCH)), &p, stats)
                     };
-                    let h = packet::intersect_hybrid(
-                        &self.bvh,
-                        Some((hand, packet::SWITCH)),
-                        &p,
-                        stats,
-                    );
                     for l in 0..n {
                         let row = h.row[l];
                         if row >= 0 {
@@ -167,9 +171,10 @@ impl NativeIntersector {
         rays: &RayBatch,
         out: &mut Vec<bool>,
         mode: TraceMode,
+        coh: Coherence,
         stats: &mut S,
     ) {
-        self.occluded_in(rays, Order::Given, out, mode, stats)
+        self.occluded_in(rays, Order::Given, out, mode, coh, stats)
     }
 
     /// Occlusion traced in the order `order`; `out[i]` is still ray `i`'s answer.
@@ -179,6 +184,7 @@ impl NativeIntersector {
         order: &[u32],
         out: &mut Vec<bool>,
         mode: TraceMode,
+        coh: Coherence,
         stats: &mut S,
     ) {
         if !mostly_runs(order) {
@@ -188,12 +194,13 @@ impl NativeIntersector {
                 Order::Given,
                 &mut sorted,
                 mode,
+                coh,
                 stats,
             );
             unpermute(order, &sorted, out);
             return;
         }
-        self.occluded_in(rays, Order::By(order), out, mode, stats)
+        self.occluded_in(rays, Order::By(order), out, mode, coh, stats)
     }
 
     fn occluded_in<S: Stats>(
@@ -202,6 +209,7 @@ impl NativeIntersector {
         order: Order,
         out: &mut Vec<bool>,
         mode: TraceMode,
+        coh: Coherence,
         stats: &mut S,
     ) {
         out.clear();
@@ -217,7 +225,11 @@ impl NativeIntersector {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
-                    let b = packet::occluded(&self.bvh, &p, stats);
+                    let b = if let Some(f) = Frustum::for_packet(&p, coh) {
+                        frustum::occluded(&self.bvh, &self.wide, &p, &f, stats)
+                    } else {
+                        packet::occluded(&self.bvh, &p, stats)
+                    };
                     for l in 0..n {
                         out[order.ray(start + l)] = b >> l & 1 == 1;
                     }
@@ -227,12 +239,18 @@ impl NativeIntersector {
     }
 
     /// Counters of tracing a batch (a separate, counting instantiation of the kernels).
-    pub fn count(&self, rays: &RayBatch, mode: TraceMode, occlusion: bool) -> Counters {
+    pub fn count(
+        &self,
+        rays: &RayBatch,
+        mode: TraceMode,
+        coh: Coherence,
+        occlusion: bool,
+    ) -> Counters {
         let mut c = Counters::default();
         if occlusion {
-            self.occluded_with(rays, &mut Vec::new(), mode, &mut c);
+            self.occluded_with(rays, &mut Vec::new(), mode, coh, &mut c);
         } else {
-            self.intersect_with(rays, &mut HitBatch::default(), mode, &mut c);
+            self.intersect_with(rays, &mut HitBatch::default(), mode, coh, &mut c);
         }
         c
     }
@@ -304,11 +322,11 @@ impl Intersector for NativeIntersector {
     fn occluded1(&self, ray: &Ray) -> bool {
         single::occluded(&self.bvh, &self.wide, ray, &mut NoStats)
     }
-    fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, _coh: Coherence) {
-        self.intersect_with(rays, hits, mode, &mut NoStats)
+    fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence) {
+        self.intersect_with(rays, hits, mode, coh, &mut NoStats)
     }
-    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, _coh: Coherence) {
-        self.occluded_with(rays, out, mode, &mut NoStats)
+    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence) {
+        self.occluded_with(rays, out, mode, coh, &mut NoStats)
     }
     fn intersect_ordered(
         &self,
@@ -316,10 +334,10 @@ impl Intersector for NativeIntersector {
         order: &[u32],
         hits: &mut HitBatch,
         mode: TraceMode,
-        _coh: Coherence,
+        coh: Coherence,
     ) {
         check_order(rays, order);
-        self.intersect_ordered_with(rays, order, hits, mode, &mut NoStats)
+        self.intersect_ordered_with(rays, order, hits, mode, coh, &mut NoStats)
     }
     fn occluded_ordered(
         &self,
@@ -327,10 +345,10 @@ impl Intersector for NativeIntersector {
         order: &[u32],
         out: &mut Vec<bool>,
         mode: TraceMode,
-        _coh: Coherence,
+        coh: Coherence,
     ) {
         check_order(rays, order);
-        self.occluded_ordered_with(rays, order, out, mode, &mut NoStats)
+        self.occluded_ordered_with(rays, order, out, mode, coh, &mut NoStats)
     }
 }
 

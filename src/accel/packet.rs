@@ -16,7 +16,9 @@ use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask,
 pub struct Packet {
     pub o: Vec3s,
     pub d: Vec3s,
-    inv: Vec3s,
+    /// Reciprocal directions of the slab tests (tiny components replaced, see
+    /// [`single::safe_inv`]).
+    pub inv: Vec3s,
     pub tnear: F32s,
     pub tfar: F32s,
     /// Bit i set: lane i holds a valid ray.
@@ -104,13 +106,20 @@ impl Packet {
     /// Lanes that meet the node's box before their current `tfar`, and their entry distance.
     #[inline(always)]
     fn slab(&self, n: &Node, tfar: F32s) -> (Mask, F32s) {
+        self.slab_box(n.min, n.max, tfar)
+    }
+
+    /// Lanes that meet the box `lo ..= hi` before their current `tfar`, and their entry
+    /// distance (robust slab test: far distances scaled by [`ROBUST_SCALE`]).
+    #[inline(always)]
+    pub(super) fn slab_box(&self, lo: [f32; 3], hi: [f32; 3], tfar: F32s) -> (Mask, F32s) {
         let s = F32s::splat;
-        let tx0 = (s(n.min[0]) - self.o.x) * self.inv.x;
-        let tx1 = (s(n.max[0]) - self.o.x) * self.inv.x;
-        let ty0 = (s(n.min[1]) - self.o.y) * self.inv.y;
-        let ty1 = (s(n.max[1]) - self.o.y) * self.inv.y;
-        let tz0 = (s(n.min[2]) - self.o.z) * self.inv.z;
-        let tz1 = (s(n.max[2]) - self.o.z) * self.inv.z;
+        let tx0 = (s(lo[0]) - self.o.x) * self.inv.x;
+        let tx1 = (s(hi[0]) - self.o.x) * self.inv.x;
+        let ty0 = (s(lo[1]) - self.o.y) * self.inv.y;
+        let ty1 = (s(hi[1]) - self.o.y) * self.inv.y;
+        let tz0 = (s(lo[2]) - self.o.z) * self.inv.z;
+        let tz1 = (s(hi[2]) - self.o.z) * self.inv.z;
         let tmin = tx0
             .fast_min(tx1)
             .fast_max(ty0.fast_min(ty1))
@@ -194,41 +203,62 @@ pub fn intersect_hybrid<S: Stats>(
                     return 0;
                 }
             };
-            if active.count_ones() < count as u32 {
-                // Fewer lanes than rows: each lane meets the whole leaf in one 8-wide test.
-                let (mut ta, mut ua, mut va) = (tfar.to_array(), u.to_array(), v.to_array());
-                let mut b = active;
-                while b != 0 {
-                    let l = b.trailing_zeros() as usize;
-                    b &= b - 1;
-                    if let Some((r, t, hu, hv)) = nearest_in_leaf(bvh, p, l, first, count, ta[l]) {
-                        (ta[l], ua[l], va[l], row[l]) = (t, hu, hv, r as i32);
-                    }
-                }
-                (*tfar, u, v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
-                return 0;
-            }
-            let am = mask_from_bits(active);
-            for r in first..first + count {
-                let tri = bvh.tris.splat_row(r);
-                let h = intersect_lanes(&p.sheared, &tri, p.tnear, *tfar, active);
-                let m = h.mask & am;
-                let mut b = bits(m);
-                if b != 0 {
-                    *tfar = m.select(h.t, *tfar);
-                    u = m.select(h.u, u);
-                    v = m.select(h.v, v);
-                    while b != 0 {
-                        let l = b.trailing_zeros() as usize;
-                        b &= b - 1;
-                        row[l] = r as i32;
-                    }
-                }
-            }
+            let mut h = PacketHits {
+                t: *tfar,
+                u,
+                v,
+                row,
+            };
+            nearest_leaf(bvh, p, first, count, active, &mut h);
+            (*tfar, u, v, row) = (h.t, h.u, h.v, h.row);
             0
         },
     );
     PacketHits { t: tfar, u, v, row }
+}
+
+/// Tests the `active` lanes against the leaf's rows `first .. first + count`, shortening
+/// `h` where they hit nearer: rows across the lanes, or, with fewer lanes than rows, each
+/// lane against the whole leaf in one 8-wide test. Of equal distances the later row wins.
+#[inline(always)]
+pub(super) fn nearest_leaf(
+    bvh: &Bvh,
+    p: &Packet,
+    first: usize,
+    count: usize,
+    active: u32,
+    h: &mut PacketHits,
+) {
+    if active.count_ones() < count as u32 {
+        let (mut ta, mut ua, mut va) = (h.t.to_array(), h.u.to_array(), h.v.to_array());
+        let mut b = active;
+        while b != 0 {
+            let l = b.trailing_zeros() as usize;
+            b &= b - 1;
+            if let Some((r, t, hu, hv)) = nearest_in_leaf(bvh, p, l, first, count, ta[l]) {
+                (ta[l], ua[l], va[l], h.row[l]) = (t, hu, hv, r as i32);
+            }
+        }
+        (h.t, h.u, h.v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
+        return;
+    }
+    let am = mask_from_bits(active);
+    for r in first..first + count {
+        let tri = bvh.tris.splat_row(r);
+        let x = intersect_lanes(&p.sheared, &tri, p.tnear, h.t, active);
+        let m = x.mask & am;
+        let mut b = bits(m);
+        if b != 0 {
+            h.t = m.select(x.t, h.t);
+            h.u = m.select(x.u, h.u);
+            h.v = m.select(x.v, h.v);
+            while b != 0 {
+                let l = b.trailing_zeros() as usize;
+                b &= b - 1;
+                h.row[l] = r as i32;
+            }
+        }
+    }
 }
 
 /// Occlusion of the packet: bit i set when lane i's segment is blocked.
@@ -289,7 +319,7 @@ fn nearest_in_leaf(
 /// lane against all rows at once (the single-ray leaf kernel: same arithmetic, same
 /// watertightness).
 #[inline(always)]
-fn occlude_leaf(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
+pub(super) fn occlude_leaf(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
     if am.count_ones() < count as u32 {
         occlude_by_lane(bvh, p, first, count, am)
     } else {

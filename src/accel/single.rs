@@ -10,7 +10,7 @@ use std::mem::MaybeUninit;
 use super::bvh::Bvh;
 use super::stats::Stats;
 use super::triangles::{exact_zero_edges, refine_bary, ShearedRays, TriangleSoa};
-use super::wide::{WideNode, WIDTH};
+use super::wide::{farthest_first, WideNode};
 use super::{Hit, Ray};
 use wide::f32x8;
 
@@ -308,22 +308,7 @@ fn walk<S: Stats>(
         stats.node(1);
         let (tmin, hits) = p.slab8(n, *tfar);
         // An empty slot's inverted box still passes the slab test: mask it out.
-        let mut hits = hits & n.filled();
-        let ts = tmin.to_array();
-        // Farthest first: insertion by entry distance over at most eight children.
-        let mut order = [(0f32, 0usize); WIDTH];
-        let mut k = 0;
-        while hits != 0 {
-            let s = hits.trailing_zeros() as usize;
-            hits &= hits - 1;
-            let mut j = k;
-            while j > 0 && order[j - 1].0 < ts[s] {
-                order[j] = order[j - 1];
-                j -= 1;
-            }
-            order[j] = (ts[s], s);
-            k += 1;
-        }
+        let (order, k) = farthest_first(&tmin.to_array(), hits & n.filled());
         debug_assert!(sp + k <= STACK);
         for &(t, s) in &order[..k] {
             stack[sp].write((n.child[s], n.count[s], t));

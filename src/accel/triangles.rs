@@ -390,7 +390,13 @@ pub fn refine_bary8(
     let v = (nv * inv).clamp(zero, one);
     let s = u + v;
     let over = s.simd_gt(one);
-    let (u, v) = (over.select(u / s, u), over.select(v / s, v));
+    // Rarely any lane lies past the far edge: skip the two divisions then (each f64x8
+    // division costs as much as the rest of the refinement).
+    let (u, v) = if over.any() {
+        (over.select(u / s, u), over.select(v / s, v))
+    } else {
+        (u, v)
+    };
     let (u, v, ok) = (u.to_array(), v.to_array(), ok.to_bitmask());
     let mut out = fallback;
     for l in 0..8 {

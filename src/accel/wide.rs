@@ -50,6 +50,27 @@ impl WideNode {
     }
 }
 
+/// The children of `hits` (bit set over the eight slots) sorted farthest first by their
+/// entry distance `ts`, and how many there are: pushed in this order, the nearest child is
+/// popped first. Insertion sort: at most eight entries.
+#[inline(always)]
+pub fn farthest_first(ts: &[f32; WIDTH], mut hits: u32) -> ([(f32, usize); WIDTH], usize) {
+    let mut order = [(0f32, 0usize); WIDTH];
+    let mut k = 0;
+    while hits != 0 {
+        let s = hits.trailing_zeros() as usize;
+        hits &= hits - 1;
+        let mut j = k;
+        while j > 0 && order[j - 1].0 < ts[s] {
+            order[j] = order[j - 1];
+            j -= 1;
+        }
+        order[j] = (ts[s], s);
+        k += 1;
+    }
+    (order, k)
+}
+
 fn half_area(n: &Node) -> f32 {
     let d = [
         n.max[0] - n.min[0],

@@ -364,8 +364,8 @@ fn bench_kind(
             0.0
         },
     };
-    let packet_counters = per_ray(native.count(&rays, TraceMode::Packets, occ));
-    let single_counters = per_ray(native.count(&rays, TraceMode::Single, occ));
+    let packet_counters = per_ray(native.count(&rays, TraceMode::Packets, coh, occ));
+    let single_counters = per_ray(native.count(&rays, TraceMode::Single, coh, occ));
     let target = target_for(kind, &rows);
     Ok(KindReport {
         kind,
