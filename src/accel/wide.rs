@@ -80,12 +80,101 @@ fn half_area(n: &Node) -> f32 {
     d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 }
 
-/// Collapses the BVH2 into 8-wide nodes: starting from a node's two children, the inner
-/// child of largest surface area is replaced by its own two children until there are eight
-/// or only leaves remain. The root is node 0. A BVH2 that is a single leaf becomes one
-/// node with one leaf child.
+/// Collapses the BVH2 into 8-wide nodes. The root is node 0. A BVH2 that is a single leaf
+/// becomes one node with one leaf child.
 pub fn collapse(bvh: &Bvh) -> Vec<WideNode> {
     collapse_mapped(bvh).0
+}
+
+/// Cost of visiting a wide node and of testing a leaf (one `f32x8` slab test of eight
+/// children, one 8-wide triangle test), per unit of surface area.
+const C_NODE: f32 = 1.0;
+const C_LEAF: f32 = 1.0;
+
+/// The SAH-optimal collapse of Ylitie, Karras and Laine (2017), for our leaves (which stay
+/// BVH2 leaves): `best[n][i]` is the least cost of BVH2 node `n`'s subtree held in at most
+/// `i` slots of its parent, either as one wide node (`ONE`) or spread over its children's
+/// slots (`k`: slots given to the first child). The greedy collapse it replaced (split the
+/// largest-area child until eight) left 8 260 of the teapot's 19 723 wide nodes (262 k
+/// triangles) with two leaf children.
+struct Plan {
+    best: Vec<[f32; WIDTH + 1]>,
+    split: Vec<[u8; WIDTH + 1]>,
+    /// For an inner node as a wide node: slots of the first child among eight.
+    inner: Vec<u8>,
+}
+
+const ONE: u8 = 0;
+
+impl Plan {
+    fn new(nodes: &[Node]) -> Self {
+        let n = nodes.len();
+        let mut p = Plan {
+            best: vec![[f32::INFINITY; WIDTH + 1]; n],
+            split: vec![[ONE; WIDTH + 1]; n],
+            inner: vec![0; n],
+        };
+        // Post-order without recursion: children before parents.
+        let mut order = Vec::with_capacity(n);
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            order.push(i);
+            if !nodes[i].is_leaf() {
+                stack.push(nodes[i].first as usize);
+                stack.push(nodes[i].first as usize + 1);
+            }
+        }
+        for &i in order.iter().rev() {
+            let node = &nodes[i];
+            let area = half_area(node).max(0.0);
+            if node.is_leaf() {
+                p.best[i] = [area * C_LEAF; WIDTH + 1];
+                continue;
+            }
+            let (l, r) = (node.first as usize, node.first as usize + 1);
+            // Children spread over at most j slots: the cheapest division of j.
+            let spread = |p: &Plan, j: usize| -> (f32, u8) {
+                (1..j)
+                    .map(|k| (p.best[l][k] + p.best[r][j - k], k as u8))
+                    .fold((f32::INFINITY, 1), |a, b| if b.0 < a.0 { b } else { a })
+            };
+            let (c8, k8) = spread(&p, WIDTH);
+            p.inner[i] = k8;
+            let one = area * C_NODE + c8;
+            p.best[i][1] = one;
+            for j in 2..=WIDTH {
+                let (c, k) = spread(&p, j);
+                (p.best[i][j], p.split[i][j]) = if c < one { (c, k) } else { (one, ONE) };
+            }
+        }
+        p
+    }
+
+    /// The BVH2 nodes that fill the slots of node `i`'s subtree held in at most `j` slots:
+    /// leaves, and inner nodes that become wide nodes of their own.
+    fn slots(&self, nodes: &[Node], i: usize, j: usize, out: &mut Vec<usize>) {
+        let k = self.split[i][j] as usize;
+        if nodes[i].is_leaf() || j == 1 || k == ONE as usize {
+            out.push(i);
+            return;
+        }
+        let f = nodes[i].first as usize;
+        self.slots(nodes, f, k, out);
+        self.slots(nodes, f + 1, j - k, out);
+    }
+
+    /// The slots of inner node `i` as a wide node.
+    fn children(&self, nodes: &[Node], i: usize) -> Vec<usize> {
+        let mut out = Vec::with_capacity(WIDTH);
+        if nodes[i].is_leaf() {
+            out.push(i);
+            return out;
+        }
+        let (f, k) = (nodes[i].first as usize, self.inner[i] as usize);
+        self.slots(nodes, f, k, &mut out);
+        self.slots(nodes, f + 1, WIDTH - k, &mut out);
+        out
+    }
 }
 
 /// [`collapse`], and for every BVH2 node the wide node that covers exactly its subtree
@@ -93,28 +182,14 @@ pub fn collapse(bvh: &Bvh) -> Vec<WideNode> {
 /// hand its lanes over to the single-ray walk.
 pub fn collapse_mapped(bvh: &Bvh) -> (Vec<WideNode>, Vec<u32>) {
     let nodes = &bvh.nodes;
+    let plan = Plan::new(nodes);
     let mut wide_of = vec![EMPTY; nodes.len()];
     wide_of[0] = 0;
     let mut out = vec![WideNode::empty()];
     let mut work = vec![(0usize, 0usize)]; // (wide index, bvh2 node)
     while let Some((wi, ni)) = work.pop() {
-        let n = &nodes[ni];
-        let mut kids: Vec<usize> = if n.is_leaf() {
-            vec![ni]
-        } else {
-            vec![n.first as usize, n.first as usize + 1]
-        };
-        while kids.len() < WIDTH {
-            let best = kids
-                .iter()
-                .enumerate()
-                .filter(|(_, &k)| !nodes[k].is_leaf())
-                .max_by(|a, b| half_area(&nodes[*a.1]).total_cmp(&half_area(&nodes[*b.1])));
-            let Some((slot, &k)) = best else { break };
-            let f = nodes[k].first as usize;
-            kids[slot] = f;
-            kids.push(f + 1);
-        }
+        let kids = plan.children(nodes, ni);
+        debug_assert!(kids.len() <= WIDTH);
         let mut w = WideNode::empty();
         for (s, &k) in kids.iter().enumerate() {
             let c = &nodes[k];
@@ -180,6 +255,67 @@ mod tests {
             "{} wide nodes for {} binary",
             w.len(),
             bvh.nodes.len()
+        );
+    }
+
+    /// Rows under a wide node, and rows under a BVH2 node.
+    fn wide_rows(w: &[WideNode], i: usize, out: &mut Vec<u32>) {
+        for s in 0..WIDTH {
+            if w[i].count[s] > 0 {
+                out.extend(w[i].child[s]..w[i].child[s] + w[i].count[s]);
+            } else if w[i].child[s] != EMPTY {
+                wide_rows(w, w[i].child[s] as usize, out);
+            }
+        }
+    }
+    fn bvh2_rows(nodes: &[Node], i: usize, out: &mut Vec<u32>) {
+        let n = &nodes[i];
+        if n.is_leaf() {
+            out.extend(n.first..n.first + n.count);
+        } else {
+            bvh2_rows(nodes, n.first as usize, out);
+            bvh2_rows(nodes, n.first as usize + 1, out);
+        }
+    }
+
+    /// Where `wide_of` names a wide node, it covers exactly that BVH2 node's subtree (the
+    /// packet hand-over relies on it), and the SAH-optimal collapse fills the nodes: on this
+    /// soup 345 of 1 681 wide nodes hold two children or fewer (the greedy collapse it
+    /// replaced: 1 319 of 2 733).
+    #[test]
+    fn wide_of_covers_the_same_subtree_and_nodes_are_full() {
+        let mut r = crate::math::rng::SplitMix(4);
+        let tris: Vec<[Vec3; 3]> = (0..20000)
+            .map(|_| {
+                let c = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 50.0;
+                [c, c + Vec3::X * 0.3, c + Vec3::Z * 0.3]
+            })
+            .collect();
+        let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+        let (w, wide_of) = collapse_mapped(&bvh);
+        let mut mapped = 0;
+        for (k, &wi) in wide_of.iter().enumerate() {
+            if wi == EMPTY {
+                continue;
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            wide_rows(&w, wi as usize, &mut a);
+            bvh2_rows(&bvh.nodes, k, &mut b);
+            a.sort_unstable();
+            b.sort_unstable();
+            assert_eq!(a, b, "BVH2 node {k} / wide node {wi}");
+            mapped += 1;
+        }
+        assert_eq!(
+            mapped,
+            w.len(),
+            "every wide node is some BVH2 node's subtree"
+        );
+        let two = w.iter().filter(|n| n.filled().count_ones() <= 2).count();
+        assert!(
+            two * 4 < w.len(),
+            "{two} of {} wide nodes hold two children",
+            w.len()
         );
     }
 }
