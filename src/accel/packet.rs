@@ -172,9 +172,13 @@ pub fn intersect_hybrid<S: Stats>(
     p: &Packet,
     stats: &mut S,
 ) -> PacketHits {
-    let mut u = F32s::splat(0.0);
-    let mut v = F32s::splat(0.0);
-    let mut row = [-1i32; LANES];
+    // The walk owns the lanes' tfar; `h.t` mirrors it around each visit.
+    let mut h = PacketHits {
+        t: p.tfar,
+        u: F32s::splat(0.0),
+        v: F32s::splat(0.0),
+        row: [-1; LANES],
+    };
     let mut tfar = p.tfar;
     let (wide_of, switch) = hand.map_or((&[][..], 0), |(h, s)| (h.wide_of, s));
     walk::<S, true>(
@@ -188,33 +192,30 @@ pub fn intersect_hybrid<S: Stats>(
                 Visit::Leaf(first, count) => (first, count),
                 Visit::Hand(w) => {
                     let wide = hand.expect("handover without a wide tree").0.wide;
-                    let (mut ta, mut ua, mut va) = (tfar.to_array(), u.to_array(), v.to_array());
+                    let (mut ta, mut ua, mut va) =
+                        (tfar.to_array(), h.u.to_array(), h.v.to_array());
                     let mut b = active;
                     while b != 0 {
                         let l = b.trailing_zeros() as usize;
                         b &= b - 1;
                         let ray = Ray::new(p.o.lane(l), p.d.lane(l), p.tnear.as_array()[l], ta[l]);
-                        let (h, r) = single::nearest_from(bvh, wide, w, &ray, stats);
+                        let (hit, r) = single::nearest_from(bvh, wide, w, &ray, stats);
                         if r >= 0 {
-                            (ta[l], ua[l], va[l], row[l]) = (h.t, h.u, h.v, r as i32);
+                            (ta[l], ua[l], va[l], h.row[l]) = (hit.t, hit.u, hit.v, r as i32);
                         }
                     }
-                    (*tfar, u, v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
+                    (*tfar, h.u, h.v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
                     return 0;
                 }
             };
-            let mut h = PacketHits {
-                t: *tfar,
-                u,
-                v,
-                row,
-            };
+            h.t = *tfar;
             nearest_leaf(bvh, p, first, count, active, &mut h);
-            (*tfar, u, v, row) = (h.t, h.u, h.v, h.row);
+            *tfar = h.t;
             0
         },
     );
-    PacketHits { t: tfar, u, v, row }
+    h.t = tfar;
+    h
 }
 
 /// Tests the `active` lanes against the leaf's rows `first .. first + count`, shortening
