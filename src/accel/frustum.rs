@@ -250,13 +250,26 @@ fn walk<S: Stats>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::accel::bvh::BuildQuality;
     use crate::accel::wide::{collapse, WIDTH};
     use crate::accel::{packet, Ray, RayBatch};
     use crate::math::rng::SplitMix;
     use glam::Vec3;
+
+    /// Bit set of the rays `start .. start + LANES` that single-ray occlusion finds blocked.
+    pub(crate) fn single_occlusion(
+        bvh: &Bvh,
+        wide: &[WideNode],
+        rays: &RayBatch,
+        start: usize,
+    ) -> u32 {
+        (0..LANES).fold(0, |b, l| {
+            let hit = crate::accel::single::occluded(bvh, wide, &rays.get(start + l), &mut NoStats);
+            b | (hit as u32) << l
+        })
+    }
 
     fn v3(r: &mut SplitMix) -> Vec3 {
         Vec3::new(r.next_f32(), r.next_f32(), r.next_f32())
@@ -375,7 +388,8 @@ mod tests {
     }
 
     /// Camera packets over a soup: the frustum walk finds the nearest hits (t bit-equal,
-    /// the same triangle but for ties) and the occlusion of the per-lane BVH2 walk.
+    /// the same triangle but for ties) of the per-lane BVH2 walk, and the occlusion of
+    /// single rays.
     #[test]
     fn frustum_packets_find_the_hits_of_plain_packets() {
         let mut r = SplitMix(5);
@@ -417,7 +431,7 @@ mod tests {
                     hits += 1;
                 }
             }
-            let occ_want = packet::occluded(&bvh, &p, &mut NoStats);
+            let occ_want = single_occlusion(&bvh, &wide, &rays, start);
             assert_eq!(
                 occluded(&bvh, &wide, &p, &f, &mut NoStats),
                 occ_want,

@@ -16,6 +16,7 @@ pub mod single;
 pub mod stats;
 pub mod triangles;
 pub mod wide;
+pub mod wide_packet;
 
 use glam::Vec3;
 

@@ -6,6 +6,7 @@ use super::packet::{self, Packet};
 use super::stats::{Counters, NoStats, Stats};
 use super::triangles::refine_bary8;
 use super::wide::{collapse_mapped, WideNode};
+use super::wide_packet;
 use super::{
     check_order, single, unpermute, unpermute_hits, Coherence, Hit, HitBatch, Intersector, Ray,
     RayBatch, TraceMode,
@@ -228,7 +229,7 @@ impl NativeIntersector {
                     let b = if let Some(f) = Frustum::for_packet(&p, coh) {
                         frustum::occluded(&self.bvh, &self.wide, &p, &f, stats)
                     } else {
-                        packet::occluded(&self.bvh, &p, stats)
+                        wide_packet::occluded(&self.bvh, &self.wide, &p, stats)
                     };
                     for l in 0..n {
                         out[order.ray(start + l)] = b >> l & 1 == 1;

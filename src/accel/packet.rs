@@ -181,7 +181,7 @@ pub fn intersect_hybrid<S: Stats>(
     };
     let mut tfar = p.tfar;
     let (wide_of, switch) = hand.map_or((&[][..], 0), |(h, s)| (h.wide_of, s));
-    walk::<S, true>(
+    walk(
         bvh,
         (wide_of, switch),
         p,
@@ -205,13 +205,12 @@ pub fn intersect_hybrid<S: Stats>(
                         }
                     }
                     (*tfar, h.u, h.v) = (F32s::new(ta), F32s::new(ua), F32s::new(va));
-                    return 0;
+                    return;
                 }
             };
             h.t = *tfar;
             nearest_leaf(bvh, p, first, count, active, &mut h);
             *tfar = h.t;
-            0
         },
     );
     h.t = tfar;
@@ -260,30 +259,6 @@ pub(super) fn nearest_leaf(
             }
         }
     }
-}
-
-/// Occlusion of the packet: bit i set when lane i's segment is blocked.
-pub fn occluded<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> u32 {
-    let mut blocked = 0u32;
-    let mut tfar = p.tfar;
-    walk::<S, false>(
-        bvh,
-        (&[], 0),
-        p,
-        &mut tfar,
-        stats,
-        |visit, active, tfar, _| {
-            let Visit::Leaf(first, count) = visit else {
-                unreachable!("occlusion packets hand nothing over")
-            };
-            let hit = occlude_leaf(bvh, p, first, count, active & !blocked);
-            // Blocked lanes get an empty interval: they drop out of every later box test.
-            *tfar = mask_from_bits(hit).select(F32s::splat(f32::NEG_INFINITY), *tfar);
-            blocked |= hit;
-            blocked
-        },
-    );
-    blocked
 }
 
 /// Lane `l`'s nearest hit among the leaf's rows `first .. first + count` within its
@@ -368,23 +343,19 @@ enum Visit {
     Hand(u32),
 }
 
-/// Packet walk. `visit(Visit, active_lanes, &mut tfar)` tests a leaf (or finishes lanes on
-/// the wide tree, where `hand.0` names a wide node and at most `hand.1` lanes are active)
-/// and returns the lanes that are finished (occlusion); the walk ends when every valid lane
-/// is finished.
-/// `NEAREST`: lanes shorten their `tfar` as they hit, so a popped node is skipped when it
-/// lies behind every active lane's `tfar` (its entry distance rides on the stack). Without
-/// it (occlusion) a lane's `tfar` never shrinks while it is active, and that test, with its
-/// two lane reductions per node, is left out (with the cache-line pairing of siblings:
-/// shadow packets 19-21 → 25-26 Mrays/s).
+/// Nearest-hit packet walk. `visit(Visit, active_lanes, &mut tfar)` tests a leaf (or
+/// finishes lanes on the wide tree, where `hand.0` names a wide node and at most `hand.1`
+/// lanes are active). Lanes shorten their `tfar` as they hit, so a popped node is skipped
+/// when it lies behind every active lane's `tfar` (its entry distance rides on the stack).
+/// Occlusion packets walk the 8-wide tree instead ([`super::wide_packet`]).
 #[inline(always)]
-fn walk<S: Stats, const NEAREST: bool>(
+fn walk<S: Stats>(
     bvh: &Bvh,
     hand: (&[u32], u32),
     p: &Packet,
     tfar: &mut F32s,
     stats: &mut S,
-    mut visit: impl FnMut(Visit, u32, &mut F32s, &mut S) -> u32,
+    mut visit: impl FnMut(Visit, u32, &mut F32s, &mut S),
 ) {
     let nodes = &bvh.nodes;
     let (m, t) = p.slab(&nodes[0], *tfar);
@@ -395,13 +366,11 @@ fn walk<S: Stats, const NEAREST: bool>(
     let mut stack = [(0u32, 0u32, 0f32); MAX_DEPTH + 2];
     stack[0] = (0, root, min_in(t, root));
     let mut sp = 1usize;
-    let mut done = 0u32;
     while sp > 0 {
         sp -= 1;
         let (mut node, mut active, tmin) = stack[sp];
-        active &= !done;
         // Skip when every lane that reached it already has a nearer hit.
-        if active == 0 || (NEAREST && tmin > max_in(*tfar, active)) {
+        if active == 0 || tmin > max_in(*tfar, active) {
             continue;
         }
         loop {
@@ -410,22 +379,19 @@ fn walk<S: Stats, const NEAREST: bool>(
                 && active.count_ones() <= switch
                 && wide_of[node as usize] != EMPTY
             {
-                done |= visit(Visit::Hand(wide_of[node as usize]), active, tfar, stats);
+                visit(Visit::Hand(wide_of[node as usize]), active, tfar, stats);
                 break;
             }
             let n = &nodes[node as usize];
             stats.node(active.count_ones());
             if n.is_leaf() {
                 stats.tris(n.count, active.count_ones());
-                done |= visit(
+                visit(
                     Visit::Leaf(n.first as usize, n.count as usize),
                     active,
                     tfar,
                     stats,
                 );
-                if done & p.valid == p.valid {
-                    return;
-                }
                 break;
             }
             let l = n.first as usize;
@@ -443,8 +409,7 @@ fn walk<S: Stats, const NEAREST: bool>(
                         } else {
                             (l + 1, l, bl, tl, br)
                         };
-                    let t = if NEAREST { min_in(ft, fm) } else { 0.0 };
-                    stack[sp] = (far as u32, fm, t);
+                    stack[sp] = (far as u32, fm, min_in(ft, fm));
                     sp += 1;
                     node = near as u32;
                     active = nm;

@@ -1,0 +1,116 @@
+//! Packets over the 8-wide tree (Embree's hybrid packet kernels): at each wide node the
+//! packet's lanes meet the eight child boxes one child at a time, each test across all
+//! lanes, and every pending child carries the mask of the lanes that reached it. One wide
+//! node stands for up to seven BVH2 nodes, so a packet makes fewer box tests and stack
+//! steps than on the BVH2 ([`super::packet`]), where a pair of siblings is one step.
+
+use super::bvh::Bvh;
+use super::packet::{occlude_leaf, Packet};
+use super::stats::Stats;
+use super::wide::WideNode;
+use crate::math::lanes::{bits, mask_from_bits, F32s};
+
+/// Stack entries: at most seven pending children per wide level, 1024 as in the
+/// single-ray walk.
+const STACK: usize = 1024;
+
+/// Occlusion of the packet over the wide tree: bit i set when lane i's segment is blocked.
+/// Leaf children are tested as soon as lanes reach them (an early block ends those lanes'
+/// walk), inner children are pushed with their lane masks.
+pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut S) -> u32 {
+    let mut blocked = 0u32;
+    let mut tfar = p.tfar;
+    let mut stack = [(0u32, 0u32); STACK];
+    stack[0] = (0, p.valid);
+    let mut sp = 1usize;
+    while sp > 0 {
+        sp -= 1;
+        let (e, lanes) = stack[sp];
+        let active = lanes & !blocked;
+        if active == 0 {
+            continue;
+        }
+        let n = &wide[e as usize];
+        stats.node(active.count_ones());
+        let mut filled = n.filled();
+        while filled != 0 {
+            let s = filled.trailing_zeros() as usize;
+            filled &= filled - 1;
+            let lo = [n.min[0][s], n.min[1][s], n.min[2][s]];
+            let hi = [n.max[0][s], n.max[1][s], n.max[2][s]];
+            let m = bits(p.slab_box(lo, hi, tfar).0) & active & !blocked;
+            if m == 0 {
+                continue;
+            }
+            if n.count[s] > 0 {
+                stats.tris(n.count[s], m.count_ones());
+                let hit = occlude_leaf(bvh, p, n.child[s] as usize, n.count[s] as usize, m);
+                if hit != 0 {
+                    blocked |= hit;
+                    if blocked & p.valid == p.valid {
+                        return blocked;
+                    }
+                    // Blocked lanes get an empty interval: they fail every later box test.
+                    tfar = mask_from_bits(hit).select(F32s::splat(f32::NEG_INFINITY), tfar);
+                }
+            } else {
+                debug_assert!(sp < STACK);
+                stack[sp] = (n.child[s], m);
+                sp += 1;
+            }
+        }
+    }
+    blocked
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accel::bvh::BuildQuality;
+    use crate::accel::frustum::tests::single_occlusion;
+    use crate::accel::stats::NoStats;
+    use crate::accel::wide::collapse;
+    use crate::accel::{Ray, RayBatch};
+    use crate::math::lanes::LANES;
+    use crate::math::rng::SplitMix;
+    use glam::Vec3;
+
+    /// Over a soup, segments of every length (some invalid lanes, some packets coherent,
+    /// some not): the wide packet walk blocks exactly the lanes that single rays find blocked.
+    #[test]
+    fn wide_packets_block_the_lanes_single_rays_block() {
+        let mut r = SplitMix(21);
+        let mut v = |s: f32| Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * s;
+        let tris: Vec<[Vec3; 3]> = (0..5000)
+            .map(|_| {
+                let c = v(10.0);
+                [c, c + v(0.8) - 0.4, c + v(0.8) - 0.4]
+            })
+            .collect();
+        let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+        let wide = collapse(&bvh);
+        let (mut blocked, mut free) = (0, 0);
+        for k in 0..300 {
+            let mut b = RayBatch::default();
+            let o = v(12.0) - 1.0;
+            for l in 0..LANES {
+                let org = if k % 2 == 0 { o } else { v(12.0) - 1.0 };
+                let tfar = if l == 7 {
+                    -1.0
+                } else {
+                    0.05 + (l as f32) * 0.07
+                };
+                b.push(Ray::new(org, v(10.0) - org, 0.0, tfar));
+            }
+            let p = Packet::load(&b, 0, LANES);
+            let want = single_occlusion(&bvh, &wide, &b, 0);
+            assert_eq!(occluded(&bvh, &wide, &p, &mut NoStats), want, "packet {k}");
+            blocked += want.count_ones();
+            free += (p.valid & !want).count_ones();
+        }
+        assert!(
+            blocked > 500 && free > 500,
+            "{blocked} blocked, {free} free"
+        );
+    }
+}
