@@ -9,7 +9,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use packtrace::accel::bvh::{BuildQuality, Bvh};
 use packtrace::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use packtrace::cli::{make_rays, RayKind};
-use packtrace::render::wavefront::sort_order;
+use packtrace::render::wavefront::{queue_order, sort_order};
 use packtrace::scene::{load, Limits, Scene};
 use std::path::Path;
 use std::time::Duration;
@@ -113,15 +113,16 @@ fn run(acc: &dyn Intersector, qs: &[RayBatch], occ: bool, mode: TraceMode, coh: 
     }
 }
 
-/// The native sorted wavefront: each queue sorted, then traced in that order.
+/// The native sorted wavefront: each queue in its wavefront order (sorted unless coherent
+/// already), then traced in that order.
 fn wavefront(acc: &NativeIntersector, qs: &[RayBatch], occ: bool, coh: Coherence) {
     let mode = TraceMode::Packets;
     for q in qs {
-        let order = sort_order(q);
-        if occ {
-            acc.occluded_ordered(q, &order, &mut Vec::new(), mode, coh);
-        } else {
-            acc.intersect_ordered(q, &order, &mut HitBatch::default(), mode, coh);
+        match (queue_order(q), occ) {
+            (Some(o), true) => acc.occluded_ordered(q, &o, &mut Vec::new(), mode, coh),
+            (Some(o), false) => acc.intersect_ordered(q, &o, &mut HitBatch::default(), mode, coh),
+            (None, true) => acc.occluded(q, &mut Vec::new(), mode, coh),
+            (None, false) => acc.intersect(q, &mut HitBatch::default(), mode, coh),
         }
     }
 }

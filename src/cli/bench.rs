@@ -5,7 +5,7 @@ use super::{make_rays, CliError, LoadArgs, RayKind};
 use crate::accel::bvh::BuildQuality;
 use crate::accel::stats::Counters;
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
-use crate::render::wavefront::sort_order;
+use crate::render::wavefront::{queue_order, sort_order};
 use crate::scene::Scene;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -213,17 +213,19 @@ pub enum KernelPath {
     Wavefront,
 }
 
-/// The native sorted wavefront over one queue: sort, then packets in that order. Returns
-/// the sort's share of the time.
+/// The native sorted wavefront over one queue: its wavefront order ([`queue_order`]: sorted
+/// unless coherent already), then packets in that order. Returns the sort stage's share of
+/// the time.
 fn wavefront(native: &NativeIntersector, q: &RayBatch, occ: bool, coh: Coherence) -> Duration {
     let ts = Instant::now();
-    let order = sort_order(q);
+    let order = queue_order(q);
     let sort = ts.elapsed();
     let packets = TraceMode::Packets;
-    if occ {
-        native.occluded_ordered(q, &order, &mut Vec::new(), packets, coh);
-    } else {
-        native.intersect_ordered(q, &order, &mut HitBatch::default(), packets, coh);
+    match (order, occ) {
+        (Some(o), true) => native.occluded_ordered(q, &o, &mut Vec::new(), packets, coh),
+        (Some(o), false) => native.intersect_ordered(q, &o, &mut HitBatch::default(), packets, coh),
+        (None, true) => native.occluded(q, &mut Vec::new(), packets, coh),
+        (None, false) => native.intersect(q, &mut HitBatch::default(), packets, coh),
     }
     sort
 }
@@ -303,7 +305,7 @@ fn bench_kind(
                     }),
                 ));
             }
-            // Sorted wavefront: sort each chunk (as the renderer sorts a queue), then trace.
+            // Sorted wavefront: order each chunk (as the renderer orders a queue), then trace.
             let given = &given;
             jobs.push((
                 "native",

@@ -151,7 +151,8 @@ pub struct ExportArgs {
 pub enum Order {
     /// Trace in file order.
     Given,
-    /// Sort by the wavefront key first (in queues of 64 k rays); hits come back in file order.
+    /// The wavefront's order, in queues of 64 k rays: sorted by its key unless a queue's rays
+    /// already come in runs of one key (then as given); hits come back in file order.
     Sorted,
 }
 
@@ -365,7 +366,8 @@ pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
 }
 
 /// Traces a batch on `threads` threads in chunks; `hits[i]` is ray `i`'s hit. With `sorted`,
-/// each chunk is traced in its [`sort_order`](crate::render::wavefront::sort_order).
+/// each chunk is traced in its [`queue_order`](crate::render::wavefront::queue_order) (the
+/// wavefront's: sorted unless coherent already).
 pub fn trace_parallel(
     accel: &dyn Intersector,
     rays: &RayBatch,
@@ -386,11 +388,12 @@ pub fn trace_parallel(
             .map(|&(s, e)| {
                 let part = rays.range(s, e);
                 let mut h = HitBatch::default();
-                if sorted {
-                    let order = crate::render::wavefront::sort_order(&part);
-                    accel.intersect_ordered(&part, &order, &mut h, mode, Coherence::Incoherent);
-                } else {
-                    accel.intersect(&part, &mut h, mode, Coherence::Incoherent);
+                let order = sorted.then(|| crate::render::wavefront::queue_order(&part));
+                match order.flatten() {
+                    Some(o) => {
+                        accel.intersect_ordered(&part, &o, &mut h, mode, Coherence::Incoherent)
+                    }
+                    None => accel.intersect(&part, &mut h, mode, Coherence::Incoherent),
                 }
                 h
             })

@@ -3,8 +3,8 @@
 //! k's along its path (its weight) and adds `weight · I_local` of whatever it hits.
 //!
 //! Per tile, one bounce is four stages, each a function of its own:
-//! [`generate`] (camera rays) → [`sort_order`] (coherence, bounces ≥ 1: the order in which
-//! the queue is traced; the queue itself stays put) → trace (the [`Intersector`], one call
+//! [`generate`] (camera rays) → [`queue_order`] (coherence, bounces ≥ 1: the order in which
+//! the queue is traced, sorted unless it is coherent already; the queue itself stays put) → trace (the [`Intersector`], one call
 //! per queue, through that order) → [`shade`] (local terms into a shadow queue, secondary
 //! rays into the next queue). Tiles are independent, so images are bit-identical for any
 //! thread count.
@@ -206,9 +206,12 @@ fn render_tile(
         if depth == 0 {
             accel.intersect(&q.rays, &mut hits, o.mode, Coherence::Coherent);
         } else {
-            let order = sort_order(&q.rays);
             st.secondary += q.len() as u64;
-            accel.intersect_ordered(&q.rays, &order, &mut hits, o.mode, Coherence::Incoherent);
+            let inc = Coherence::Incoherent;
+            match queue_order(&q.rays) {
+                Some(order) => accel.intersect_ordered(&q.rays, &order, &mut hits, o.mode, inc),
+                None => accel.intersect(&q.rays, &mut hits, o.mode, inc),
+            }
         }
         next.clear();
         shade(
@@ -379,15 +382,45 @@ const CELLS: usize = 1 << 12;
 /// 4096 cells (bounds, keys, count, place). 64 k-ray reflection queue of the teapot:
 /// 5 ns/ray (it was 28 ns/ray before the SIMD key loop and the run-wise count).
 pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
-    let n = rays.len();
+    order_of(&keys(rays))
+}
+
+/// A queue whose rays, in the order given, form runs of one [`sort_key`] this long on
+/// average is traced as given: its packets are already coherent.
+pub const COHERENT_RUN: usize = 2 * LANES;
+
+/// Stage 2 of a bounce: the order in which a queue is traced, `None` for the order given.
+/// The keys are computed either way (1.5 ns/ray); when the queue's rays already come in runs
+/// of one key averaging [`COHERENT_RUN`] or more, sorting them only breaks packets up at
+/// cell boundaries. Teapot 262 k, bench queues of 64 k rays: reflection, refraction and
+/// shadow rays from the camera hits run 80-240 rays long and are kept as given; gens 2-4
+/// run 6-19 and random rays 1, and are sorted.
+pub fn queue_order(rays: &RayBatch) -> Option<Vec<u32>> {
+    let k = keys(rays);
+    let runs = runs(&k).count();
+    if runs * COHERENT_RUN <= k.len() {
+        None
+    } else {
+        Some(order_of(&k))
+    }
+}
+
+/// [`sort_key`] of every ray of the batch, within the bounds of its origins.
+fn keys(rays: &RayBatch) -> Vec<u16> {
     let (lo, hi) = origin_bounds(rays);
     let inv = Vec3::ONE / (hi - lo).max(Vec3::splat(1e-30));
-    let mut keys = vec![0u16; n];
+    let mut keys = vec![0u16; rays.len()];
     origin_keys(rays, lo, inv, &mut keys);
+    keys
+}
+
+/// The stable counting sort of `keys`: the permutation that orders them.
+fn order_of(keys: &[u16]) -> Vec<u32> {
+    let n = keys.len();
     // Coherent queues hold long runs of one key; counting and placing a run at once keeps
     // the per-ray increments of one counter from queueing behind each other in memory.
     let mut start = vec![0u32; CELLS + 1];
-    for (k, len) in runs(&keys) {
+    for (k, len) in runs(keys) {
         start[k as usize + 1] += len;
     }
     for c in 0..CELLS {
@@ -395,7 +428,7 @@ pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
     }
     let mut out = vec![0u32; n];
     let mut i = 0u32;
-    for (k, len) in runs(&keys) {
+    for (k, len) in runs(keys) {
         let s = start[k as usize] as usize;
         for (j, o) in out[s..s + len as usize].iter_mut().enumerate() {
             *o = i + j as u32;
@@ -512,6 +545,34 @@ mod tests {
             changes <= 7,
             "octants must be contiguous, {changes} changes"
         );
+    }
+
+    /// A queue in runs of one key (rays of neighbouring pixels) is traced as given; the same
+    /// rays shuffled are sorted, and the order is a permutation grouping the octants.
+    #[test]
+    fn coherent_queues_keep_their_order_and_others_are_sorted() {
+        let mut r = crate::math::rng::SplitMix(3);
+        let mut b = RayBatch::default();
+        for c in 0..64 {
+            // 64 patches of 40 rays: origins within one cell, one octant per patch.
+            let o = Vec3::new((c % 4) as f32, (c / 4 % 4) as f32, (c / 16) as f32) * 2.0;
+            let d = Vec3::new(1.0 - 2.0 * (c % 2) as f32, 0.5, -0.5);
+            for _ in 0..40 {
+                let j = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 0.1;
+                b.push(Ray::new(o + j, d + j, 0.0, 1.0));
+            }
+        }
+        assert!(queue_order(&b).is_none(), "runs of 40 rays are coherent");
+        let mut shuffled: Vec<u32> = (0..b.len() as u32).collect();
+        for i in (1..shuffled.len()).rev() {
+            shuffled.swap(i, (r.next_u64() % (i as u64 + 1)) as usize);
+        }
+        let s = b.permuted(&shuffled);
+        let order = queue_order(&s).expect("shuffled rays are sorted");
+        assert_eq!(order, sort_order(&s));
+        let mut seen = order.clone();
+        seen.sort();
+        assert_eq!(seen, (0..s.len() as u32).collect::<Vec<_>>());
     }
 
     /// Rays with awkward coordinates: NaN, ±∞, -0, values on cell boundaries, and a
