@@ -185,12 +185,15 @@ fn trace_time(
             acc.intersect(b, &mut h, mode, coh);
         }
     };
-    let t = Instant::now();
     if threads <= 1 {
+        let t = Instant::now();
         rays.iter().for_each(run);
-    } else {
-        pool(threads).install(|| rays.par_iter().for_each(run));
+        return t.elapsed();
     }
+    // The pool's threads start outside the timing.
+    let pool = pool(threads);
+    let t = Instant::now();
+    pool.install(|| rays.par_iter().for_each(run));
     t.elapsed()
 }
 
@@ -314,15 +317,17 @@ fn bench_kind(
                 "-",
                 t,
                 Box::new(move || {
-                    let t0 = Instant::now();
                     let work = |c: &RayBatch| wavefront(native, c, occ, coh);
-                    let st = if t <= 1 {
-                        given.iter().map(work).sum::<Duration>()
-                    } else {
-                        use rayon::prelude::*;
-                        pool(t).install(|| given.par_iter().map(work).sum::<Duration>()) / t as u32
-                    };
-                    (t0.elapsed(), st)
+                    if t <= 1 {
+                        let t0 = Instant::now();
+                        let st = given.iter().map(work).sum::<Duration>();
+                        return (t0.elapsed(), st);
+                    }
+                    use rayon::prelude::*;
+                    let pool = pool(t); // started outside the timing
+                    let t0 = Instant::now();
+                    let st = pool.install(|| given.par_iter().map(work).sum::<Duration>());
+                    (t0.elapsed(), st / t as u32)
                 }),
             ));
         }
