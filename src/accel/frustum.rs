@@ -22,7 +22,7 @@ use super::single::ROBUST_SCALE;
 #[cfg(test)]
 use super::stats::NoStats;
 use super::stats::Stats;
-use super::wide::{farthest_first, WideNode, EMPTY};
+use super::wide::{push_nearest_on_top, WideNode, EMPTY, WIDTH};
 use super::Coherence;
 use crate::math::lanes::{bits, mask_from_bits, max_in, min_in, F32s, LANES};
 use std::mem::MaybeUninit;
@@ -185,7 +185,7 @@ pub fn occluded<S: Stats>(
     blocked
 }
 
-/// Frustum walk: children the bound meets are pushed farthest first with their entry bound;
+/// Frustum walk: children the bound meets are pushed, the nearest by entry bound on top;
 /// a popped entry behind the largest active `tfar` is skipped. At a leaf, the lanes meet its
 /// box one by one; `leaf(first, count, active, &mut tfar)` tests the rows and returns the
 /// lanes that are finished (occlusion). Lanes shorten their `tfar` as they hit (blocked
@@ -235,17 +235,15 @@ fn walk<S: Stats>(
         }
         stats.node(live.count_ones());
         let (tmin, hits) = f.slab8(n, far);
-        let (order, k) = farthest_first(&tmin.to_array(), hits);
-        debug_assert!(sp + k <= STACK);
-        for &(t, s) in &order[..k] {
-            let entry = if n.count[s] > 0 {
-                (e, s as u32, t)
+        let ts = tmin.to_array();
+        debug_assert!(sp + WIDTH <= STACK);
+        push_nearest_on_top(&mut stack, &mut sp, &ts, hits, |s| {
+            if n.count[s] > 0 {
+                (e, s as u32, ts[s])
             } else {
-                (n.child[s], INNER, t)
-            };
-            stack[sp].write(entry);
-            sp += 1;
-        }
+                (n.child[s], INNER, ts[s])
+            }
+        });
     }
 }
 
@@ -253,7 +251,7 @@ fn walk<S: Stats>(
 pub(crate) mod tests {
     use super::*;
     use crate::accel::bvh::BuildQuality;
-    use crate::accel::wide::{collapse, WIDTH};
+    use crate::accel::wide::collapse;
     use crate::accel::{packet, Ray, RayBatch};
     use crate::math::rng::SplitMix;
     use glam::Vec3;

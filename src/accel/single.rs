@@ -10,7 +10,7 @@ use std::mem::MaybeUninit;
 use super::bvh::Bvh;
 use super::stats::Stats;
 use super::triangles::{exact_zero_edges, refine_bary, ShearedRays, TriangleSoa};
-use super::wide::{farthest_first, WideNode};
+use super::wide::{push_nearest_on_top, WideNode, WIDTH};
 use super::{Hit, Ray};
 use wide::f32x8;
 
@@ -308,11 +308,10 @@ fn walk<S: Stats>(
         stats.node(1);
         let (tmin, hits) = p.slab8(n, *tfar);
         // An empty slot's inverted box still passes the slab test: mask it out.
-        let (order, k) = farthest_first(&tmin.to_array(), hits & n.filled());
-        debug_assert!(sp + k <= STACK);
-        for &(t, s) in &order[..k] {
-            stack[sp].write((n.child[s], n.count[s], t));
-            sp += 1;
-        }
+        debug_assert!(sp + WIDTH <= STACK);
+        let ts = tmin.to_array();
+        push_nearest_on_top(&mut stack, &mut sp, &ts, hits & n.filled(), |s| {
+            (n.child[s], n.count[s], ts[s])
+        });
     }
 }

@@ -3,6 +3,7 @@
 //! eight in a handful of `f32x8` operations; hit children are visited nearest first.
 
 use super::bvh::{Bvh, Node};
+use std::mem::MaybeUninit;
 use wide::f32x8;
 
 /// Children per node.
@@ -50,25 +51,33 @@ impl WideNode {
     }
 }
 
-/// The children of `hits` (bit set over the eight slots) sorted farthest first by their
-/// entry distance `ts`, and how many there are: pushed in this order, the nearest child is
-/// popped first. Insertion sort: at most eight entries.
+/// Pushes `entry(slot)` for every child in `hits` (bit set over the eight slots) onto
+/// `stack` from `*sp`, with the nearest by entry distance `ts` on top (popped first) and
+/// the others below it in slot order. A full farthest-first insertion sort branched on
+/// every comparison: teapot 262 k, single rays of gens 2-4 1.08-1.11× and reflection
+/// 1.07-1.10× faster without it. The caller guarantees room for eight entries.
 #[inline(always)]
-pub fn farthest_first(ts: &[f32; WIDTH], mut hits: u32) -> ([(f32, usize); WIDTH], usize) {
-    let mut order = [(0f32, 0usize); WIDTH];
-    let mut k = 0;
+pub fn push_nearest_on_top<T>(
+    stack: &mut [MaybeUninit<T>],
+    sp: &mut usize,
+    ts: &[f32; WIDTH],
+    mut hits: u32,
+    entry: impl Fn(usize) -> T,
+) {
+    if hits == 0 {
+        return;
+    }
+    let (mut bt, mut at) = (f32::INFINITY, *sp);
     while hits != 0 {
         let s = hits.trailing_zeros() as usize;
         hits &= hits - 1;
-        let mut j = k;
-        while j > 0 && order[j - 1].0 < ts[s] {
-            order[j] = order[j - 1];
-            j -= 1;
+        stack[*sp].write(entry(s));
+        if ts[s] < bt {
+            (bt, at) = (ts[s], *sp);
         }
-        order[j] = (ts[s], s);
-        k += 1;
+        *sp += 1;
     }
-    (order, k)
+    stack.swap(at, *sp - 1);
 }
 
 fn half_area(n: &Node) -> f32 {
@@ -317,5 +326,27 @@ mod tests {
             "{two} of {} wide nodes hold two children",
             w.len()
         );
+    }
+
+    /// Every child of `hits` is pushed once and the nearest ends on top.
+    #[test]
+    fn nearest_child_ends_on_top() {
+        let ts = [3.0, -1.0, 7.0, 0.5, 2.0, f32::INFINITY, 0.5, 9.0];
+        for hits in [0u32, 1, 0b1000_0000, 0b0100_1001, 0b1111_1101, 0xff] {
+            let mut stack = [const { MaybeUninit::<usize>::uninit() }; 12];
+            let mut sp = 2;
+            push_nearest_on_top(&mut stack, &mut sp, &ts, hits, |s| s);
+            assert_eq!(sp - 2, hits.count_ones() as usize);
+            // SAFETY: entries 2..sp were just written.
+            let got: Vec<usize> = (2..sp).map(|i| unsafe { stack[i].assume_init() }).collect();
+            let mut slots = got.clone();
+            slots.sort_unstable();
+            let want: Vec<usize> = (0..WIDTH).filter(|s| hits >> s & 1 == 1).collect();
+            assert_eq!(slots, want, "hits {hits:b}");
+            if let Some(&top) = got.last() {
+                let min = want.iter().map(|&s| ts[s]).fold(f32::INFINITY, f32::min);
+                assert_eq!(ts[top], min, "hits {hits:b}: top {top}");
+            }
+        }
     }
 }
