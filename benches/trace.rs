@@ -133,7 +133,7 @@ fn benches(c: &mut Criterion) {
         let mut g = c.benchmark_group(format!("{name}/build"));
         g.sample_size(10).measurement_time(Duration::from_secs(5));
         g.bench_function("native", |b| {
-            b.iter(|| Bvh::build(&tris, BuildQuality::Medium).unwrap())
+            b.iter(|| Bvh::build(&tris, BuildQuality::default()).unwrap())
         });
         #[cfg(feature = "embree")]
         {
@@ -147,7 +147,7 @@ fn benches(c: &mut Criterion) {
         }
         g.finish();
 
-        let native = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+        let native = NativeIntersector::new(&tris, BuildQuality::default()).unwrap();
         #[cfg(feature = "embree")]
         let embree: Vec<(&str, packtrace::accel::embree::EmbreeIntersector)> = {
             use packtrace::accel::embree::{EmbreeIntersector, SceneFlags};

@@ -425,7 +425,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
         let workers = pool(t);
         let s = best_of(a.reps, || {
             let t0 = Instant::now();
-            let b = workers.install(|| NativeIntersector::new(&tris, BuildQuality::Medium));
+            let b = workers.install(|| NativeIntersector::new(&tris, BuildQuality::default()));
             let d = t0.elapsed();
             drop(b);
             d
@@ -437,7 +437,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
             seconds: s,
         });
     }
-    let native = NativeIntersector::new(&tris, BuildQuality::Medium).map_err(CliError::input)?;
+    let native = NativeIntersector::new(&tris, BuildQuality::default()).map_err(CliError::input)?;
     let sah_cost = native.bvh.sah_cost();
     #[allow(unused_mut)]
     let mut embree: Vec<(&'static str, Box<dyn Intersector>)> = Vec::new();
@@ -570,7 +570,7 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
     };
     if let Some(k) = a.kernel {
         let scene = super::load_scene(&scenes[0], &a.load)?;
-        let native = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium)
+        let native = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
             .map_err(CliError::input)?;
         let rays = match k {
             Kind::Random => {

@@ -42,7 +42,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
 
     let scene = super::load_scene(&a.input, &a.load)?;
     let tris = scene.triangles();
-    let native = NativeIntersector::new(&tris, BuildQuality::Medium).map_err(CliError::input)?;
+    let native = NativeIntersector::new(&tris, BuildQuality::default()).map_err(CliError::input)?;
     let embree = EmbreeIntersector::new(&tris, SceneFlags::Robust).map_err(CliError::runtime)?;
     let sets: Vec<(String, crate::accel::RayBatch, bool)> = match &a.rays {
         Some(p) => vec![(

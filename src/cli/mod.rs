@@ -248,7 +248,7 @@ pub fn load_scene(path: &Path, load: &LoadArgs) -> Result<Scene> {
 /// Builds the chosen backend over the scene's triangles.
 pub fn build_backend(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Box<dyn Intersector>> {
     match backend {
-        Backend::Native => Ok(Box::new(NativeIntersector::new(tris, BuildQuality::Medium).map_err(CliError::input)?)),
+        Backend::Native => Ok(Box::new(NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?)),
         #[cfg(feature = "embree")]
         Backend::Embree => Ok(Box::new(crate::accel::embree::EmbreeIntersector::new(tris, crate::accel::embree::SceneFlags::Robust).map_err(CliError::runtime)?)),
         #[cfg(not(feature = "embree"))]
@@ -475,7 +475,7 @@ pub fn make_rays(
         RayKind::Random => raygen::random(scene, n, seed),
         RayKind::Edges => raygen::edges(scene, n, seed),
         RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
-            let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium)
+            let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
                 .map_err(CliError::input)?;
             let mut rays = raygen::primary(scene, size.0, size.1, 1);
             let k = match kind {
