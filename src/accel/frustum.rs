@@ -24,7 +24,7 @@ use super::stats::NoStats;
 use super::stats::Stats;
 use super::wide::{push_nearest_on_top, WideNode, EMPTY, WIDTH};
 use super::Coherence;
-use crate::math::lanes::{bits, mask_from_bits, max_in, min_in, F32s, LANES};
+use crate::math::lanes::{bits, mask_from_bits, max_in, min_in, F32s};
 use std::mem::MaybeUninit;
 use wide::f32x8;
 
@@ -135,12 +135,7 @@ pub fn intersect<S: Stats>(
     f: &Frustum,
     stats: &mut S,
 ) -> PacketHits {
-    let mut h = PacketHits {
-        t: p.tfar,
-        u: F32s::splat(0.0),
-        v: F32s::splat(0.0),
-        row: [-1; LANES],
-    };
+    let mut h = PacketHits::misses(p);
     let mut tfar = p.tfar;
     walk(
         wide,
@@ -252,6 +247,7 @@ pub(crate) mod tests {
     use super::*;
     use crate::accel::bvh::BuildQuality;
     use crate::accel::wide::collapse;
+    use crate::math::lanes::LANES;
     use crate::accel::{packet, Ray, RayBatch};
     use crate::math::rng::SplitMix;
     use glam::Vec3;

@@ -142,6 +142,19 @@ pub struct PacketHits {
     pub row: [i32; LANES],
 }
 
+impl PacketHits {
+    /// No hit yet in any lane: t at the lanes' `tfar`, row −1.
+    #[inline(always)]
+    pub fn misses(p: &Packet) -> Self {
+        PacketHits {
+            t: p.tfar,
+            u: F32s::splat(0.0),
+            v: F32s::splat(0.0),
+            row: [-1; LANES],
+        }
+    }
+}
+
 /// Where a packet with few active lanes hands them over to the single-ray walk: the 8-wide
 /// tree, and for each BVH2 node the wide node of the same subtree ([`EMPTY`] if none).
 #[derive(Clone, Copy)]
@@ -173,12 +186,7 @@ pub fn intersect_hybrid<S: Stats>(
     stats: &mut S,
 ) -> PacketHits {
     // The walk owns the lanes' tfar; `h.t` mirrors it around each visit.
-    let mut h = PacketHits {
-        t: p.tfar,
-        u: F32s::splat(0.0),
-        v: F32s::splat(0.0),
-        row: [-1; LANES],
-    };
+    let mut h = PacketHits::misses(p);
     let mut tfar = p.tfar;
     let (wide_of, switch) = hand.map_or((&[][..], 0), |(h, s)| (h.wide_of, s));
     walk(
