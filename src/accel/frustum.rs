@@ -247,8 +247,8 @@ pub(crate) mod tests {
     use super::*;
     use crate::accel::bvh::BuildQuality;
     use crate::accel::wide::collapse;
-    use crate::math::lanes::LANES;
     use crate::accel::{packet, Ray, RayBatch};
+    use crate::math::lanes::LANES;
     use crate::math::rng::SplitMix;
     use glam::Vec3;
 

@@ -233,15 +233,10 @@ fn wavefront(native: &NativeIntersector, q: &RayBatch, occ: bool, coh: Coherence
     sort
 }
 
-fn bench_kind(
-    a: &BenchArgs,
-    scene: &Scene,
-    native: &NativeIntersector,
-    embree: &[(&'static str, Box<dyn Intersector>)],
-    kind: Kind,
-) -> Result<KindReport, CliError> {
+/// The rays of one kind, the same set for the table and for a `--kernel` loop.
+fn ray_set(a: &BenchArgs, scene: &Scene, kind: Kind) -> Result<RayBatch, CliError> {
     let size = (a.width, a.height);
-    let rays = match kind {
+    Ok(match kind {
         Kind::Primary => make_rays(scene, RayKind::Primary, 0, 1, size, 1)?,
         Kind::Shadow => make_rays(scene, RayKind::Shadow, 0, 1, size, 1)?,
         Kind::Reflection => make_rays(scene, RayKind::Reflection, 0, 1, size, 1)?,
@@ -257,7 +252,17 @@ fn bench_kind(
             }
             all
         }
-    };
+    })
+}
+
+fn bench_kind(
+    a: &BenchArgs,
+    scene: &Scene,
+    native: &NativeIntersector,
+    embree: &[(&'static str, Box<dyn Intersector>)],
+    kind: Kind,
+) -> Result<KindReport, CliError> {
+    let rays = ray_set(a, scene, kind)?;
     let occ = kind.occlusion();
     let coh = kind.coherence();
     let given = chunks(&rays, CHUNK);
@@ -572,19 +577,7 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
         let scene = super::load_scene(&scenes[0], &a.load)?;
         let native = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
             .map_err(CliError::input)?;
-        let rays = match k {
-            Kind::Random => {
-                make_rays(&scene, RayKind::Random, a.random, 1, (a.width, a.height), 1)?
-            }
-            Kind::Shadow => make_rays(&scene, RayKind::Shadow, 0, 1, (a.width, a.height), 1)?,
-            Kind::Reflection | Kind::Secondary => {
-                make_rays(&scene, RayKind::Reflection, 0, 1, (a.width, a.height), 1)?
-            }
-            Kind::Refraction => {
-                make_rays(&scene, RayKind::Refraction, 0, 1, (a.width, a.height), 1)?
-            }
-            Kind::Primary => make_rays(&scene, RayKind::Primary, 0, 1, (a.width, a.height), 1)?,
-        };
+        let rays = ray_set(&a, &scene, k)?;
         let set = chunks(&rays, CHUNK);
         let end = Instant::now() + Duration::from_secs_f64(a.seconds);
         let mut traced = 0usize;
