@@ -98,7 +98,18 @@ pub enum BuildQuality {
 impl BuildQuality {
     fn params(self) -> BvhBuildParams {
         match self {
-            BuildQuality::Fast => BvhBuildParams::fast_build(),
+            // obvhs' fast preset, leaves merged as if a node visit cost 6 triangle tests
+            // (the preset says 3): a leaf is one 8-row block, tested in one `f32x8` test by
+            // a single ray, so fuller leaves cost single rays nothing, and packets test
+            // min(lanes, rows). Teapot 262 k: 60.7 k → 41.9 k blocks (17.5 → 12.1 MB, 6.2
+            // rows per leaf), SAH cost (1 per triangle) 4.8 → 5.0. Both binaries at once on
+            // the two cores: gens 2-4 single 1.05-1.06×, packets 1.08×, wavefront
+            // 1.06-1.08×; refraction 1.07-1.09×, shadow 1.02-1.05×, primary 1.02-1.03×,
+            // random 1.01×. 10 and 20 measured the same as 6 (0.96-1.03×).
+            BuildQuality::Fast => BvhBuildParams {
+                collapse_traversal_cost: 6.0,
+                ..BvhBuildParams::fast_build()
+            },
             // obvhs' medium preset with lighter reinsertion (0.05 → 0.02 of the nodes) and
             // none after the leaf collapse. Teapot at 1 M triangles, 1 thread: build
             // 0.69-1.07 → 0.56-0.91 s (Embree HIGH robust 0.34-0.56 s in the same runs),
