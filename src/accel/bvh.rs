@@ -201,11 +201,20 @@ impl Bvh {
                 return Err(BuildError::TooDeep(depth));
             }
         }
-        // One block per leaf, leaves renumbered to their block's first row.
+        let mut nodes = depth_first(&nodes);
+        // One block per leaf, leaves renumbered to their block's first row, in depth-first
+        // order so that a subtree's leaves lie together in memory.
         let mut leaves = Vec::new();
-        for n in nodes.iter_mut().filter(|n| n.is_leaf()) {
-            leaves.push(&order[n.first as usize..(n.first + n.count) as usize]);
-            n.first = ((leaves.len() - 1) * BLOCK) as u32;
+        let (mut stack, lone_root) = (vec![0usize], nodes.len() == 1);
+        while let Some(i) = stack.pop() {
+            let n = &mut nodes[i];
+            if n.is_leaf() {
+                leaves.push(&order[n.first as usize..(n.first + n.count) as usize]);
+                n.first = ((leaves.len() - 1) * BLOCK) as u32;
+            } else if !lone_root {
+                stack.push(n.first as usize + 1);
+                stack.push(n.first as usize);
+            }
         }
         let soa = TriangleSoa::from_leaves(tris, &leaves);
         let nodes = Nodes::pair_aligned(nodes);
@@ -240,6 +249,25 @@ impl Bvh {
             .sum::<f64>()
             / root
     }
+}
+
+/// The tree re-laid in depth-first order (left subtree first), sibling pairs kept together
+/// from index 1 on: a subtree's nodes lie together in memory. Leaves keep their `first`.
+fn depth_first(nodes: &[Node]) -> Vec<Node> {
+    let mut out = Vec::with_capacity(nodes.len());
+    out.push(nodes[0]);
+    let mut stack = vec![(0usize, 0usize)]; // (old index, new index)
+    while let Some((o, n)) = stack.pop() {
+        if nodes[o].is_leaf() || nodes.len() == 1 {
+            continue;
+        }
+        let (f, nf) = (nodes[o].first as usize, out.len());
+        out.extend_from_slice(&nodes[f..f + 2]);
+        out[n].first = nf as u32;
+        stack.push((f + 1, nf + 1));
+        stack.push((f, nf));
+    }
+    out
 }
 
 /// Top-down build splitting at the centroid median of the widest axis (ties broken by
@@ -323,6 +351,29 @@ mod tests {
                 [p(), p(), p()]
             })
             .collect()
+    }
+
+    #[test]
+    fn nodes_and_blocks_lie_in_depth_first_order() {
+        let tris = soup(3000);
+        let bvh = Bvh::build(&tris, BuildQuality::default()).unwrap();
+        // Left-first preorder: each sibling pair sits right after the previous one, and the
+        // leaves take blocks 0, 1, 2, ... in the same order.
+        let (mut pairs, mut leaves) = (Vec::new(), Vec::new());
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let n = bvh.nodes[i];
+            if n.is_leaf() {
+                leaves.push(n.first as usize);
+            } else {
+                pairs.push(n.first as usize);
+                stack.push(n.first as usize + 1);
+                stack.push(n.first as usize);
+            }
+        }
+        assert!(pairs.len() > 100);
+        assert!(pairs.iter().enumerate().all(|(k, &f)| f == 2 + 2 * k));
+        assert!(leaves.iter().enumerate().all(|(k, &f)| f == k * BLOCK));
     }
 
     #[test]
