@@ -10,6 +10,7 @@ use super::triangles::{intersect_lanes, ShearedRays};
 use super::wide::{WideNode, EMPTY};
 use super::{Ray, RayBatch};
 use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
+use std::mem::MaybeUninit;
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
 /// `valid` and never report a hit.
@@ -371,12 +372,16 @@ fn walk<S: Stats>(
     if root == 0 {
         return;
     }
-    let mut stack = [(0u32, 0u32, 0f32); MAX_DEPTH + 2];
-    stack[0] = (0, root, min_in(t, root));
+    // Left uninitialised: zeroing its 3 KB cost every packet a memset (2.2 % of the gens
+    // 2-4 wavefront kernel).
+    let mut stack = [const { MaybeUninit::<(u32, u32, f32)>::uninit() }; MAX_DEPTH + 2];
+    stack[0].write((0, root, min_in(t, root)));
     let mut sp = 1usize;
     while sp > 0 {
         sp -= 1;
-        let (mut node, mut active, tmin) = stack[sp];
+        // SAFETY: entries 0..sp are written before sp grows past them (the push below
+        // writes stack[sp], then increments sp), so entry sp (< old sp) was written.
+        let (mut node, mut active, tmin) = unsafe { stack[sp].assume_init() };
         // Skip when every lane that reached it already has a nearer hit.
         if active == 0 || tmin > max_in(*tfar, active) {
             continue;
@@ -417,7 +422,7 @@ fn walk<S: Stats>(
                         } else {
                             (l + 1, l, bl, tl, br)
                         };
-                    stack[sp] = (far as u32, fm, min_in(ft, fm));
+                    stack[sp].write((far as u32, fm, min_in(ft, fm)));
                     sp += 1;
                     node = near as u32;
                     active = nm;

@@ -9,6 +9,7 @@ use super::packet::{occlude_leaf, Packet};
 use super::stats::Stats;
 use super::wide::WideNode;
 use crate::math::lanes::{bits, mask_from_bits, F32s};
+use std::mem::MaybeUninit;
 
 /// Stack entries: at most seven pending children per wide level, 1024 as in the
 /// single-ray walk.
@@ -20,12 +21,15 @@ const STACK: usize = 1024;
 pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut S) -> u32 {
     let mut blocked = 0u32;
     let mut tfar = p.tfar;
-    let mut stack = [(0u32, 0u32); STACK];
-    stack[0] = (0, p.valid);
+    // Left uninitialised: zeroing its 8 KB cost every packet a memset.
+    let mut stack = [const { MaybeUninit::<(u32, u32)>::uninit() }; STACK];
+    stack[0].write((0, p.valid));
     let mut sp = 1usize;
     while sp > 0 {
         sp -= 1;
-        let (e, lanes) = stack[sp];
+        // SAFETY: entries 0..sp are written before sp grows past them (the push below
+        // writes stack[sp], then increments sp), so entry sp (< old sp) was written.
+        let (e, lanes) = unsafe { stack[sp].assume_init() };
         let active = lanes & !blocked;
         if active == 0 {
             continue;
@@ -55,7 +59,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut 
                 }
             } else {
                 debug_assert!(sp < STACK);
-                stack[sp] = (n.child[s], m);
+                stack[sp].write((n.child[s], m));
                 sp += 1;
             }
         }
