@@ -88,7 +88,8 @@ pub enum BuildQuality {
     /// obvhs' fast preset, the default: against the medium one below, teapot 262 k, build
     /// 0.194-0.201 → 0.154-0.176 s (1 M: 0.64-0.84 → 0.59-0.62 s), SAH cost 4.9 → 4.8, and
     /// traced (both binaries at once on the two cores) primary 0.99-1.00×, shadow
-    /// 0.95-1.03×, reflection 1.05-1.10×, gens 2-4 1.04-1.06×, random 0.95-1.03×.
+    /// 0.95-1.03×, reflection 1.05-1.10×, "gens 2-4" 1.04-1.06× (`bench --kernel secondary`
+    /// then looped gen-1 reflection rays), random 0.95-1.03×.
     #[default]
     Fast,
     Medium,

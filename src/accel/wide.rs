@@ -54,8 +54,9 @@ impl WideNode {
 /// Pushes `entry(slot)` for every child in `hits` (bit set over the eight slots) onto
 /// `stack` from `*sp`, with the nearest by entry distance `ts` on top (popped first) and
 /// the others below it in slot order. A full farthest-first insertion sort branched on
-/// every comparison: teapot 262 k, single rays of gens 2-4 1.08-1.11× and reflection
-/// 1.07-1.10× faster without it. The caller guarantees room for eight entries.
+/// every comparison: teapot 262 k, single reflection rays 1.07-1.10× faster without it
+/// (and 1.08-1.11× on what `bench --kernel secondary` then looped: gen-1 reflection rays
+/// too). The caller guarantees room for eight entries.
 #[inline(always)]
 pub fn push_nearest_on_top<T>(
     stack: &mut [MaybeUninit<T>],
