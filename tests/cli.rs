@@ -510,3 +510,77 @@ fn normal_modes_are_unit_and_consistent() {
     );
     assert_eq!(meshes[0].tris.len(), meshes[2].tris.len());
 }
+
+/// `bench --kernel KIND` loops the very ray set the table measures for KIND: the rays it
+/// reports traced are a whole number of passes over that set (the loop once traced gen-1
+/// reflection rays for `secondary`).
+#[test]
+fn bench_kernel_loops_the_tables_ray_set() {
+    let scene = scenes_dir().join("teapot.toml");
+    let common = [
+        scene.to_str().unwrap(),
+        "--steps",
+        "11",
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--random",
+        "1000",
+        "--backend",
+        "native",
+    ];
+    let kinds = [
+        "primary",
+        "shadow",
+        "reflection",
+        "refraction",
+        "secondary",
+        "random",
+    ];
+    let mut args = vec!["bench", "--reps", "1", "--json", "--kinds"];
+    let all = kinds.join(",");
+    args.push(&all);
+    args.extend(common);
+    let o = run(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let sizes: Vec<(String, u64)> = j["scenes"][0]["kinds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| {
+            (
+                k["kind"].as_str().unwrap().to_string(),
+                k["rays"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(sizes.len(), kinds.len());
+    let size = |k: &str| sizes.iter().find(|(n, _)| n == k).unwrap().1;
+    // Gens 2-4 are a different set from gen 1, so the test can tell them apart.
+    assert_ne!(size("secondary"), size("reflection"));
+    for k in kinds {
+        let mut args = vec!["bench", "--kernel", k, "--seconds", "0.05"];
+        args.extend(common);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let err = stderr(&o);
+        let traced: u64 = err
+            .lines()
+            .find_map(|l| {
+                l.strip_prefix("kernel ")?
+                    .split(": ")
+                    .nth(1)?
+                    .split(' ')
+                    .next()
+            })
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no kernel summary in {err}"));
+        assert!(
+            traced >= size(k) && traced % size(k) == 0,
+            "{k}: {traced} rays traced, not a multiple of the table's {}",
+            size(k)
+        );
+    }
+}

@@ -166,7 +166,8 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .expect("thread pool")
 }
 
-/// Traces `rays` with `threads` threads (chunks of 4096 rays), timing the trace only.
+/// Traces `rays` (chunks of [`CHUNK`] rays, the unit a thread takes) with `threads` threads,
+/// timing the trace only.
 fn trace_time(
     acc: &dyn Intersector,
     rays: &[RayBatch],
