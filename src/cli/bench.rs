@@ -474,10 +474,15 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
                         seconds: s,
                     });
                 }
+                // The traced scenes' devices keep Embree's default thread setting: with
+                // "threads=1" devices alive, the TBB worker that the 2-thread build above
+                // started spun in sched_yield for the rest of the run, a whole core taken
+                // from every later measurement of both backends (rtcIntersect* itself runs
+                // on the caller's thread whatever the setting).
                 embree.push((
                     name,
                     Box::new(
-                        EmbreeIntersector::with_threads(&tris, flags, Some(1))
+                        EmbreeIntersector::with_threads(&tris, flags, None)
                             .map_err(CliError::runtime)?,
                     ),
                 ));
