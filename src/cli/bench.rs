@@ -454,10 +454,13 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
         {
             use crate::accel::embree::{EmbreeIntersector, SceneFlags};
             let mut best_e = f64::INFINITY;
-            for (name, flags) in [
+            let all_flags = [
                 ("robust", SceneFlags::Robust),
                 ("default", SceneFlags::Default),
-            ] {
+            ];
+            // Every build is timed before the traced scenes exist: a live device's threads
+            // would join the build of a later "threads=1" device.
+            for (name, flags) in all_flags {
                 for &t in &threads {
                     let s = best_of(a.reps, || {
                         // Scene build and commit only: a device is made once per program.
@@ -474,11 +477,13 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
                         seconds: s,
                     });
                 }
+            }
+            for (name, flags) in all_flags {
                 // The traced scenes' devices keep Embree's default thread setting: with
-                // "threads=1" devices alive, the TBB worker that the 2-thread build above
-                // started spun in sched_yield for the rest of the run, a whole core taken
-                // from every later measurement of both backends (rtcIntersect* itself runs
-                // on the caller's thread whatever the setting).
+                // "threads=1" devices alive, the TBB worker that a 2-thread build started
+                // spun in sched_yield for the rest of the run, a whole core taken from
+                // every later measurement of both backends (rtcIntersect* itself runs on
+                // the caller's thread whatever the setting).
                 embree.push((
                     name,
                     Box::new(
