@@ -537,6 +537,7 @@ fn bench_kernel_loops_the_tables_ray_set() {
         "refraction",
         "secondary",
         "random",
+        "random-hit",
     ];
     let mut args = vec!["bench", "--reps", "1", "--json", "--kinds"];
     let all = kinds.join(",");

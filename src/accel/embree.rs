@@ -58,10 +58,10 @@ pub struct RtcRayHit16 {
 const _: () = assert!(std::mem::size_of::<RtcRayHit>() == 96);
 const _: () = assert!(std::mem::size_of::<RtcRayHit16>() == 1344);
 
+/// `RTC_INVALID_GEOMETRY_ID`, `((unsigned int)-1)`: a cast macro that bindgen cannot
+/// translate, so it is the one Embree constant spelled here. We write it into geomID
+/// before each call, as Embree requires, and read it back on a miss.
 const INVALID_ID: u32 = u32::MAX;
-const SCENE_FLAG_ROBUST: u32 = 1 << 2;
-const QUERY_FLAG_COHERENT: u32 = 1;
-const FEATURE_FLAG_ALL: u32 = 0xffff_ffff;
 /// Oldest and newest library versions whose hit layout matches the structs above.
 const VERSION_MIN: isize = 40300;
 const VERSION_MAX: isize = 49999;
@@ -74,6 +74,16 @@ pub enum SceneFlags {
     Robust,
     /// No flags: faster, HIGH quality uses spatial splits.
     Default,
+}
+
+impl SceneFlags {
+    /// The bindings' value of these flags.
+    pub fn to_rtc(self) -> sys::RTCSceneFlags {
+        match self {
+            SceneFlags::Robust => sys::RTCSceneFlags::ROBUST,
+            SceneFlags::Default => sys::RTCSceneFlags::NONE,
+        }
+    }
 }
 
 /// An Embree device and committed scene over one triangle list.
@@ -129,11 +139,7 @@ impl EmbreeIntersector {
         // with exactly the sizes written; the scene is committed before use.
         let scene = unsafe {
             let scene = sys::rtcNewScene(device);
-            let f = match flags {
-                SceneFlags::Robust => SCENE_FLAG_ROBUST,
-                SceneFlags::Default => 0,
-            };
-            sys::rtcSetSceneFlags(scene, sys::RTCSceneFlags(f));
+            sys::rtcSetSceneFlags(scene, flags.to_rtc());
             sys::rtcSetSceneBuildQuality(scene, sys::RTCBuildQuality::HIGH);
             if !tris.is_empty() {
                 let geom = sys::rtcNewGeometry(device, sys::RTCGeometryType::TRIANGLE);
@@ -198,17 +204,20 @@ impl EmbreeIntersector {
     }
 
     /// Ray-query flags (the coherence hint) and the all-features mask, shared by both
-    /// argument structs.
+    /// argument structs. Every value comes from the bindings: a hand-copied
+    /// `RTC_RAY_QUERY_FLAG_COHERENT` of `1` (it is `1 << 16`) once sent no hint at all.
     fn query(coh: Coherence) -> (sys::RTCRayQueryFlags, sys::RTCFeatureFlags) {
-        let flags = if coh == Coherence::Coherent {
-            QUERY_FLAG_COHERENT
-        } else {
-            0
+        let flags = match coh {
+            Coherence::Coherent => sys::RTCRayQueryFlags::COHERENT,
+            Coherence::Incoherent => sys::RTCRayQueryFlags::INCOHERENT,
         };
-        (
-            sys::RTCRayQueryFlags(flags),
-            sys::RTCFeatureFlags(FEATURE_FLAG_ALL),
-        )
+        (flags, sys::RTCFeatureFlags::RTC_FEATURE_FLAG_ALL)
+    }
+
+    /// The scene flags Embree reports for the committed scene (`rtcGetSceneFlags`).
+    pub fn scene_flags_in_effect(&self) -> sys::RTCSceneFlags {
+        // SAFETY: self.scene is a live, committed scene handle.
+        unsafe { sys::rtcGetSceneFlags(self.scene) }
     }
 
     fn args(coh: Coherence) -> sys::RTCIntersectArguments {
@@ -540,6 +549,30 @@ mod tests {
             g.guard.iter().all(|&b| b == 0xAB),
             "Embree wrote past RtcRayHit16"
         );
+    }
+
+    /// The flags the backend sends are the bindings' values, and those are Embree 4's
+    /// documented ones (rtcore_common.h: `RTC_RAY_QUERY_FLAG_COHERENT = (1 << 16)`,
+    /// rtcore_scene.h: `RTC_SCENE_FLAG_ROBUST = (1 << 2)`). The scene flags are read back
+    /// from the committed scene, so a flag that does not reach Embree fails here.
+    #[test]
+    fn flags_sent_are_the_bindings_values() {
+        let (coh, feat) = EmbreeIntersector::query(Coherence::Coherent);
+        assert_eq!(coh, sys::RTCRayQueryFlags::COHERENT);
+        assert_eq!(coh.0, 1 << 16, "Embree 4's RTC_RAY_QUERY_FLAG_COHERENT");
+        assert_eq!(feat, sys::RTCFeatureFlags::RTC_FEATURE_FLAG_ALL);
+        let (inc, _) = EmbreeIntersector::query(Coherence::Incoherent);
+        assert_eq!(inc, sys::RTCRayQueryFlags::INCOHERENT);
+        assert_eq!(inc.0, 0);
+        let a = EmbreeIntersector::args(Coherence::Coherent);
+        assert_eq!(a.flags, sys::RTCRayQueryFlags::COHERENT);
+        let o = EmbreeIntersector::occ_args(Coherence::Coherent);
+        assert_eq!(o.flags, sys::RTCRayQueryFlags::COHERENT);
+        for (f, want) in [(SceneFlags::Robust, 1 << 2), (SceneFlags::Default, 0)] {
+            let e = EmbreeIntersector::new(&TRI, f).unwrap();
+            assert_eq!(e.scene_flags_in_effect(), f.to_rtc());
+            assert_eq!(e.scene_flags_in_effect().0, want, "{f:?}");
+        }
     }
 
     #[test]

@@ -239,12 +239,56 @@ pub enum TraceMode {
     Single,
 }
 
-/// Hint about the batch's coherence (Embree's ray-query flags follow it).
+/// Hint about the batch's coherence: the native packets take the frustum walk on coherent
+/// batches, and Embree gets `RTC_RAY_QUERY_FLAG_COHERENT`. Results never depend on it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Coherence {
     Coherent,
     #[default]
     Incoherent,
+}
+
+impl Coherence {
+    /// Packets sampled by [`Coherence::detect`].
+    const SAMPLES: usize = 64;
+
+    /// Decides a batch's coherence from its rays, as a caller that knows nothing of them
+    /// (`trace` on a ray file) must: coherent when at least 7 of 8 sampled packets of
+    /// [`LANES`](crate::math::lanes::LANES) consecutive rays share one origin (to 2^-16 of
+    /// its magnitude, so a pinhole camera's tiles and rows pass) and one direction octant.
+    /// Rays that start on a surface (shadow, reflection) have spread origins and are not:
+    /// the frustum bound of such a packet is loose (see `frustum::Frustum::for_packet`).
+    pub fn detect(rays: &RayBatch) -> Coherence {
+        let lanes = crate::math::lanes::LANES;
+        let packets = rays.len() / lanes;
+        if packets == 0 {
+            return Coherence::Incoherent;
+        }
+        let step = (packets / Self::SAMPLES).max(1);
+        let (mut seen, mut coherent) = (0usize, 0usize);
+        for p in (0..packets).step_by(step).take(Self::SAMPLES) {
+            seen += 1;
+            coherent += Self::packet_is_coherent(rays, p * lanes, lanes) as usize;
+        }
+        if coherent * 8 >= seen * 7 {
+            Coherence::Coherent
+        } else {
+            Coherence::Incoherent
+        }
+    }
+
+    /// One shared origin and one direction octant among rays `start .. start + n`.
+    fn packet_is_coherent(rays: &RayBatch, start: usize, n: usize) -> bool {
+        let r0 = rays.get(start);
+        let tol = r0.org.abs().max_element().max(1.0) * (1.0 / 65536.0);
+        let octant = |d: Vec3| (d.x < 0.0, d.y < 0.0, d.z < 0.0);
+        (start..start + n).all(|i| {
+            let r = rays.get(i);
+            r.is_valid()
+                && (r.org - r0.org).abs().max_element() <= tol
+                && octant(r.dir) == octant(r0.dir)
+        })
+    }
 }
 
 /// A ray tracer over a fixed triangle set: nearest hit and occlusion, for single rays and
@@ -292,6 +336,45 @@ pub trait Intersector: Sync {
         let mut sorted = Vec::new();
         self.occluded(&rays.permuted(order), &mut sorted, mode, coh);
         unpermute(order, &sorted, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::lanes::LANES;
+
+    fn batch(f: impl Fn(usize) -> Ray, n: usize) -> RayBatch {
+        RayBatch::from_rays(&(0..n).map(f).collect::<Vec<_>>())
+    }
+
+    #[test]
+    fn camera_rays_are_coherent_and_surface_rays_are_not() {
+        let n = 64 * LANES;
+        // A pinhole camera far from the origin: one origin, one octant per row segment.
+        let cam = Vec3::new(100.0, 50.0, -300.0);
+        let pin = batch(
+            |i| Ray::new(cam, Vec3::new(0.1 + i as f32 * 1e-4, 0.2, 1.0), 0.0, f32::INFINITY),
+            n,
+        );
+        assert_eq!(Coherence::detect(&pin), Coherence::Coherent);
+        // Origins spread over a surface, as shadow and reflection rays start.
+        let surf = batch(
+            |i| Ray::new(Vec3::new(i as f32 * 0.01, 0.0, 0.0), Vec3::Y, 0.0, 1.0),
+            n,
+        );
+        assert_eq!(Coherence::detect(&surf), Coherence::Incoherent);
+        // One origin but directions over all octants.
+        let star = batch(
+            |i| {
+                let s = |b: usize| if i >> b & 1 == 1 { -1.0 } else { 1.0 };
+                Ray::new(cam, Vec3::new(s(0), s(1), s(2)), 0.0, 1.0)
+            },
+            n,
+        );
+        assert_eq!(Coherence::detect(&star), Coherence::Incoherent);
+        // Fewer rays than a packet: nothing to gain, incoherent.
+        assert_eq!(Coherence::detect(&pin.range(0, LANES - 1)), Coherence::Incoherent);
     }
 }
 

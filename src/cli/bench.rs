@@ -65,28 +65,43 @@ pub enum Kind {
     Refraction,
     /// Mirror rays of generations 2 to 4, one set.
     Secondary,
-    /// Uniform random rays in the scene bounds.
+    /// Uniform random rays in the scene bounds (most miss).
     Random,
+    /// Rays from a sphere around the scene aimed at random points of its surface.
+    RandomHit,
 }
 
 impl Kind {
-    const ALL: [Kind; 6] = [
+    const ALL: [Kind; 7] = [
         Kind::Primary,
         Kind::Shadow,
         Kind::Reflection,
         Kind::Refraction,
         Kind::Secondary,
         Kind::Random,
+        Kind::RandomHit,
     ];
     fn occlusion(self) -> bool {
         self == Kind::Shadow
     }
-    fn coherence(self) -> Coherence {
-        if self == Kind::Primary {
-            Coherence::Coherent
-        } else {
-            Coherence::Incoherent
+    /// The speed target (README, "Performance"): native's best path over Embree at its
+    /// best must reach this ratio. Uniform random rays, mostly misses, have none.
+    fn required(self) -> Option<f64> {
+        match self {
+            Kind::Primary | Kind::Reflection | Kind::Refraction => Some(1.0),
+            Kind::Shadow => Some(1.2),
+            Kind::Secondary => Some(0.9),
+            Kind::RandomHit => Some(0.8),
+            Kind::Random => None,
         }
+    }
+}
+
+/// Embree's ray-query flag of a row, spelled as in the report.
+fn query_name(c: Coherence) -> &'static str {
+    match c {
+        Coherence::Coherent => "coherent",
+        Coherence::Incoherent => "incoherent",
     }
 }
 
@@ -100,6 +115,10 @@ pub struct Row {
     pub order: &'static str,
     /// Embree scene flags (`robust`/`default`); `-` for native.
     pub flags: &'static str,
+    /// The coherence hint: Embree's ray-query flag (`coherent`/`incoherent`), or `auto` for
+    /// native, which decides per 64 k-ray chunk from the rays ([`Coherence::detect`],
+    /// inside the timing) as `trace` does.
+    pub query: &'static str,
     pub threads: usize,
     pub mrays_per_s: f64,
     pub seconds: f64,
@@ -115,8 +134,11 @@ pub struct KindReport {
     /// Native counters per ray (packets path).
     pub packet_counters: PerRay,
     pub single_counters: PerRay,
-    /// The speed target's ratio: native path / Embree path (see README).
+    /// Native at its best over Embree at its best, one thread (see README).
     pub target: Option<Target>,
+    /// Embree's best coherent-flag packet rate over its best incoherent one (given order,
+    /// one thread): near 1 means the hint does not take effect.
+    pub embree_coherent_speedup: Option<f64>,
 }
 
 #[derive(Debug, Serialize, Default)]
@@ -129,10 +151,13 @@ pub struct PerRay {
 
 #[derive(Debug, Serialize)]
 pub struct Target {
+    /// The winning native configuration.
     pub native: String,
+    /// The winning Embree configuration.
     pub embree: String,
     pub ratio: f64,
-    pub required: f64,
+    /// The ratio the target asks for; `null` where there is none.
+    pub required: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -167,17 +192,18 @@ fn pool(threads: usize) -> rayon::ThreadPool {
 }
 
 /// Traces `rays` (chunks of [`CHUNK`] rays, the unit a thread takes) with `threads` threads,
-/// timing the trace only.
+/// timing the trace only. `coh: None` decides each chunk's hint from its rays, in the timing.
 fn trace_time(
     acc: &dyn Intersector,
     rays: &[RayBatch],
     occlusion: bool,
     mode: TraceMode,
-    coh: Coherence,
+    coh: Option<Coherence>,
     threads: usize,
 ) -> Duration {
     use rayon::prelude::*;
     let run = |b: &RayBatch| {
+        let coh = coh.unwrap_or_else(|| Coherence::detect(b));
         if occlusion {
             let mut o = Vec::new();
             acc.occluded(b, &mut o, mode, coh);
@@ -220,9 +246,10 @@ pub enum KernelPath {
 /// The native sorted wavefront over one queue: its wavefront order ([`queue_order`]: sorted
 /// unless coherent already), then packets in that order. Returns the sort stage's share of
 /// the time.
-fn wavefront(native: &NativeIntersector, q: &RayBatch, occ: bool, coh: Coherence) -> Duration {
+fn wavefront(native: &NativeIntersector, q: &RayBatch, occ: bool) -> Duration {
     let ts = Instant::now();
     let order = queue_order(q);
+    let coh = Coherence::detect(q);
     let sort = ts.elapsed();
     let packets = TraceMode::Packets;
     match (order, occ) {
@@ -243,6 +270,7 @@ fn ray_set(a: &BenchArgs, scene: &Scene, kind: Kind) -> Result<RayBatch, CliErro
         Kind::Reflection => make_rays(scene, RayKind::Reflection, 0, 1, size, 1)?,
         Kind::Refraction => make_rays(scene, RayKind::Refraction, 0, 1, size, 1)?,
         Kind::Random => make_rays(scene, RayKind::Random, a.random, 1, size, 1)?,
+        Kind::RandomHit => make_rays(scene, RayKind::RandomHit, a.random, 1, size, 1)?,
         Kind::Secondary => {
             let mut all = RayBatch::default();
             for g in 2..=4 {
@@ -256,6 +284,90 @@ fn ray_set(a: &BenchArgs, scene: &Scene, kind: Kind) -> Result<RayBatch, CliErro
     })
 }
 
+/// One configuration of the table: who traces, how, and the closure that times one round
+/// (trace time, and the sort's share of it).
+struct Job<'a> {
+    backend: &'static str,
+    path: &'static str,
+    order: &'static str,
+    flags: &'static str,
+    query: &'static str,
+    threads: usize,
+    run: Box<dyn Fn() -> (Duration, Duration) + 'a>,
+}
+
+/// The native jobs at `t` threads: single rays, packets and the sorted wavefront, each
+/// deciding coherence from the rays.
+fn native_jobs<'a>(native: &'a NativeIntersector, given: &'a [RayBatch], occ: bool, t: usize) -> Vec<Job<'a>> {
+    let mut jobs = Vec::new();
+    for (path, mode) in [("single", TraceMode::Single), ("packets", TraceMode::Packets)] {
+        jobs.push(Job {
+            backend: "native",
+            path,
+            order: "given",
+            flags: "-",
+            query: "auto",
+            threads: t,
+            run: Box::new(move || (trace_time(native, given, occ, mode, None, t), Duration::ZERO)),
+        });
+    }
+    // Sorted wavefront: order each chunk (as the renderer orders a queue), then trace.
+    jobs.push(Job {
+        backend: "native",
+        path: "wavefront",
+        order: "given",
+        flags: "-",
+        query: "auto",
+        threads: t,
+        run: Box::new(move || {
+            let work = |c: &RayBatch| wavefront(native, c, occ);
+            if t <= 1 {
+                let t0 = Instant::now();
+                let st = given.iter().map(work).sum::<Duration>();
+                return (t0.elapsed(), st);
+            }
+            use rayon::prelude::*;
+            let pool = pool(t); // started outside the timing
+            let t0 = Instant::now();
+            let st = pool.install(|| given.par_iter().map(work).sum::<Duration>());
+            (t0.elapsed(), st / t as u32)
+        }),
+    });
+    jobs
+}
+
+/// The Embree jobs at `t` threads: rtcIntersect1/rtcOccluded1 and the 16-wide packet calls,
+/// × given and sorted order × coherent and incoherent query flag, for each scene in `embree`
+/// (one per scene-flag setting). The best of them is "Embree at its best".
+fn embree_jobs<'a>(
+    embree: &'a [(&'static str, Box<dyn Intersector>)],
+    given: &'a [RayBatch],
+    sorted: &'a [RayBatch],
+    occ: bool,
+    t: usize,
+) -> Vec<Job<'a>> {
+    let mut jobs = Vec::new();
+    for (flags, e) in embree {
+        for (path, mode) in [("single", TraceMode::Single), ("packets", TraceMode::Packets)] {
+            for (order, set) in [("given", given), ("sorted", sorted)] {
+                for coh in [Coherence::Coherent, Coherence::Incoherent] {
+                    let e = e.as_ref();
+                    jobs.push(Job {
+                        backend: "embree",
+                        path,
+                        order,
+                        flags,
+                        query: query_name(coh),
+                        threads: t,
+                        run: Box::new(move || (trace_time(e, set, occ, mode, Some(coh), t), Duration::ZERO)),
+                    });
+                }
+            }
+        }
+    }
+    jobs
+}
+
 fn bench_kind(
     a: &BenchArgs,
     scene: &Scene,
@@ -265,109 +377,47 @@ fn bench_kind(
 ) -> Result<KindReport, CliError> {
     let rays = ray_set(a, scene, kind)?;
     let occ = kind.occlusion();
-    let coh = kind.coherence();
     let given = chunks(&rays, CHUNK);
     let perm = sort_order(&rays);
     let sorted = chunks(&rays.permuted(&perm), CHUNK);
     let n = rays.len().max(1) as f64;
-    let mut rows = Vec::new();
     let mut threads = vec![1];
     if a.threads > 1 {
         threads.push(a.threads);
     }
-    let row = |backend, path, order, flags, threads, secs: f64, sort: f64| Row {
-        backend,
-        path,
-        order,
-        flags,
-        threads,
-        mrays_per_s: n / secs / 1e6,
-        seconds: secs,
-        sort_seconds: sort,
-    };
-    // Every configuration is measured once per round and the best round kept: rounds
-    // interleave the backends, so a noisy spell on the shared machine hits them alike.
-    type Job<'a> = Box<dyn Fn() -> (Duration, Duration) + 'a>;
-    let mut jobs: Vec<(
-        &'static str,
-        &'static str,
-        &'static str,
-        &'static str,
-        usize,
-        Job,
-    )> = Vec::new();
+    let mut jobs = Vec::new();
     for &t in &threads {
         if a.backend.contains(&super::Backend::Native) {
-            for (path, mode) in [
-                ("single", TraceMode::Single),
-                ("packets", TraceMode::Packets),
-            ] {
-                let given = &given;
-                jobs.push((
-                    "native",
-                    path,
-                    "given",
-                    "-",
-                    t,
-                    Box::new(move || {
-                        (trace_time(native, given, occ, mode, coh, t), Duration::ZERO)
-                    }),
-                ));
-            }
-            // Sorted wavefront: order each chunk (as the renderer orders a queue), then trace.
-            let given = &given;
-            jobs.push((
-                "native",
-                "wavefront",
-                "given",
-                "-",
-                t,
-                Box::new(move || {
-                    let work = |c: &RayBatch| wavefront(native, c, occ, coh);
-                    if t <= 1 {
-                        let t0 = Instant::now();
-                        let st = given.iter().map(work).sum::<Duration>();
-                        return (t0.elapsed(), st);
-                    }
-                    use rayon::prelude::*;
-                    let pool = pool(t); // started outside the timing
-                    let t0 = Instant::now();
-                    let st = pool.install(|| given.par_iter().map(work).sum::<Duration>());
-                    (t0.elapsed(), st / t as u32)
-                }),
-            ));
+            jobs.extend(native_jobs(native, &given, occ, t));
         }
-        for (flags, e) in embree {
-            for (path, mode) in [
-                ("single", TraceMode::Single),
-                ("packets", TraceMode::Packets),
-            ] {
-                for (order, set) in [("given", &given), ("sorted", &sorted)] {
-                    let e = e.as_ref();
-                    jobs.push((
-                        "embree",
-                        path,
-                        order,
-                        flags,
-                        t,
-                        Box::new(move || (trace_time(e, set, occ, mode, coh, t), Duration::ZERO)),
-                    ));
-                }
-            }
-        }
+        jobs.extend(embree_jobs(embree, &given, &sorted, occ, t));
     }
+    // Every configuration is measured once per round and the best round kept: rounds
+    // interleave the backends, so a noisy spell on the shared machine hits them alike.
     let mut best = vec![(f64::INFINITY, 0.0); jobs.len()];
     for _ in 0..a.reps.max(1) {
         for (j, job) in jobs.iter().enumerate() {
-            let (d, sort) = (job.5)();
+            let (d, sort) = (job.run)();
             if d.as_secs_f64() < best[j].0 {
                 best[j] = (d.as_secs_f64(), sort.as_secs_f64());
             }
         }
     }
-    for (j, (backend, path, order, flags, t, _)) in jobs.iter().enumerate() {
-        rows.push(row(backend, path, order, flags, *t, best[j].0, best[j].1));
-    }
+    let rows: Vec<Row> = jobs
+        .iter()
+        .zip(&best)
+        .map(|(j, &(secs, sort))| Row {
+            backend: j.backend,
+            path: j.path,
+            order: j.order,
+            flags: j.flags,
+            query: j.query,
+            threads: j.threads,
+            mrays_per_s: n / secs / 1e6,
+            seconds: secs,
+            sort_seconds: sort,
+        })
+        .collect();
     let per_ray = |c: Counters| PerRay {
         nodes_per_ray: c.nodes as f64 / n,
         tris_per_ray: c.tris as f64 / n,
@@ -377,44 +427,54 @@ fn bench_kind(
             0.0
         },
     };
+    let coh = Coherence::detect(&rays);
     let packet_counters = per_ray(native.count(&rays, TraceMode::Packets, coh, occ));
     let single_counters = per_ray(native.count(&rays, TraceMode::Single, coh, occ));
-    let target = target_for(kind, &rows);
     Ok(KindReport {
         kind,
         rays: rays.len(),
+        target: target_for(kind, &rows),
+        embree_coherent_speedup: coherent_speedup(&rows),
         rows,
         packet_counters,
         single_counters,
-        target,
     })
 }
 
-/// The speed target of a kind (README, "Performance"): which native path against which
-/// Embree path, best of Embree's two flag settings, one thread.
+/// The fastest one-thread row that `f` accepts.
+fn fastest<'r>(rows: &'r [Row], f: impl Fn(&Row) -> bool) -> Option<&'r Row> {
+    rows.iter()
+        .filter(|r| r.threads == 1 && f(r))
+        .max_by(|a, b| a.mrays_per_s.total_cmp(&b.mrays_per_s))
+}
+
+fn describe(r: &Row) -> String {
+    if r.backend == "native" {
+        format!("native {}", r.path)
+    } else {
+        format!("embree {} {} {} {}", r.path, r.order, r.flags, r.query)
+    }
+}
+
+/// The speed target of a kind (README, "Performance"): native at its best (any path) over
+/// Embree at its best (any call, order, query flag and scene flags), one thread.
 fn target_for(kind: Kind, rows: &[Row]) -> Option<Target> {
-    let best = |f: &dyn Fn(&Row) -> bool| {
-        rows.iter()
-            .filter(|r| r.threads == 1 && f(r))
-            .map(|r| r.mrays_per_s)
-            .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
-    };
-    let (native_path, embree_paths, required): (&str, &[&str], f64) = match kind {
-        Kind::Primary | Kind::Shadow => ("packets", &["packets"], 1.0),
-        Kind::Reflection | Kind::Refraction | Kind::Secondary => {
-            ("wavefront", &["single", "packets"], 0.8)
-        }
-        Kind::Random => ("wavefront", &["single"], 0.6),
-    };
-    let n = best(&|r| r.backend == "native" && r.path == native_path)?;
-    let e =
-        best(&|r| r.backend == "embree" && r.order == "given" && embree_paths.contains(&r.path))?;
+    let n = fastest(rows, |r| r.backend == "native")?;
+    let e = fastest(rows, |r| r.backend == "embree")?;
     Some(Target {
-        native: format!("native {native_path}"),
-        embree: format!("embree {} (given order)", embree_paths.join("/")),
-        ratio: n / e,
-        required,
+        native: describe(n),
+        embree: describe(e),
+        ratio: n.mrays_per_s / e.mrays_per_s,
+        required: kind.required(),
     })
+}
+
+/// Embree's coherent-flag packets over its incoherent ones, both at their best (given order).
+fn coherent_speedup(rows: &[Row]) -> Option<f64> {
+    let pk = |q: &'static str| {
+        fastest(rows, |r| r.backend == "embree" && r.path == "packets" && r.order == "given" && r.query == q)
+    };
+    Some(pk("coherent")?.mrays_per_s / pk("incoherent")?.mrays_per_s)
 }
 
 fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, CliError> {
@@ -497,7 +557,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
                 native: "native build".into(),
                 embree: "embree HIGH build (faster flags)".into(),
                 ratio: best_e / native_secs,
-                required: 0.5,
+                required: Some(1.0),
             });
         }
         #[cfg(not(feature = "embree"))]
@@ -553,7 +613,8 @@ fn print_table(r: &SceneReport) {
     if let Some(t) = &r.build_target {
         println!(
             "  build ratio, 1 thread (embree time / native time): {:.2} (target >= {})",
-            t.ratio, t.required
+            t.ratio,
+            t.required.unwrap_or(1.0)
         );
     }
     for k in &r.kinds {
@@ -565,14 +626,25 @@ fn print_table(r: &SceneReport) {
                 String::new()
             };
             println!(
-                "    {:7} {:9} {:6} {:7} {:>2} thr {:8.2} Mrays/s{}",
-                row.backend, row.path, row.order, row.flags, row.threads, row.mrays_per_s, sort
+                "    {:7} {:9} {:6} {:7} {:10} {:>2} thr {:8.2} Mrays/s{}",
+                row.backend,
+                row.path,
+                row.order,
+                row.flags,
+                row.query,
+                row.threads,
+                row.mrays_per_s,
+                sort
             );
         }
+        if let Some(c) = k.embree_coherent_speedup {
+            println!("    embree coherent / incoherent flag, packets: {c:.2}");
+        }
         if let Some(t) = &k.target {
+            let req = t.required.map_or("no target".into(), |r| format!("target >= {r}"));
             println!(
-                "    ratio {} / {}: {:.2} (target >= {})",
-                t.native, t.embree, t.ratio, t.required
+                "    ratio {} / {}: {:.2} ({req})",
+                t.native, t.embree, t.ratio
             );
         }
     }
@@ -594,17 +666,17 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
         let mut traced = 0usize;
         let t0 = Instant::now();
         while Instant::now() < end {
-            let (occ, coh) = (k.occlusion(), k.coherence());
+            let occ = k.occlusion();
             match a.kernel_path {
                 KernelPath::Single => {
-                    trace_time(&native, &set, occ, TraceMode::Single, coh, 1);
+                    trace_time(&native, &set, occ, TraceMode::Single, None, 1);
                 }
                 KernelPath::Packets => {
-                    trace_time(&native, &set, occ, TraceMode::Packets, coh, 1);
+                    trace_time(&native, &set, occ, TraceMode::Packets, None, 1);
                 }
                 KernelPath::Wavefront => {
                     for c in &set {
-                        wavefront(&native, c, occ, coh);
+                        wavefront(&native, c, occ);
                     }
                 }
             }

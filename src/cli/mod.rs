@@ -189,6 +189,8 @@ pub enum RayKind {
     Primary,
     /// Uniform origins in the scene bounds, uniform directions.
     Random,
+    /// Origins on a sphere around the scene, aimed at random points of its surface.
+    RandomHit,
     /// Aimed exactly at interior edges and vertices, from outside the bounds.
     Edges,
     /// Shadow rays from the first hits of the camera rays to the first light.
@@ -389,11 +391,11 @@ pub fn trace_parallel(
                 let part = rays.range(s, e);
                 let mut h = HitBatch::default();
                 let order = sorted.then(|| crate::render::wavefront::queue_order(&part));
+                // The chunk's own rays decide its coherence hint, for either backend.
+                let coh = Coherence::detect(&part);
                 match order.flatten() {
-                    Some(o) => {
-                        accel.intersect_ordered(&part, &o, &mut h, mode, Coherence::Incoherent)
-                    }
-                    None => accel.intersect(&part, &mut h, mode, Coherence::Incoherent),
+                    Some(o) => accel.intersect_ordered(&part, &o, &mut h, mode, coh),
+                    None => accel.intersect(&part, &mut h, mode, coh),
                 }
                 h
             })
@@ -473,6 +475,7 @@ pub fn make_rays(
     Ok(match kind {
         RayKind::Primary => raygen::primary(scene, size.0, size.1, 1),
         RayKind::Random => raygen::random(scene, n, seed),
+        RayKind::RandomHit => raygen::random_hit(scene, n, seed),
         RayKind::Edges => raygen::edges(scene, n, seed),
         RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
             let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())

@@ -101,6 +101,44 @@ pub fn random(scene: &Scene, n: usize, seed: u64) -> RayBatch {
     b
 }
 
+/// `n` rays that reach the surface, as incoherent work does (a path tracer's bounces, an
+/// occlusion query between two objects): origins uniform on a sphere of 1.5× the bounds'
+/// half-diagonal around their centre, each aimed at a uniform random point of the surface
+/// (triangles weighted by area, uniform barycentrics), so `t = 1` lies on that point and
+/// `tfar = +inf`. The first hit may be nearer (something in front of the target). Without
+/// triangles: no rays.
+pub fn random_hit(scene: &Scene, n: usize, seed: u64) -> RayBatch {
+    let tris = scene.mesh.tris.len();
+    let mut cum = Vec::with_capacity(tris);
+    let mut total = 0.0f64;
+    for i in 0..tris {
+        let t = scene.mesh.triangle(i);
+        total += 0.5 * (t[1] - t[0]).cross(t[2] - t[0]).length() as f64;
+        cum.push(total);
+    }
+    let mut out = RayBatch::with_capacity(if total > 0.0 { n } else { 0 });
+    if total <= 0.0 || !total.is_finite() {
+        return out;
+    }
+    let (lo, hi) = scene.bounds();
+    let c = (lo + hi) * 0.5;
+    let radius = (hi - lo).length().max(1e-6) * 0.75;
+    let mut r = SplitMix(seed);
+    for _ in 0..n {
+        let pick = r.next_f64() * total;
+        let i = cum.partition_point(|&a| a <= pick).min(tris - 1);
+        let t = scene.mesh.triangle(i);
+        let (mut a, mut b) = (r.next_f32(), r.next_f32());
+        if a + b > 1.0 {
+            (a, b) = (1.0 - a, 1.0 - b);
+        }
+        let target = t[0] + (t[1] - t[0]) * a + (t[2] - t[0]) * b;
+        let o = c + uniform_dir(&mut r) * radius;
+        out.push(Ray::new(o, target - o, 0.0, f32::INFINITY));
+    }
+    out
+}
+
 fn uniform_dir(r: &mut SplitMix) -> Vec3 {
     let z = 2.0 * r.next_f32() - 1.0;
     let a = std::f32::consts::TAU * r.next_f32();
