@@ -142,14 +142,41 @@ pub enum BuildError {
     TooDeep(usize),
 }
 
+/// Whether a triangle of finite f32 vertices has non-zero area, decided exactly: the
+/// edge differences are exact in f64 (24-bit significands, so for all but extreme exponent
+/// spreads), each cross-product term is a product of two of them (at most 50 bits, exact),
+/// and the difference of two doubles is zero only when they are equal.
+pub fn has_area(t: &[Vec3; 3]) -> bool {
+    let d = |a: Vec3, b: Vec3| {
+        [
+            (a.x as f64) - (b.x as f64),
+            (a.y as f64) - (b.y as f64),
+            (a.z as f64) - (b.z as f64),
+        ]
+    };
+    let (e1, e2) = (d(t[1], t[0]), d(t[2], t[0]));
+    let c = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    c.iter().any(|&x| x != 0.0)
+}
+
 impl Bvh {
-    /// Builds over `tris`. Triangles with a non-finite coordinate can never be hit and are
-    /// left out of the tree (their prim ids are never reported).
+    /// Builds over `tris`. Triangles that can never be hit are left out of the tree (their
+    /// prim ids are never reported), as Embree leaves them out: those with a non-finite
+    /// coordinate, and those of exactly zero area ([`has_area`]), which the sheared f32
+    /// test could otherwise "hit" through rounding (a ray along a collinear triangle's line
+    /// once hit it at t = 2e-9).
     pub fn build(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Bvh, BuildError> {
         let start = Instant::now();
         let keep: Vec<u32> = (0..tris.len() as u32)
             .into_par_iter()
-            .filter(|&i| tris[i as usize].iter().all(|p| p.is_finite()))
+            .filter(|&i| {
+                let t = &tris[i as usize];
+                t.iter().all(|p| p.is_finite()) && has_area(t)
+            })
             .collect();
         if keep.is_empty() {
             return Ok(Bvh {
@@ -343,6 +370,39 @@ fn tree_depth(nodes: &[Node]) -> usize {
 mod tests {
     use super::*;
 
+    #[test]
+    fn zero_area_triangles_are_told_exactly_and_left_out() {
+        let v = Vec3::new;
+        // Collinear (exactly: dyadic steps), a repeated vertex, a point: zero area. A sliver
+        // one ulp off its line: area.
+        let a = v(3.0, -1.0, 7.0);
+        let d = v(0.375, 1.25, -2.5);
+        let zero = [[a, a + d, a + d * 4.0], [a, a, v(1.0, 2.0, 3.0)], [a, a, a]];
+        for t in &zero {
+            assert!(!has_area(t), "{t:?}");
+        }
+        let off = v(
+            f32::from_bits((a.x + d.x * 4.0).to_bits() + 1),
+            (a + d * 4.0).y,
+            (a + d * 4.0).z,
+        );
+        assert!(has_area(&[a, a + d, off]));
+        assert!(has_area(&[
+            v(0.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+            v(0.0, 1.0, 0.0)
+        ]));
+        let mut tris = zero.to_vec();
+        tris.push([v(0.0, 0.0, 0.0), v(1.0, 0.0, 0.0), v(0.0, 1.0, 0.0)]);
+        let b = Bvh::build(&tris, BuildQuality::default()).unwrap();
+        assert_eq!(
+            b.tris.len(),
+            1,
+            "only the triangle with area is in the tree"
+        );
+        assert_eq!(b.tris.prim[0], 3, "and it keeps its input index");
+    }
+
     fn soup(n: usize) -> Vec<[Vec3; 3]> {
         let mut r = crate::math::rng::SplitMix(3);
         (0..n)
@@ -452,7 +512,8 @@ mod tests {
         tris.push([Vec3::ONE; 3]);
         tris.extend(std::iter::repeat_n([Vec3::ZERO, Vec3::X, Vec3::Y], 500));
         let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
-        assert_eq!(bvh.tris.len(), tris.len() - 1);
-        assert!(!bvh.tris.prim.contains(&100));
+        // The NaN triangle and the point are left out; the 500 coincident copies stay.
+        assert_eq!(bvh.tris.len(), tris.len() - 2);
+        assert!(!bvh.tris.prim.contains(&100) && !bvh.tris.prim.contains(&101));
     }
 }

@@ -78,12 +78,20 @@ pub struct Agreement {
 }
 
 impl Agreement {
+    /// Share of rays on which both say hit or both say miss; 1 for no rays (nothing
+    /// disagrees).
     pub fn hit_miss_fraction(&self) -> f64 {
-        (self.both_hit + self.both_miss) as f64 / self.rays.max(1) as f64
+        if self.rays == 0 {
+            return 1.0;
+        }
+        (self.both_hit + self.both_miss) as f64 / self.rays as f64
     }
     /// Hit/miss agreement not counting native-only hits (for edge/vertex rays).
     pub fn hit_miss_fraction_excusing_embree_misses(&self) -> f64 {
-        (self.both_hit + self.both_miss + self.native_only) as f64 / self.rays.max(1) as f64
+        if self.rays == 0 {
+            return 1.0;
+        }
+        (self.both_hit + self.both_miss + self.native_only) as f64 / self.rays as f64
     }
     /// Fraction of both-hit rays on the same prim; on edge/vertex rays ties and Embree
     /// leaks count as agreement (many triangles meet at a vertex).

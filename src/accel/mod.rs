@@ -354,7 +354,14 @@ mod tests {
         // A pinhole camera far from the origin: one origin, one octant per row segment.
         let cam = Vec3::new(100.0, 50.0, -300.0);
         let pin = batch(
-            |i| Ray::new(cam, Vec3::new(0.1 + i as f32 * 1e-4, 0.2, 1.0), 0.0, f32::INFINITY),
+            |i| {
+                Ray::new(
+                    cam,
+                    Vec3::new(0.1 + i as f32 * 1e-4, 0.2, 1.0),
+                    0.0,
+                    f32::INFINITY,
+                )
+            },
             n,
         );
         assert_eq!(Coherence::detect(&pin), Coherence::Coherent);
@@ -374,7 +381,10 @@ mod tests {
         );
         assert_eq!(Coherence::detect(&star), Coherence::Incoherent);
         // Fewer rays than a packet: nothing to gain, incoherent.
-        assert_eq!(Coherence::detect(&pin.range(0, LANES - 1)), Coherence::Incoherent);
+        assert_eq!(
+            Coherence::detect(&pin.range(0, LANES - 1)),
+            Coherence::Incoherent
+        );
     }
 }
 

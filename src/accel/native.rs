@@ -88,6 +88,9 @@ impl NativeIntersector {
         stats: &mut S,
     ) {
         hits.reset(rays.len());
+        if self.bvh.tris.is_empty() {
+            return; // the empty scene: every ray misses (its BVH2 root has no child pair)
+        }
         // Hits whose barycentrics are refined at the end, eight at a time: (ray, SoA row).
         let mut pending: Vec<(u32, u32)> = Vec::new();
         match mode {
@@ -215,6 +218,9 @@ impl NativeIntersector {
     ) {
         out.clear();
         out.resize(rays.len(), false);
+        if self.bvh.tris.is_empty() {
+            return; // the empty scene: nothing occludes
+        }
         match mode {
             TraceMode::Single => {
                 for j in 0..rays.len() {
@@ -318,9 +324,15 @@ impl Intersector for NativeIntersector {
         self.count
     }
     fn intersect1(&self, ray: &Ray) -> Hit {
+        if self.bvh.tris.is_empty() {
+            return Hit::MISS;
+        }
         single::intersect(&self.bvh, &self.wide, ray, &mut NoStats)
     }
     fn occluded1(&self, ray: &Ray) -> bool {
+        if self.bvh.tris.is_empty() {
+            return false;
+        }
         single::occluded(&self.bvh, &self.wide, ray, &mut NoStats)
     }
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence) {

@@ -192,6 +192,13 @@ impl Plan {
 /// hand its lanes over to the single-ray walk.
 pub fn collapse_mapped(bvh: &Bvh) -> (Vec<WideNode>, Vec<u32>) {
     let nodes = &bvh.nodes;
+    if bvh.tris.is_empty() {
+        // The empty tree: a lone root with an empty box and no children (reading its
+        // `first` as a child pair would loop on the root itself).
+        let mut wide_of = vec![EMPTY; nodes.len()];
+        wide_of[0] = 0;
+        return (vec![WideNode::empty()], wide_of);
+    }
     let plan = Plan::new(nodes);
     let mut wide_of = vec![EMPTY; nodes.len()];
     wide_of[0] = 0;

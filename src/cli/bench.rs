@@ -20,21 +20,22 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "native,embree")]
     pub backend: Vec<super::Backend>,
     /// Also measure with this many threads (1: single-threaded only).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1024))]
     pub threads: usize,
     /// Ray kinds to measure, comma-separated (default: all).
     #[arg(long, value_delimiter = ',')]
     pub kinds: Vec<Kind>,
-    /// Image size of the camera-based ray sets.
-    #[arg(long, default_value_t = 1920)]
+    /// Image width of the camera-based ray sets (width × height is at most 2^25 rays).
+    #[arg(long, default_value_t = 1920, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub width: u32,
-    #[arg(long, default_value_t = 1080)]
+    /// Image height of the camera-based ray sets.
+    #[arg(long, default_value_t = 1080, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub height: u32,
-    /// Random rays.
-    #[arg(long, default_value_t = 1_000_000)]
+    /// Rays of the random and random-hit sets (at most 2^25).
+    #[arg(long, default_value_t = 1_000_000, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=MAX_SET as u64))]
     pub random: usize,
     /// Repetitions per measurement (the best is kept).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub reps: u32,
     /// Loop one native kernel of this kind for `--seconds`, for a profiler.
     #[arg(long)]
@@ -42,13 +43,30 @@ pub struct BenchArgs {
     /// Path of the `--kernel` loop: single rays, packets, or sorted wavefront.
     #[arg(long, value_enum, default_value_t = KernelPath::Packets)]
     pub kernel_path: KernelPath,
-    #[arg(long, default_value_t = 10.0)]
+    /// Seconds the `--kernel` loop runs (more than 0, at most 86400).
+    #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     pub seconds: f64,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
     pub load: LoadArgs,
+}
+
+/// Rays in one benchmark set at most: the set is held four times over (given, sorted and
+/// their chunks), 128 bytes a ray, so 2^25 rays take about 4 GiB.
+pub const MAX_SET: usize = 1 << 25;
+
+/// `--seconds`: a finite duration in (0, 86400].
+fn seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if v.is_finite() && v > 0.0 && v <= 86400.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s} is not a duration in (0, 86400] seconds"))
+    }
 }
 
 /// Ray kinds of the benchmark.
@@ -264,6 +282,13 @@ fn wavefront(native: &NativeIntersector, q: &RayBatch, occ: bool) -> Duration {
 /// The rays of one kind, the same set for the table and for a `--kernel` loop.
 fn ray_set(a: &BenchArgs, scene: &Scene, kind: Kind) -> Result<RayBatch, CliError> {
     let size = (a.width, a.height);
+    let pixels = a.width as usize * a.height as usize;
+    if pixels > MAX_SET {
+        return Err(CliError::input(format!(
+            "bench: --width {} --height {} is {pixels} camera rays, more than the {MAX_SET} a benchmark set may hold (about 4 GiB)",
+            a.width, a.height
+        )));
+    }
     Ok(match kind {
         Kind::Primary => make_rays(scene, RayKind::Primary, 0, 1, size, 1)?,
         Kind::Shadow => make_rays(scene, RayKind::Shadow, 0, 1, size, 1)?,
@@ -298,9 +323,17 @@ struct Job<'a> {
 
 /// The native jobs at `t` threads: single rays, packets and the sorted wavefront, each
 /// deciding coherence from the rays.
-fn native_jobs<'a>(native: &'a NativeIntersector, given: &'a [RayBatch], occ: bool, t: usize) -> Vec<Job<'a>> {
+fn native_jobs<'a>(
+    native: &'a NativeIntersector,
+    given: &'a [RayBatch],
+    occ: bool,
+    t: usize,
+) -> Vec<Job<'a>> {
     let mut jobs = Vec::new();
-    for (path, mode) in [("single", TraceMode::Single), ("packets", TraceMode::Packets)] {
+    for (path, mode) in [
+        ("single", TraceMode::Single),
+        ("packets", TraceMode::Packets),
+    ] {
         jobs.push(Job {
             backend: "native",
             path,
@@ -308,7 +341,12 @@ fn native_jobs<'a>(native: &'a NativeIntersector, given: &'a [RayBatch], occ: bo
             flags: "-",
             query: "auto",
             threads: t,
-            run: Box::new(move || (trace_time(native, given, occ, mode, None, t), Duration::ZERO)),
+            run: Box::new(move || {
+                (
+                    trace_time(native, given, occ, mode, None, t),
+                    Duration::ZERO,
+                )
+            }),
         });
     }
     // Sorted wavefront: order each chunk (as the renderer orders a queue), then trace.
@@ -348,7 +386,10 @@ fn embree_jobs<'a>(
 ) -> Vec<Job<'a>> {
     let mut jobs = Vec::new();
     for (flags, e) in embree {
-        for (path, mode) in [("single", TraceMode::Single), ("packets", TraceMode::Packets)] {
+        for (path, mode) in [
+            ("single", TraceMode::Single),
+            ("packets", TraceMode::Packets),
+        ] {
             for (order, set) in [("given", given), ("sorted", sorted)] {
                 for coh in [Coherence::Coherent, Coherence::Incoherent] {
                     let e = e.as_ref();
@@ -359,7 +400,9 @@ fn embree_jobs<'a>(
                         flags,
                         query: query_name(coh),
                         threads: t,
-                        run: Box::new(move || (trace_time(e, set, occ, mode, Some(coh), t), Duration::ZERO)),
+                        run: Box::new(move || {
+                            (trace_time(e, set, occ, mode, Some(coh), t), Duration::ZERO)
+                        }),
                     });
                 }
             }
@@ -376,6 +419,18 @@ fn bench_kind(
     kind: Kind,
 ) -> Result<KindReport, CliError> {
     let rays = ray_set(a, scene, kind)?;
+    if rays.is_empty() {
+        // Nothing to time (an empty scene, or no hits to bounce from): no rows, no rate.
+        return Ok(KindReport {
+            kind,
+            rays: 0,
+            rows: Vec::new(),
+            packet_counters: PerRay::default(),
+            single_counters: PerRay::default(),
+            target: None,
+            embree_coherent_speedup: None,
+        });
+    }
     let occ = kind.occlusion();
     let given = chunks(&rays, CHUNK);
     let perm = sort_order(&rays);
@@ -472,7 +527,9 @@ fn target_for(kind: Kind, rows: &[Row]) -> Option<Target> {
 /// Embree's coherent-flag packets over its incoherent ones, both at their best (given order).
 fn coherent_speedup(rows: &[Row]) -> Option<f64> {
     let pk = |q: &'static str| {
-        fastest(rows, |r| r.backend == "embree" && r.path == "packets" && r.order == "given" && r.query == q)
+        fastest(rows, |r| {
+            r.backend == "embree" && r.path == "packets" && r.order == "given" && r.query == q
+        })
     };
     Some(pk("coherent")?.mrays_per_s / pk("incoherent")?.mrays_per_s)
 }
@@ -553,7 +610,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
                 ));
             }
             let native_secs = build[0].seconds; // the single-threaded native build
-            build_target = Some(Target {
+            build_target = (!tris.is_empty()).then(|| Target {
                 native: "native build".into(),
                 embree: "embree HIGH build (faster flags)".into(),
                 ratio: best_e / native_secs,
@@ -618,6 +675,13 @@ fn print_table(r: &SceneReport) {
         );
     }
     for k in &r.kinds {
+        if k.rays == 0 {
+            println!(
+                "  {:?}: 0 rays on this scene (nothing to bounce from, or no triangles): skipped",
+                k.kind
+            );
+            continue;
+        }
         println!("  {:?}: {} rays; native nodes/ray {:.1} (single {:.1}), tris/ray {:.1} (single {:.1}), mean active lanes {:.1}", k.kind, k.rays, k.packet_counters.nodes_per_ray, k.single_counters.nodes_per_ray, k.packet_counters.tris_per_ray, k.single_counters.tris_per_ray, k.packet_counters.mean_active_lanes);
         for row in &k.rows {
             let sort = if row.sort_seconds > 0.0 {
@@ -641,7 +705,9 @@ fn print_table(r: &SceneReport) {
             println!("    embree coherent / incoherent flag, packets: {c:.2}");
         }
         if let Some(t) = &k.target {
-            let req = t.required.map_or("no target".into(), |r| format!("target >= {r}"));
+            let req = t
+                .required
+                .map_or("no target".into(), |r| format!("target >= {r}"));
             println!(
                 "    ratio {} / {}: {:.2} ({req})",
                 t.native, t.embree, t.ratio
@@ -661,6 +727,12 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
         let native = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
             .map_err(CliError::input)?;
         let rays = ray_set(&a, &scene, k)?;
+        if rays.is_empty() {
+            return Err(CliError::input(format!(
+                "bench --kernel {k:?}: {} gives no rays of this kind (no triangles, or no hits to bounce from)",
+                scenes[0].display()
+            )));
+        }
         let set = chunks(&rays, CHUNK);
         let end = Instant::now() + Duration::from_secs_f64(a.seconds);
         let mut traced = 0usize;

@@ -74,6 +74,16 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     let mut failed = false;
     let mut records = Vec::new();
     for (name, rays, edge) in &sets {
+        if rays.is_empty() {
+            // Nothing to compare: say so instead of printing a rate of nothing.
+            if !a.json {
+                println!("{name:>10}: 0 rays, nothing to compare (skipped)");
+            }
+            records.push(
+                serde_json::json!({ "set": name, "edge_rays": edge, "rays": 0, "skipped": true }),
+            );
+            continue;
+        }
         let mut hn = HitBatch::default();
         let mut he = HitBatch::default();
         native.intersect(rays, &mut hn, TraceMode::Packets, Coherence::Incoherent);

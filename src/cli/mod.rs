@@ -211,16 +211,18 @@ pub struct RaysArgs {
     /// Output ray file (.npy).
     #[arg(short, long, value_name = "RAYS.npy")]
     pub output: PathBuf,
-    /// Number of rays (random, edges).
-    #[arg(short = 'n', long, default_value_t = 100_000)]
+    /// Number of rays (random, random-hit, edges); at most 2^28, the ray-file limit.
+    #[arg(short = 'n', long, default_value_t = 100_000, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=npy::MAX_RAYS as u64))]
     pub count: usize,
+    /// Seed of the random generators (random, random-hit, edges): the same seed gives the
+    /// same rays.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Image width for camera-based kinds (default: the scene's).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub width: Option<u32>,
     /// Image height for camera-based kinds (default: the scene's).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub height: Option<u32>,
     /// Bounce generation for shadow/reflection/refraction (1 = from the primary hits).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
@@ -507,8 +509,33 @@ fn cmd_rays(a: RaysArgs) -> Result<()> {
         a.width.unwrap_or(scene.settings.width),
         a.height.unwrap_or(scene.settings.height),
     );
+    if a.kind == RayKind::Shadow && scene.lights.is_empty() {
+        return Err(CliError::input(format!(
+            "{}: the scene has no lights, and shadow rays run to a light (add a [[lights]] table)",
+            a.input.display()
+        )));
+    }
+    let pixels = size.0 as u64 * size.1 as u64;
+    if pixels > npy::MAX_RAYS as u64 {
+        return Err(CliError::input(format!(
+            "{}x{} is {pixels} camera rays, more than a ray file holds ({})",
+            size.0,
+            size.1,
+            npy::MAX_RAYS
+        )));
+    }
     let rays = make_rays(&scene, a.kind, a.count, a.seed, size, a.generation)?;
     write_atomic(&a.output, &npy::write_rays(&rays))?;
-    eprintln!("{}: {} rays", a.output.display(), rays.len());
+    let why = match a.kind {
+        _ if !rays.is_empty() => "",
+        RayKind::Edges => {
+            " (no interior edge or vertex clear of the mesh boundary and of silhouettes to aim at)"
+        }
+        RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
+            " (no camera ray hits anything to bounce from)"
+        }
+        _ => " (the scene has no triangles)",
+    };
+    eprintln!("{}: {} rays{why}", a.output.display(), rays.len());
     Ok(())
 }
