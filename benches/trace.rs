@@ -6,7 +6,7 @@
 //! `cargo bench --features embree` (all), or e.g. `cargo bench --features embree -- teapot-8k`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use packtrace::accel::bvh::{BuildQuality, Bvh};
+use packtrace::accel::build::bvh::{BuildQuality, Bvh};
 use packtrace::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use packtrace::cli::{make_rays, RayKind};
 use packtrace::render::wavefront::{queue_order, sort_order};
@@ -137,7 +137,7 @@ fn benches(c: &mut Criterion) {
         });
         #[cfg(feature = "embree")]
         {
-            use packtrace::accel::embree::{EmbreeIntersector, SceneFlags};
+            use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
             g.bench_function("embree-robust", |b| {
                 b.iter(|| EmbreeIntersector::new(&tris, SceneFlags::Robust).unwrap())
             });
@@ -149,8 +149,8 @@ fn benches(c: &mut Criterion) {
 
         let native = NativeIntersector::new(&tris, BuildQuality::default()).unwrap();
         #[cfg(feature = "embree")]
-        let embree: Vec<(&str, packtrace::accel::embree::EmbreeIntersector)> = {
-            use packtrace::accel::embree::{EmbreeIntersector, SceneFlags};
+        let embree: Vec<(&str, packtrace::accel::backends::embree::EmbreeIntersector)> = {
+            use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
             vec![
                 (
                     "robust",

@@ -10,8 +10,11 @@
 //! `geometry` knows nothing of the BVH.
 
 pub mod accel;
+pub mod check;
 pub mod cli;
 pub mod geometry;
+pub mod io;
 pub mod math;
+pub mod rays;
 pub mod render;
 pub mod scene;

@@ -1,15 +1,15 @@
 //! Native against Embree 4 on every shipped scene, a random triangle soup and a plain OBJ
 //! mesh, with primary, shadow, reflection, refraction, random and edge/vertex ray sets
-//! (thresholds: `packtrace::accel::compare::Thresholds`), and renders with both backends.
+//! (thresholds: `packtrace::check::agreement::Thresholds`), and renders with both backends.
 #![cfg(feature = "embree")]
 
 mod common;
-use packtrace::accel::compare::{compare, Thresholds};
-use packtrace::accel::embree::{EmbreeIntersector, SceneFlags};
+use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
 use packtrace::accel::{
-    bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch,
+    build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch,
     TraceMode,
 };
+use packtrace::check::agreement::{compare, Thresholds};
 use packtrace::cli::{make_rays, RayKind};
 use packtrace::scene::{load, Scene};
 

@@ -131,21 +131,21 @@ fn trace_writes_hits_in_input_order_for_given_and_sorted() {
         for k in ["build_seconds", "trace_seconds", "mrays_per_s"] {
             assert!(j[k].as_f64().unwrap() > 0.0, "{k}");
         }
-        outs.push(packtrace::cli::npy::read_hits(&std::fs::read(&hits).unwrap()).unwrap());
+        outs.push(packtrace::io::npy::read_hits(&std::fs::read(&hits).unwrap()).unwrap());
     }
     assert_eq!(
         outs[0], outs[1],
         "sorted order must restore the input order"
     );
     // Check against brute force.
-    let rb = packtrace::cli::npy::read_rays(&std::fs::read(&rays).unwrap()).unwrap();
+    let rb = packtrace::io::npy::read_rays(&std::fs::read(&rays).unwrap()).unwrap();
     let mesh = packtrace::scene::load_obj(&obj).unwrap();
     let mut hits = 0;
     for i in 0..rb.len() {
         let r = rb.get(i);
         let mut best = (f32::INFINITY, -1);
         for k in 0..mesh.tris.len() {
-            if let Some((t, _, _)) = packtrace::accel::triangles::intersect_one(
+            if let Some((t, _, _)) = packtrace::accel::traverse::triangle::intersect_one(
                 r.org,
                 r.dir,
                 &mesh.triangle(k),

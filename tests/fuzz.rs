@@ -7,8 +7,8 @@
 //! `fuzz.proptest-regressions`, which every run replays first.
 
 mod common;
-use packtrace::cli::npy;
 use packtrace::geometry::mesh::parse_obj;
+use packtrace::io::npy;
 use packtrace::scene::{bpt::parse_bpt, parse_toml, Limits};
 use proptest::prelude::*;
 
@@ -142,7 +142,7 @@ proptest! {
         thread_local! {
             static ACC: packtrace::accel::NativeIntersector = {
                 let s = packtrace::scene::load(&common::scenes_dir().join("teapot.toml"), &Limits::default()).unwrap();
-                packtrace::accel::NativeIntersector::new(&s.triangles(), packtrace::accel::bvh::BuildQuality::Fast).unwrap()
+                packtrace::accel::NativeIntersector::new(&s.triangles(), packtrace::accel::build::bvh::BuildQuality::Fast).unwrap()
             };
         }
         let r = Ray::new(glam::Vec3::from(o), glam::Vec3::from(d), tn, tf);

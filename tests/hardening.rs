@@ -78,7 +78,7 @@ fn empty_scenes_trace_render_check_and_bench_as_misses() {
                 continue;
             }
             assert!(o.status.success(), "{name} {extra:?}: {}", stderr(&o));
-            let h = packtrace::cli::npy::read_hits(&std::fs::read(&hits).unwrap()).unwrap();
+            let h = packtrace::io::npy::read_hits(&std::fs::read(&hits).unwrap()).unwrap();
             assert_eq!(h.len(), 2000);
             assert!(h.prim.iter().all(|&p| p == -1), "{name}: every ray misses");
             assert!(h.t.iter().all(|&t| t == f32::INFINITY));
@@ -154,7 +154,7 @@ fn empty_scenes_check_clean_and_say_what_they_skipped() {
     let zero = dir.path().join("zero.npy");
     std::fs::write(
         &zero,
-        packtrace::cli::npy::write_rays(&packtrace::accel::RayBatch::default()),
+        packtrace::io::npy::write_rays(&packtrace::accel::RayBatch::default()),
     )
     .unwrap();
     let o = run_capped(&[
@@ -265,7 +265,7 @@ fn ray_kinds_that_come_out_empty_say_why() {
     let out = dir.path().join("e.npy");
     let o = run(&["rays", "edges", s(&quad), "-n", "10", "-o", s(&out)]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let n = packtrace::cli::npy::read_rays(&std::fs::read(&out).unwrap())
+    let n = packtrace::io::npy::read_rays(&std::fs::read(&out).unwrap())
         .unwrap()
         .len();
     if n == 0 {

@@ -3,7 +3,7 @@
 //! Embree; degenerate patches and triangles render; SIGINT leaves no partial output.
 
 mod common;
-use packtrace::accel::{bvh::BuildQuality, NativeIntersector};
+use packtrace::accel::{build::bvh::BuildQuality, NativeIntersector};
 use packtrace::render::{render, RenderOptions};
 use packtrace::scene::{parse_toml, Limits, Scene};
 
@@ -99,9 +99,9 @@ fn tiny_huge_and_far_scenes_render_like_the_unit_scene() {
 #[cfg(feature = "embree")]
 #[test]
 fn tiny_huge_and_far_scenes_agree_with_embree() {
-    use packtrace::accel::compare::{compare, Thresholds};
-    use packtrace::accel::embree::{EmbreeIntersector, SceneFlags};
+    use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
     use packtrace::accel::{Coherence, HitBatch, Intersector, TraceMode};
+    use packtrace::check::agreement::{compare, Thresholds};
     use packtrace::cli::{make_rays, RayKind};
     // Far from the origin the ×100 scene, as in the render test: the unit scene is
     // quantised to 1/16 there, below the size of its own features.
@@ -151,7 +151,7 @@ fn far_scenes_are_still_watertight() {
         let acc = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium).unwrap();
         let far = off[0] != 0.0;
         for vertices_only in [true, false] {
-            let rays = packtrace::cli::raygen::edge_rays(&scene, 20_000, 5, vertices_only);
+            let rays = packtrace::rays::edge_rays(&scene, 20_000, 5, vertices_only);
             assert!(rays.len() > 10_000);
             let mut h = HitBatch::default();
             acc.intersect(&rays, &mut h, TraceMode::Packets, Coherence::Incoherent);

@@ -4,9 +4,9 @@
 
 mod common;
 use packtrace::accel::{
-    bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
+    build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
 };
-use packtrace::cli::raygen;
+use packtrace::rays;
 use packtrace::scene::{load_toml, Limits};
 
 fn scene_with(objects: &str) -> packtrace::scene::Scene {
@@ -26,7 +26,7 @@ fn scene_with(objects: &str) -> packtrace::scene::Scene {
 }
 
 fn assert_no_leak(name: &str, scene: &packtrace::scene::Scene, n: usize) {
-    let rays = raygen::edges(scene, n, 42);
+    let rays = rays::edges(scene, n, 42);
     assert!(
         rays.len() == n,
         "{name}: generator made {} of {n} rays",

@@ -5,23 +5,21 @@
 //! Hits follow Embree's conventions: the nearest hit with `tnear <= t <= tfar`, barycentrics
 //! `(u, v)` with hit point `(1-u-v) p0 + u p1 + v p2`, prim = index of the input triangle.
 
-pub mod bvh;
-pub mod compare;
-#[cfg(feature = "embree")]
-pub mod embree;
-pub mod frustum;
-pub mod native;
-pub mod packet;
-pub mod single;
+//!
+//! - [`build`]: the obvhs build into our BVH2, the triangle blocks, the 8-wide collapse;
+//! - [`traverse`]: the walks (single ray, packet, frustum, wide packet) and the one
+//!   watertight triangle kernel they share;
+//! - [`backends`]: the [`Intersector`]s, native and (feature `embree`) Embree 4.
+
+pub mod backends;
+pub mod build;
 pub mod stats;
-pub mod triangles;
-pub mod wide;
-pub mod wide_packet;
+pub mod traverse;
 
 use glam::Vec3;
 
-pub use native::NativeIntersector;
-pub use triangles::TriangleSoa;
+pub use backends::native::NativeIntersector;
+pub use build::blocks::TriangleSoa;
 
 /// One ray: origin, direction (need not be unit length; t is in units of it) and interval.
 #[derive(Clone, Copy, Debug, PartialEq)]

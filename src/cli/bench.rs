@@ -2,7 +2,7 @@
 //! in the same run, with the native/Embree ratios of the speed targets.
 
 use super::{make_rays, CliError, LoadArgs, RayKind};
-use crate::accel::bvh::BuildQuality;
+use crate::accel::build::bvh::BuildQuality;
 use crate::accel::stats::Counters;
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::render::wavefront::{queue_order, sort_order};
@@ -569,7 +569,7 @@ fn bench_scene(a: &BenchArgs, path: &std::path::Path) -> Result<SceneReport, Cli
     if a.backend.contains(&super::Backend::Embree) {
         #[cfg(feature = "embree")]
         {
-            use crate::accel::embree::{EmbreeIntersector, SceneFlags};
+            use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
             let mut best_e = f64::INFINITY;
             let all_flags = [
                 ("robust", SceneFlags::Robust),

@@ -34,11 +34,11 @@ pub fn run(_a: CheckArgs) -> Result<(), CliError> {
 
 #[cfg(feature = "embree")]
 pub fn run(a: CheckArgs) -> Result<(), CliError> {
-    use crate::accel::compare::{compare, Thresholds};
-    use crate::accel::embree::{EmbreeIntersector, SceneFlags};
+    use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
     use crate::accel::{
-        bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
+        build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
     };
+    use crate::check::agreement::{compare, Thresholds};
 
     let scene = super::load_scene(&a.input, &a.load)?;
     let tris = scene.triangles();

@@ -5,11 +5,11 @@
 
 pub mod bench;
 pub mod check;
-pub mod npy;
-pub mod raygen;
 
-use crate::accel::bvh::BuildQuality;
+use crate::accel::build::bvh::BuildQuality;
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::io::npy;
+pub use crate::rays::RayKind;
 use crate::render::{render, RenderOptions};
 use crate::scene::{self, Limits, Scene};
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -183,24 +183,6 @@ pub struct TraceArgs {
     pub load: LoadArgs,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum RayKind {
-    /// Camera rays of the scene (row-major, spp per pixel).
-    Primary,
-    /// Uniform origins in the scene bounds, uniform directions.
-    Random,
-    /// Origins on a sphere around the scene, aimed at random points of its surface.
-    RandomHit,
-    /// Aimed exactly at interior edges and vertices, from outside the bounds.
-    Edges,
-    /// Shadow rays from the first hits of the camera rays to the first light.
-    Shadow,
-    /// Mirror rays from the first hits of the camera rays.
-    Reflection,
-    /// Refracted rays from the first hits of the camera rays.
-    Refraction,
-}
-
 #[derive(Args, Debug)]
 pub struct RaysArgs {
     /// What rays to make.
@@ -231,6 +213,28 @@ pub struct RaysArgs {
     pub load: LoadArgs,
 }
 
+/// The ray kinds on the command line: the library's [`RayKind`], with its names and help.
+impl ValueEnum for RayKind {
+    fn value_variants<'a>() -> &'a [Self] {
+        &RayKind::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()).help(self.about()))
+    }
+}
+
+/// [`crate::rays::make_rays`], its build error as bad input.
+pub fn make_rays(
+    scene: &Scene,
+    kind: RayKind,
+    n: usize,
+    seed: u64,
+    size: (u32, u32),
+    generation: u32,
+) -> Result<RayBatch> {
+    crate::rays::make_rays(scene, kind, n, seed, size, generation).map_err(CliError::input)
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     crate::render::film::install_interrupt_cleanup();
@@ -254,7 +258,7 @@ pub fn build_backend(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Box<d
     match backend {
         Backend::Native => Ok(Box::new(NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?)),
         #[cfg(feature = "embree")]
-        Backend::Embree => Ok(Box::new(crate::accel::embree::EmbreeIntersector::new(tris, crate::accel::embree::SceneFlags::Robust).map_err(CliError::runtime)?)),
+        Backend::Embree => Ok(Box::new(crate::accel::backends::embree::EmbreeIntersector::new(tris, crate::accel::backends::embree::SceneFlags::Robust).map_err(CliError::runtime)?)),
         #[cfg(not(feature = "embree"))]
         Backend::Embree => Err(CliError::input("this build has no Embree backend: build with `--features embree` after scripts/setup-embree")),
     }
@@ -463,43 +467,6 @@ fn cmd_trace(a: TraceArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// Makes a ray set of the given kind (shared by `rays`, `check` and `bench`).
-pub fn make_rays(
-    scene: &Scene,
-    kind: RayKind,
-    n: usize,
-    seed: u64,
-    size: (u32, u32),
-    generation: u32,
-) -> Result<RayBatch> {
-    Ok(match kind {
-        RayKind::Primary => raygen::primary(scene, size.0, size.1, 1),
-        RayKind::Random => raygen::random(scene, n, seed),
-        RayKind::RandomHit => raygen::random_hit(scene, n, seed),
-        RayKind::Edges => raygen::edges(scene, n, seed),
-        RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
-            let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
-                .map_err(CliError::input)?;
-            let mut rays = raygen::primary(scene, size.0, size.1, 1);
-            let k = match kind {
-                RayKind::Shadow => raygen::BounceKind::Shadow,
-                RayKind::Reflection => raygen::BounceKind::Reflection,
-                _ => raygen::BounceKind::Refraction,
-            };
-            for g in 1..=generation {
-                // Shadow rays of generation G leave the hits of G - 1 mirror bounces.
-                let step = if g < generation && k == raygen::BounceKind::Shadow {
-                    raygen::BounceKind::Reflection
-                } else {
-                    k
-                };
-                rays = raygen::bounce(scene, &accel, &rays, step);
-            }
-            rays
-        }
-    })
 }
 
 fn cmd_rays(a: RaysArgs) -> Result<()> {

@@ -2,12 +2,12 @@
 //! packet's lanes meet the eight child boxes one child at a time, each test across all
 //! lanes, and every pending child carries the mask of the lanes that reached it. One wide
 //! node stands for up to seven BVH2 nodes, so a packet makes fewer box tests and stack
-//! steps than on the BVH2 ([`super::packet`]), where a pair of siblings is one step.
+//! steps than on the BVH2 ([`crate::accel::traverse::packet`]), where a pair of siblings is one step.
 
-use super::bvh::Bvh;
-use super::packet::{occlude_leaf, Packet};
-use super::stats::Stats;
-use super::wide::WideNode;
+use crate::accel::build::bvh::Bvh;
+use crate::accel::build::wide::WideNode;
+use crate::accel::stats::Stats;
+use crate::accel::traverse::packet::{occlude_leaf, Packet};
 use crate::math::lanes::{bits, mask_from_bits, F32s};
 use std::mem::MaybeUninit;
 
@@ -70,10 +70,10 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::accel::bvh::BuildQuality;
-    use crate::accel::frustum::tests::single_occlusion;
+    use crate::accel::build::bvh::BuildQuality;
+    use crate::accel::build::wide::collapse;
     use crate::accel::stats::NoStats;
-    use crate::accel::wide::collapse;
+    use crate::accel::traverse::frustum::tests::single_occlusion;
     use crate::accel::{Ray, RayBatch};
     use crate::math::lanes::LANES;
     use crate::math::rng::SplitMix;

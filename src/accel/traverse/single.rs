@@ -1,17 +1,18 @@
-//! Single-ray traversal of the 8-wide BVH ([`super::wide`]): ordered (nearest child first),
+//! Single-ray traversal of the 8-wide BVH ([`crate::accel::build::wide`]): ordered (nearest child first),
 //! with each pending child's entry distance kept on the stack to skip it once a nearer hit
 //! is known. Leaves are tested eight triangles at a time straight from the SoA columns.
 //!
-//! [`intersect_lanes`]: super::triangles::intersect_lanes
+//! [`intersect_lanes`]: crate::accel::traverse::triangle::intersect_lanes
 
 use glam::Vec3;
 use std::mem::MaybeUninit;
 
-use super::bvh::Bvh;
-use super::stats::Stats;
-use super::triangles::{exact_zero_edges, refine_bary, ShearedRays, TriangleSoa};
-use super::wide::{push_nearest_on_top, WideNode, WIDTH};
-use super::{Hit, Ray};
+use crate::accel::build::blocks::TriangleSoa;
+use crate::accel::build::bvh::Bvh;
+use crate::accel::build::wide::{push_nearest_on_top, WideNode, WIDTH};
+use crate::accel::stats::Stats;
+use crate::accel::traverse::triangle::{exact_zero_edges, refine_bary, ShearedRays};
+use crate::accel::{Hit, Ray};
 use wide::f32x8;
 
 /// `1 + 2γ₃`: scaling the far slab distance by it makes the box test conservative under
@@ -200,7 +201,7 @@ pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut 
 
 /// Nearest hit of one ray with the f32 barycentrics of the leaf test, and the SoA row hit
 /// (-1: miss); the caller refines the barycentrics ([`refine_bary`] or, for many hits,
-/// [`super::triangles::refine_bary8`]).
+/// [`crate::accel::traverse::triangle::refine_bary8`]).
 pub fn nearest<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> (Hit, i64) {
     nearest_from(bvh, wide, 0, ray, stats)
 }
@@ -270,7 +271,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S
 }
 
 /// Stack entries of the single-ray walk; a wide tree of depth D needs at most 7·D + 1, and
-/// depth ≤ [`super::bvh::MAX_DEPTH`] binary levels keeps D ≤ 125.
+/// depth ≤ [`crate::accel::build::bvh::MAX_DEPTH`] binary levels keeps D ≤ 125.
 const STACK: usize = 1024;
 
 /// Ordered traversal of the wide BVH: the children a ray meets are pushed farthest first,

@@ -7,7 +7,7 @@
 //! structs below carry the field (96 and 1344 bytes), and [`EmbreeIntersector::new`]
 //! refuses a library whose version it does not know.
 
-use super::{Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
+use crate::accel::{Coherence, Hit, HitBatch, Intersector, Ray, RayBatch, TraceMode};
 use embree4_sys as sys;
 use glam::Vec3;
 
@@ -67,7 +67,7 @@ const VERSION_MIN: isize = 40300;
 const VERSION_MAX: isize = 49999;
 
 /// Embree scene flags to build with.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SceneFlags {
     /// RTC_SCENE_FLAG_ROBUST: conservative traversal (no spatial splits in the HIGH build).

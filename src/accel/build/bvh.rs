@@ -5,7 +5,7 @@ use obvhs::{bvh2::builder::build_bvh2_from_tris, triangle::Triangle, BvhBuildPar
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
-use super::triangles::{TriangleSoa, BLOCK};
+use crate::accel::build::blocks::{TriangleSoa, BLOCK};
 
 /// Deepest tree the fixed-size traversal stacks accept.
 pub const MAX_DEPTH: usize = 250;
@@ -83,7 +83,7 @@ impl std::ops::Deref for Nodes {
 }
 
 /// Build quality presets of obvhs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
 pub enum BuildQuality {
     /// obvhs' fast preset, the default: against the medium one below, teapot 262 k, build
     /// 0.194-0.201 → 0.154-0.176 s (1 M: 0.64-0.84 → 0.59-0.62 s), SAH cost 4.9 → 4.8, and

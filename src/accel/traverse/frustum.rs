@@ -16,14 +16,14 @@
 //! A lane meets the box iff max(entries) ≤ min(exits) · (1 + 2γ₃), so if the bounds fail
 //! that test no lane can pass it: the frustum never culls a box the per-lane test accepts.
 
-use super::bvh::Bvh;
-use super::packet::{nearest_leaf, occlude_leaf, Packet, PacketHits};
-use super::single::ROBUST_SCALE;
+use crate::accel::build::bvh::Bvh;
+use crate::accel::build::wide::{push_nearest_on_top, WideNode, EMPTY, WIDTH};
 #[cfg(test)]
-use super::stats::NoStats;
-use super::stats::Stats;
-use super::wide::{push_nearest_on_top, WideNode, EMPTY, WIDTH};
-use super::Coherence;
+use crate::accel::stats::NoStats;
+use crate::accel::stats::Stats;
+use crate::accel::traverse::packet::{nearest_leaf, occlude_leaf, Packet, PacketHits};
+use crate::accel::traverse::single::ROBUST_SCALE;
+use crate::accel::Coherence;
 use crate::math::lanes::{bits, mask_from_bits, max_in, min_in, F32s};
 use std::mem::MaybeUninit;
 use wide::f32x8;
@@ -245,9 +245,10 @@ fn walk<S: Stats>(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::accel::bvh::BuildQuality;
-    use crate::accel::wide::collapse;
-    use crate::accel::{packet, Ray, RayBatch};
+    use crate::accel::build::bvh::BuildQuality;
+    use crate::accel::build::wide::collapse;
+    use crate::accel::traverse::packet;
+    use crate::accel::{Ray, RayBatch};
     use crate::math::lanes::LANES;
     use crate::math::rng::SplitMix;
     use glam::Vec3;
@@ -260,7 +261,12 @@ pub(crate) mod tests {
         start: usize,
     ) -> u32 {
         (0..LANES).fold(0, |b, l| {
-            let hit = crate::accel::single::occluded(bvh, wide, &rays.get(start + l), &mut NoStats);
+            let hit = crate::accel::traverse::single::occluded(
+                bvh,
+                wide,
+                &rays.get(start + l),
+                &mut NoStats,
+            );
             b | (hit as u32) << l
         })
     }

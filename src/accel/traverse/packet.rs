@@ -2,13 +2,13 @@
 //! lanes; a node is entered while any lane hits it, and each stack entry carries the mask
 //! of the lanes that hit it, so leaves only test rays that reached them.
 
-use super::bvh::{Bvh, Node, MAX_DEPTH};
-use super::single::ROBUST_SCALE;
-use super::single::{self, leaf8, Sheared1};
-use super::stats::Stats;
-use super::triangles::{intersect_lanes, ShearedRays};
-use super::wide::{WideNode, EMPTY};
-use super::{Ray, RayBatch};
+use crate::accel::build::bvh::{Bvh, Node, MAX_DEPTH};
+use crate::accel::build::wide::{WideNode, EMPTY};
+use crate::accel::stats::Stats;
+use crate::accel::traverse::single::ROBUST_SCALE;
+use crate::accel::traverse::single::{self, leaf8, Sheared1};
+use crate::accel::traverse::triangle::{intersect_lanes, ShearedRays};
+use crate::accel::{Ray, RayBatch};
 use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
 use std::mem::MaybeUninit;
 
@@ -356,7 +356,7 @@ enum Visit {
 /// finishes lanes on the wide tree, where `hand.0` names a wide node and at most `hand.1`
 /// lanes are active). Lanes shorten their `tfar` as they hit, so a popped node is skipped
 /// when it lies behind every active lane's `tfar` (its entry distance rides on the stack).
-/// Occlusion packets walk the 8-wide tree instead ([`super::wide_packet`]).
+/// Occlusion packets walk the 8-wide tree instead ([`crate::accel::traverse::wide_packet`]).
 #[inline(always)]
 fn walk<S: Stats>(
     bvh: &Bvh,
@@ -444,7 +444,7 @@ fn walk<S: Stats>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::accel::bvh::BuildQuality;
+    use crate::accel::build::bvh::BuildQuality;
     use crate::math::rng::SplitMix;
     use glam::Vec3;
 

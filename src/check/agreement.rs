@@ -1,7 +1,8 @@
 //! Agreement of two hit sets for the same rays (native against Embree): the figures that
 //! `packtrace check` prints and the agreement tests assert.
 
-use super::{Hit, HitBatch, Ray, RayBatch};
+use crate::accel::traverse::triangle::onto_triangle;
+use crate::accel::{Hit, HitBatch, Ray, RayBatch};
 use glam::Vec3;
 
 /// Thresholds of the agreement contract.
@@ -189,17 +190,6 @@ fn bary_f64(r: &Ray, t: &[Vec3; 3]) -> Option<(f64, f64)> {
     }
     let tv = o - p0;
     Some(onto_triangle(tv.dot(pv) / det, d.dot(tv.cross(e1)) / det))
-}
-
-/// The nearest barycentrics inside the triangle (clamped, then scaled onto `u + v <= 1`): a
-/// ray accepted at an edge may cross the plane a rounding error outside it.
-pub fn onto_triangle(u: f64, v: f64) -> (f64, f64) {
-    let (u, v) = (u.clamp(0.0, 1.0), v.clamp(0.0, 1.0));
-    if u + v > 1.0 {
-        (u / (u + v), v / (u + v))
-    } else {
-        (u, v)
-    }
 }
 
 fn p999(v: &mut [f64]) -> f64 {

@@ -2,7 +2,7 @@
 //! BVH2). Each node holds its eight child boxes as structure-of-arrays, so one ray meets all
 //! eight in a handful of `f32x8` operations; hit children are visited nearest first.
 
-use super::bvh::{Bvh, Node};
+use crate::accel::build::bvh::{Bvh, Node};
 use std::mem::MaybeUninit;
 use wide::f32x8;
 
@@ -236,7 +236,7 @@ pub fn collapse_mapped(bvh: &Bvh) -> (Vec<WideNode>, Vec<u32>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::accel::bvh::BuildQuality;
+    use crate::accel::build::bvh::BuildQuality;
     use glam::Vec3;
 
     #[test]

@@ -1,15 +1,15 @@
 //! The native backend: our BVH, single-ray and packet kernels behind [`Intersector`].
 
-use super::bvh::{BuildError, BuildQuality, Bvh};
-use super::frustum::{self, Frustum};
-use super::packet::{self, Packet};
-use super::stats::{Counters, NoStats, Stats};
-use super::triangles::refine_bary8;
-use super::wide::{collapse_mapped, WideNode};
-use super::wide_packet;
-use super::{
-    check_order, single, unpermute, unpermute_hits, Coherence, Hit, HitBatch, Intersector, Ray,
-    RayBatch, TraceMode,
+use crate::accel::build::bvh::{BuildError, BuildQuality, Bvh};
+use crate::accel::build::wide::{collapse_mapped, WideNode};
+use crate::accel::stats::{Counters, NoStats, Stats};
+use crate::accel::traverse::frustum::{self, Frustum};
+use crate::accel::traverse::packet::{self, Packet};
+use crate::accel::traverse::triangle::refine_bary8;
+use crate::accel::traverse::wide_packet;
+use crate::accel::{
+    check_order, traverse::single, unpermute, unpermute_hits, Coherence, Hit, HitBatch,
+    Intersector, Ray, RayBatch, TraceMode,
 };
 use crate::math::lanes::LANES;
 use glam::Vec3;
@@ -368,7 +368,7 @@ impl Intersector for NativeIntersector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::accel::triangles::intersect_one;
+    use crate::accel::traverse::triangle::intersect_one;
     use crate::math::rng::SplitMix;
 
     fn soup(n: usize, seed: u64) -> Vec<[Vec3; 3]> {

@@ -1,7 +1,10 @@
-//! Ray sets in the RAYS format: camera rays, first-bounce shadow/reflection/refraction rays,
-//! random rays, and rays aimed exactly at shared edges and vertices.
+//! Ray-set generators, shared by `packtrace rays`, `check`, `bench`, the tests and the
+//! criterion benches: camera rays, bounce rays (shadow, reflection, refraction) of any
+//! generation, uniform random rays, random rays that hit, and rays aimed exactly at shared
+//! edges and vertices.
 
-use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
+use crate::accel::build::bvh::{BuildError, BuildQuality};
+use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode};
 use crate::math::optics::{reflect, refract};
 use crate::math::rng::SplitMix;
 use crate::render::camera::{sample_offset, PinholeCamera};
@@ -10,8 +13,112 @@ use crate::scene::Scene;
 use glam::Vec3;
 use std::collections::HashMap;
 
+/// The ray sets [`make_rays`] makes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RayKind {
+    /// Camera rays of the scene (row-major, one per pixel centre).
+    Primary,
+    /// Uniform origins in the scene bounds, uniform directions.
+    Random,
+    /// Origins on a sphere around the scene, aimed at random points of its surface.
+    RandomHit,
+    /// Aimed exactly at interior edges and vertices, from outside the bounds.
+    Edges,
+    /// Shadow rays from the hits of the camera rays to the first light.
+    Shadow,
+    /// Mirror rays from the hits of the camera rays.
+    Reflection,
+    /// Refracted rays from the hits of the camera rays.
+    Refraction,
+}
+
+impl RayKind {
+    pub const ALL: [RayKind; 7] = [
+        RayKind::Primary,
+        RayKind::Random,
+        RayKind::RandomHit,
+        RayKind::Edges,
+        RayKind::Shadow,
+        RayKind::Reflection,
+        RayKind::Refraction,
+    ];
+    /// The name the CLI and the JSON reports use.
+    pub fn name(self) -> &'static str {
+        match self {
+            RayKind::Primary => "primary",
+            RayKind::Random => "random",
+            RayKind::RandomHit => "random-hit",
+            RayKind::Edges => "edges",
+            RayKind::Shadow => "shadow",
+            RayKind::Reflection => "reflection",
+            RayKind::Refraction => "refraction",
+        }
+    }
+    /// One line on what the set holds, for `--help`.
+    pub fn about(self) -> &'static str {
+        match self {
+            RayKind::Primary => "camera rays of the scene, row-major, one per pixel centre",
+            RayKind::Random => {
+                "uniform origins in the scene bounds, uniform directions (most miss)"
+            }
+            RayKind::RandomHit => {
+                "origins on a sphere around the scene, aimed at random points of its surface"
+            }
+            RayKind::Edges => {
+                "aimed exactly at interior edges and vertices, from outside the bounds"
+            }
+            RayKind::Shadow => {
+                "from the hits of the camera rays (or of G-1 mirror bounces) to the first light"
+            }
+            RayKind::Reflection => {
+                "mirror rays from the hits of the camera rays (generation G: G bounces)"
+            }
+            RayKind::Refraction => "refracted rays from the hits of the camera rays",
+        }
+    }
+}
+
+/// Makes a ray set of the given kind: `n` rays for the random and edge kinds (seeded by
+/// `seed`), camera-based kinds at `size`, bounce kinds of generation `generation` (1: from
+/// the camera hits). Bounce kinds build a native BVH of the scene to find their hits.
+pub fn make_rays(
+    scene: &Scene,
+    kind: RayKind,
+    n: usize,
+    seed: u64,
+    size: (u32, u32),
+    generation: u32,
+) -> Result<RayBatch, BuildError> {
+    Ok(match kind {
+        RayKind::Primary => primary(scene, size.0, size.1, 1),
+        RayKind::Random => random(scene, n, seed),
+        RayKind::RandomHit => random_hit(scene, n, seed),
+        RayKind::Edges => edges(scene, n, seed),
+        RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
+            let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())?;
+            let mut rays = primary(scene, size.0, size.1, 1);
+            let k = match kind {
+                RayKind::Shadow => BounceKind::Shadow,
+                RayKind::Reflection => BounceKind::Reflection,
+                _ => BounceKind::Refraction,
+            };
+            for g in 1..=generation {
+                // Shadow rays of generation G leave the hits of G - 1 mirror bounces.
+                let step = if g < generation && k == BounceKind::Shadow {
+                    BounceKind::Reflection
+                } else {
+                    k
+                };
+                rays = bounce(scene, &accel, &rays, step);
+            }
+            rays
+        }
+    })
+}
+
 /// Secondary ray kinds made from a bounce.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub enum BounceKind {
     Shadow,
     Reflection,

@@ -1,0 +1,3 @@
+//! File formats of the ray-file commands: NumPy `.npy` rays, hits and occlusion ([`npy`]).
+
+pub mod npy;
