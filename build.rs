@@ -1,6 +1,9 @@
-//! With the `embree` feature: finds libembree4 (EMBREE_DIR, then third_party/embree/lib as
-//! scripts/setup-embree leaves it, then the system) and emits its link path and an rpath, so
-//! test and bench binaries run without LD_LIBRARY_PATH. Without the feature: nothing.
+//! Records the git commit of the checkout (if any) for `bench --json`. With the `embree`
+//! feature: finds libembree4 (EMBREE_DIR, then third_party/embree/lib as scripts/setup-embree
+//! leaves it, then the system) and emits its link path and an rpath, so test and bench
+//! binaries run without LD_LIBRARY_PATH. The rpath is the absolute path of that folder: a
+//! binary copied elsewhere finds Embree through it as long as the folder stays (README,
+//! "Portable builds").
 
 use std::path::{Path, PathBuf};
 
@@ -8,9 +11,25 @@ fn has_lib(dir: &Path) -> bool {
     dir.join("libembree4.so").exists()
 }
 
+/// `PACKTRACE_GIT_COMMIT`: the checkout's HEAD commit, when there is a checkout and git.
+fn git_commit() {
+    println!("cargo:rerun-if-changed=.git/HEAD");
+    println!("cargo:rerun-if-changed=.git/refs/heads");
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output();
+    if let Ok(o) = out {
+        let c = String::from_utf8_lossy(&o.stdout).trim().to_string();
+        if o.status.success() && c.len() == 40 {
+            println!("cargo:rustc-env=PACKTRACE_GIT_COMMIT={c}");
+        }
+    }
+}
+
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=EMBREE_DIR");
+    git_commit();
     if std::env::var_os("CARGO_FEATURE_EMBREE").is_none() {
         return;
     }

@@ -10,6 +10,7 @@
 //! `geometry` knows nothing of the BVH.
 
 pub mod accel;
+pub mod bench;
 pub mod check;
 pub mod cli;
 pub mod geometry;

@@ -579,9 +579,86 @@ fn bench_kernel_loops_the_tables_ray_set() {
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("no kernel summary in {err}"));
         assert!(
-            traced >= size(k) && traced % size(k) == 0,
+            traced >= size(k) && traced.is_multiple_of(size(k)),
             "{k}: {traced} rays traced, not a multiple of the table's {}",
             size(k)
         );
     }
+}
+
+/// `bench` from any folder (the teapot is built in), with warm-up, samples, medians and
+/// spreads in the JSON, and the CSV and Markdown exports.
+#[test]
+fn bench_runs_from_anywhere_and_reports_every_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let (csv, md) = (dir.path().join("b.csv"), dir.path().join("b.md"));
+    let o = bin()
+        .current_dir("/")
+        .args([
+            "bench",
+            "--steps",
+            "6",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--random",
+            "500",
+            "--kinds",
+            "primary,random-hit",
+            "--warmup",
+            "1",
+            "--reps",
+            "3",
+            "--json",
+            "--export-csv",
+        ])
+        .arg(&csv)
+        .arg("--export-markdown")
+        .arg(&md)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["reps"], 3);
+    assert_eq!(j["version"]["package"], env!("CARGO_PKG_VERSION"));
+    assert!(j["lanes"].as_u64().unwrap() >= 4);
+    let scene = &j["scenes"][0];
+    assert_eq!(scene["scene"], "teapot (built in)");
+    assert!(scene["build"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|b| b["threads"].is_u64()));
+    let rows = scene["kinds"][0]["rows"].as_array().unwrap();
+    assert!(!rows.is_empty());
+    for r in rows {
+        let s: Vec<f64> = r["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(s.len(), 3, "one sample per rep");
+        let (lo, hi) = (
+            r["spread"]["min"].as_f64().unwrap(),
+            r["spread"]["max"].as_f64().unwrap(),
+        );
+        let med = r["mrays_per_s"].as_f64().unwrap();
+        assert!(lo <= med && med <= hi && s.contains(&med), "{r}");
+    }
+    if cfg!(feature = "embree") {
+        let k = &scene["kinds"][0];
+        assert!(k["embree_coherent_speedup"].as_f64().unwrap() > 0.0);
+        assert!(k["target"]["ratio"].as_f64().unwrap() > 0.0);
+        assert_eq!(k["target"]["required"], 1.0);
+    }
+    let csv = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + rows.len() + scene["kinds"][1]["rows"].as_array().unwrap().len()
+    );
+    assert!(std::fs::read_to_string(&md)
+        .unwrap()
+        .contains("| primary | native | packets |"));
 }

@@ -199,7 +199,6 @@ fn numeric_flags_out_of_range_exit_2_naming_the_flag() {
         (vec!["bench", t, "--width", "0"], "--width"),
         (vec!["bench", t, "--reps", "0"], "--reps"),
         (vec!["bench", t, "--random", "0"], "--random"),
-        (vec!["bench", t, "--threads", "0"], "--threads"),
         (
             vec![
                 "rays",

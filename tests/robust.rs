@@ -158,7 +158,9 @@ fn far_scenes_are_still_watertight() {
             let leaks = if far && !vertices_only {
                 h.prim.iter().filter(|p| **p < 0).count()
             } else {
-                h.t.iter().filter(|t| !(**t <= 1.0 + 1e-5)).count()
+                h.t.iter()
+                    .filter(|t| t.is_nan() || **t > 1.0 + 1e-5)
+                    .count()
             };
             assert_eq!(leaks, 0, "scale {s} offset {off:?} vertices_only {vertices_only}: {leaks} rays passed through");
         }

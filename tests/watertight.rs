@@ -37,7 +37,7 @@ fn assert_no_leak(name: &str, scene: &packtrace::scene::Scene, n: usize) {
         let mut h = HitBatch::default();
         acc.intersect(&rays, &mut h, mode, Coherence::Incoherent);
         let leaks: Vec<usize> = (0..rays.len())
-            .filter(|&i| !(h.t[i] <= 1.0 + 1e-5))
+            .filter(|&i| h.t[i].is_nan() || h.t[i] > 1.0 + 1e-5)
             .collect();
         assert!(
             leaks.is_empty(),

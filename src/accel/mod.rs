@@ -144,6 +144,24 @@ impl RayBatch {
             &mut self.tfar,
         ]
     }
+    /// Appends every ray of `other`.
+    pub fn append(&mut self, other: &RayBatch) {
+        for (c, o) in self.columns_mut().into_iter().zip(other.columns()) {
+            c.extend_from_slice(o);
+        }
+    }
+    fn columns(&self) -> [&Vec<f32>; 8] {
+        [
+            &self.ox,
+            &self.oy,
+            &self.oz,
+            &self.dx,
+            &self.dy,
+            &self.dz,
+            &self.tnear,
+            &self.tfar,
+        ]
+    }
     /// A copy of the rays `start .. end`.
     pub fn range(&self, start: usize, end: usize) -> RayBatch {
         self.map_columns(|c| c[start..end].to_vec())
@@ -337,6 +355,34 @@ pub trait Intersector: Sync {
     }
 }
 
+/// Hits traced in the order `order` put back in ray order: `hits[order[j]] = sorted[j]`.
+pub fn unpermute_hits(order: &[u32], sorted: &HitBatch, hits: &mut HitBatch) {
+    hits.reset(order.len());
+    for (j, &i) in order.iter().enumerate() {
+        hits.set(i as usize, sorted.get(j));
+    }
+}
+
+/// Answers traced in the order `order` put back in ray order: `out[order[j]] = sorted[j]`.
+pub fn unpermute<T: Copy + Default>(order: &[u32], sorted: &[T], out: &mut Vec<T>) {
+    out.clear();
+    out.resize(order.len(), T::default());
+    for (j, &i) in order.iter().enumerate() {
+        out[i as usize] = sorted[j];
+    }
+}
+
+/// An order must name every ray of its batch (it is not checked to be a permutation: a
+/// repeated index only traces that ray twice).
+#[inline]
+fn check_order(rays: &RayBatch, order: &[u32]) {
+    assert_eq!(
+        order.len(),
+        rays.len(),
+        "an order names every ray of its batch"
+    );
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -384,32 +430,4 @@ mod tests {
             Coherence::Incoherent
         );
     }
-}
-
-/// Hits traced in the order `order` put back in ray order: `hits[order[j]] = sorted[j]`.
-pub fn unpermute_hits(order: &[u32], sorted: &HitBatch, hits: &mut HitBatch) {
-    hits.reset(order.len());
-    for (j, &i) in order.iter().enumerate() {
-        hits.set(i as usize, sorted.get(j));
-    }
-}
-
-/// Answers traced in the order `order` put back in ray order: `out[order[j]] = sorted[j]`.
-pub fn unpermute<T: Copy + Default>(order: &[u32], sorted: &[T], out: &mut Vec<T>) {
-    out.clear();
-    out.resize(order.len(), T::default());
-    for (j, &i) in order.iter().enumerate() {
-        out[i as usize] = sorted[j];
-    }
-}
-
-/// An order must name every ray of its batch (it is not checked to be a permutation: a
-/// repeated index only traces that ray twice).
-#[inline]
-fn check_order(rays: &RayBatch, order: &[u32]) {
-    assert_eq!(
-        order.len(),
-        rays.len(),
-        "an order names every ray of its batch"
-    );
 }

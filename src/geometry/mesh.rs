@@ -248,14 +248,15 @@ mod tests {
 
     #[test]
     fn obj_round_trips_bit_exactly() {
-        let mut m = TriMesh::default();
-        m.positions = vec![
-            Vec3::new(0.1, 1.0 / 3.0, -2e-9),
-            Vec3::new(1e7, -0.0, 5.5),
-            Vec3::new(f32::MIN_POSITIVE, 3.0, 4.0),
-        ];
-        m.normals = vec![Vec3::Z; 3];
-        m.tris = vec![[0, 1, 2], [2, 1, 0]];
+        let m = TriMesh {
+            positions: vec![
+                Vec3::new(0.1, 1.0 / 3.0, -2e-9),
+                Vec3::new(1e7, -0.0, 5.5),
+                Vec3::new(f32::MIN_POSITIVE, 3.0, 4.0),
+            ],
+            normals: vec![Vec3::Z; 3],
+            tris: vec![[0, 1, 2], [2, 1, 0]],
+        };
         let back = parse_obj(&write_obj(&m)).unwrap();
         assert_eq!(back.tris, m.tris);
         for (a, b) in back.positions.iter().zip(&m.positions) {

@@ -125,7 +125,7 @@ pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
 fn header(descr: &str, shape: &str) -> Vec<u8> {
     let mut dict = format!("{{'descr': {descr}, 'fortran_order': False, 'shape': {shape}, }}");
     // Pad so that magic + 4 + header is a multiple of 64, ending in '\n'.
-    while (MAGIC.len() + 4 + dict.len() + 1) % 64 != 0 {
+    while !(MAGIC.len() + 4 + dict.len() + 1).is_multiple_of(64) {
         dict.push(' ');
     }
     dict.push('\n');

@@ -31,10 +31,12 @@ pub enum RayKind {
     Reflection,
     /// Refracted rays from the hits of the camera rays.
     Refraction,
+    /// Mirror rays of generations 2, 3 and 4, one set (deep bounces).
+    Secondary,
 }
 
 impl RayKind {
-    pub const ALL: [RayKind; 7] = [
+    pub const ALL: [RayKind; 8] = [
         RayKind::Primary,
         RayKind::Random,
         RayKind::RandomHit,
@@ -42,6 +44,7 @@ impl RayKind {
         RayKind::Shadow,
         RayKind::Reflection,
         RayKind::Refraction,
+        RayKind::Secondary,
     ];
     /// The name the CLI and the JSON reports use.
     pub fn name(self) -> &'static str {
@@ -53,6 +56,7 @@ impl RayKind {
             RayKind::Shadow => "shadow",
             RayKind::Reflection => "reflection",
             RayKind::Refraction => "refraction",
+            RayKind::Secondary => "secondary",
         }
     }
     /// One line on what the set holds, for `--help`.
@@ -75,7 +79,14 @@ impl RayKind {
                 "mirror rays from the hits of the camera rays (generation G: G bounces)"
             }
             RayKind::Refraction => "refracted rays from the hits of the camera rays",
+            RayKind::Secondary => {
+                "mirror rays of generations 2 to 4 in one set (--generation is ignored)"
+            }
         }
+    }
+    /// Whether the set is traced for occlusion (any hit) rather than the nearest hit.
+    pub fn occlusion(self) -> bool {
+        self == RayKind::Shadow
     }
 }
 
@@ -95,6 +106,14 @@ pub fn make_rays(
         RayKind::Random => random(scene, n, seed),
         RayKind::RandomHit => random_hit(scene, n, seed),
         RayKind::Edges => edges(scene, n, seed),
+        RayKind::Secondary => {
+            let mut all = RayBatch::default();
+            for g in 2..=4 {
+                let r = make_rays(scene, RayKind::Reflection, n, seed, size, g)?;
+                all.append(&r);
+            }
+            all
+        }
         RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
             let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())?;
             let mut rays = primary(scene, size.0, size.1, 1);
@@ -270,8 +289,10 @@ pub fn edges(scene: &Scene, n: usize, seed: u64) -> RayBatch {
 /// edge) is exactly representable however far the scene lies from the origin.
 pub fn edge_rays(scene: &Scene, n: usize, seed: u64, vertices_only: bool) -> RayBatch {
     type Key = [u32; 3];
+    /// Per undirected edge: how many triangles use it, its ends, their normals.
+    type EdgeUse = (u32, Vec3, Vec3, Vec<Vec3>);
     let key = |p: Vec3| p.to_array().map(f32::to_bits);
-    let mut edge: HashMap<(Key, Key), (u32, Vec3, Vec3, Vec<Vec3>)> = HashMap::new();
+    let mut edge: HashMap<(Key, Key), EdgeUse> = HashMap::new();
     let mut fan: HashMap<Key, (bool, Vec<Vec3>)> = HashMap::new();
     for i in 0..scene.mesh.tris.len() {
         let t = scene.mesh.triangle(i);
@@ -289,7 +310,7 @@ pub fn edge_rays(scene: &Scene, n: usize, seed: u64, vertices_only: bool) -> Ray
     let mut interior: Vec<(Vec3, Vec3, Key, Key, Vec<Vec3>)> = Vec::new();
     let mut boundary = Vec::new();
     let mut list: Vec<_> = edge.into_iter().collect();
-    list.sort_by(|a, b| a.0.cmp(&b.0));
+    list.sort_by_key(|e| e.0);
     for ((ka, kb), (c, a, b, normals)) in list {
         if c != 2 {
             for k in [ka, kb] {

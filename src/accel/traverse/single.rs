@@ -106,6 +106,9 @@ impl Sheared1 {
         Self { o, k, s }
     }
 
+    // `!(a.x > a.y)` is the packet setup's mask logic lane for lane (NaN included), so a
+    // single ray picks the axes its packet lane would.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     fn new(o: Vec3, d: Vec3) -> Self {
         let a = d.abs();
         let kz = if a.x > a.y && a.x > a.z {

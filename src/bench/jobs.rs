@@ -1,0 +1,194 @@
+//! Timed jobs: one configuration (backend, path, order, flags, query, threads) and the closure
+//! that traces its ray set once. Rays are cut into [`CHUNK`]-ray queues outside the timing;
+//! everything a caller would pay per queue (the coherence decision, the wavefront sort, the
+//! conversion into Embree's structs) is inside it.
+
+use crate::accel::{Coherence, HitBatch, Intersector, RayBatch, TraceMode};
+use crate::render::wavefront::queue_order;
+use std::time::{Duration, Instant};
+
+/// Rays per queue: the unit a thread takes, and the renderer's queue size.
+pub const CHUNK: usize = 1 << 16;
+
+/// How a job traces its queues.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Path {
+    /// One ray at a time (`rtcIntersect1`).
+    Single,
+    /// SIMD packets in the given order (`rtcIntersect16`).
+    Packets,
+    /// Each queue in its wavefront order ([`queue_order`]: sorted unless its keys come in
+    /// runs), then packets; the sort is timed.
+    Wavefront,
+}
+
+impl Path {
+    pub fn name(self) -> &'static str {
+        match self {
+            Path::Single => "single",
+            Path::Packets => "packets",
+            Path::Wavefront => "wavefront",
+        }
+    }
+}
+
+/// Embree's ray-query flag of a row, spelled as in the report.
+pub fn query_name(c: Coherence) -> &'static str {
+    match c {
+        Coherence::Coherent => "coherent",
+        Coherence::Incoherent => "incoherent",
+    }
+}
+
+/// What one job is: the row it fills in the report.
+#[derive(Clone, Copy, Debug)]
+pub struct JobSpec {
+    pub backend: &'static str,
+    pub path: Path,
+    /// `given`, or `sorted` (rays pre-sorted by our key outside the timing).
+    pub order: &'static str,
+    /// Embree scene flags (`robust`/`default`); `-` for native.
+    pub flags: &'static str,
+    /// `coherent`/`incoherent` for Embree's query flag; `auto` for native, which decides
+    /// per queue from the rays ([`Coherence::detect`], timed) as `trace` does.
+    pub query: &'static str,
+    pub threads: usize,
+}
+
+/// A configuration and the trace it times.
+pub struct Job<'a> {
+    pub spec: JobSpec,
+    pub acc: &'a dyn Intersector,
+    pub queues: &'a [RayBatch],
+    pub occlusion: bool,
+    /// `None`: decide per queue ([`Coherence::detect`]).
+    pub coherence: Option<Coherence>,
+}
+
+/// One timed pass: the whole trace, and the wavefront sort's share of it.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Pass {
+    pub trace: Duration,
+    pub sort: Duration,
+}
+
+impl Job<'_> {
+    /// Traces every queue once on `spec.threads` threads (the pool starts outside the
+    /// timing) and returns the time.
+    pub fn run(&self, pool: Option<&rayon::ThreadPool>) -> Pass {
+        use rayon::prelude::*;
+        let work = |q: &RayBatch| trace_queue(self, q);
+        match pool {
+            Some(p) if self.spec.threads > 1 => {
+                let t0 = Instant::now();
+                let sort = p.install(|| self.queues.par_iter().map(work).sum::<Duration>());
+                Pass {
+                    trace: t0.elapsed(),
+                    sort: sort / self.spec.threads as u32,
+                }
+            }
+            _ => {
+                let t0 = Instant::now();
+                let sort = self.queues.iter().map(work).sum::<Duration>();
+                Pass {
+                    trace: t0.elapsed(),
+                    sort,
+                }
+            }
+        }
+    }
+}
+
+/// Traces one queue as the job says; returns the time its wavefront sort took.
+fn trace_queue(job: &Job, q: &RayBatch) -> Duration {
+    let coh = job.coherence.unwrap_or_else(|| Coherence::detect(q));
+    let (acc, occ) = (job.acc, job.occlusion);
+    let mode = match job.spec.path {
+        Path::Single => TraceMode::Single,
+        Path::Packets | Path::Wavefront => TraceMode::Packets,
+    };
+    let (order, sort) = if job.spec.path == Path::Wavefront {
+        let t = Instant::now();
+        let o = queue_order(q);
+        (o, t.elapsed())
+    } else {
+        (None, Duration::ZERO)
+    };
+    match (order, occ) {
+        (Some(o), true) => acc.occluded_ordered(q, &o, &mut Vec::new(), mode, coh),
+        (Some(o), false) => acc.intersect_ordered(q, &o, &mut HitBatch::default(), mode, coh),
+        (None, true) => acc.occluded(q, &mut Vec::new(), mode, coh),
+        (None, false) => acc.intersect(q, &mut HitBatch::default(), mode, coh),
+    }
+    sort
+}
+
+/// A batch cut into queues of [`CHUNK`] rays, copied once.
+pub fn queues(rays: &RayBatch) -> Vec<RayBatch> {
+    (0..rays.len())
+        .step_by(CHUNK)
+        .map(|s| rays.range(s, (s + CHUNK).min(rays.len())))
+        .collect()
+}
+
+/// The native jobs at `threads`: single rays, packets and the sorted wavefront.
+pub fn native_jobs<'a>(
+    native: &'a dyn Intersector,
+    given: &'a [RayBatch],
+    occlusion: bool,
+    threads: usize,
+) -> Vec<Job<'a>> {
+    [Path::Single, Path::Packets, Path::Wavefront]
+        .into_iter()
+        .map(|path| Job {
+            spec: JobSpec {
+                backend: "native",
+                path,
+                order: "given",
+                flags: "-",
+                query: "auto",
+                threads,
+            },
+            acc: native,
+            queues: given,
+            occlusion,
+            coherence: None,
+        })
+        .collect()
+}
+
+/// The Embree jobs at `threads`: rtcIntersect1/rtcOccluded1 and the 16-wide packet calls ×
+/// given and sorted order × coherent and incoherent query flag, for each scene in `embree`
+/// (one per scene-flag setting). The best of them is "Embree at its best".
+pub fn embree_jobs<'a>(
+    embree: &'a [(&'static str, Box<dyn Intersector>)],
+    given: &'a [RayBatch],
+    sorted: &'a [RayBatch],
+    occlusion: bool,
+    threads: usize,
+) -> Vec<Job<'a>> {
+    let mut jobs = Vec::new();
+    for (flags, e) in embree {
+        for path in [Path::Single, Path::Packets] {
+            for (order, queues) in [("given", given), ("sorted", sorted)] {
+                for coh in [Coherence::Coherent, Coherence::Incoherent] {
+                    jobs.push(Job {
+                        spec: JobSpec {
+                            backend: "embree",
+                            path,
+                            order,
+                            flags,
+                            query: query_name(coh),
+                            threads,
+                        },
+                        acc: e.as_ref(),
+                        queues,
+                        occlusion,
+                        coherence: Some(coh),
+                    });
+                }
+            }
+        }
+    }
+    jobs
+}

@@ -1,0 +1,591 @@
+//! The benchmark harness behind `packtrace bench` and `benches/trace.rs`: the ray set of each
+//! kind, timed [`jobs`] per backend × path × order × flags, every sample kept with its median
+//! and spread, and the speed targets: native at its best over Embree at its best.
+//!
+//! "Embree at its best" is the fastest of rtcIntersect1 and rtcIntersect16 (rtcOccluded1/16
+//! for shadow rays) × coherent and incoherent query flag × robust and default scene flags, in
+//! the given order and in our sorted order, on the same rays.
+
+pub mod jobs;
+
+use crate::accel::build::bvh::BuildQuality;
+use crate::accel::stats::Counters;
+use crate::accel::{Coherence, Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::rays::{make_rays, RayKind};
+use crate::render::wavefront::sort_order;
+use crate::scene::Scene;
+use jobs::{Job, Pass};
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+/// Rays in one benchmark set at most: the set is held four times over (the set, its sorted
+/// copy and the queues of both), 128 bytes a ray, so 2^25 rays take about 4 GiB.
+pub const MAX_SET: usize = 1 << 25;
+
+/// The ray kinds `bench` measures by default, in table order.
+pub const KINDS: [RayKind; 7] = [
+    RayKind::Primary,
+    RayKind::Shadow,
+    RayKind::Reflection,
+    RayKind::Refraction,
+    RayKind::Secondary,
+    RayKind::Random,
+    RayKind::RandomHit,
+];
+
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct Config {
+    pub native: bool,
+    pub embree: bool,
+    /// Thread counts to measure; 1 is always measured first.
+    pub threads: Vec<usize>,
+    pub kinds: Vec<RayKind>,
+    /// Image size of the camera-based sets.
+    pub size: (u32, u32),
+    /// Rays of the random sets.
+    pub random: usize,
+    /// Untimed rounds before the samples.
+    pub warmup: u32,
+    /// Timed rounds: one sample per configuration each.
+    pub reps: u32,
+}
+
+/// Errors of the harness: bad input (a set too large, a scene that cannot be built) or a
+/// backend that fails at run time.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("{0}")]
+    Input(String),
+    #[error("{0}")]
+    Runtime(String),
+}
+
+/// The speed target of a kind (README, "Performance"): native's best path over Embree at
+/// its best must reach this ratio. Uniform random rays, which mostly miss, have none.
+pub fn required(kind: RayKind) -> Option<f64> {
+    match kind {
+        RayKind::Primary | RayKind::Reflection | RayKind::Refraction => Some(1.0),
+        RayKind::Shadow => Some(1.2),
+        RayKind::Secondary => Some(0.9),
+        RayKind::RandomHit => Some(0.8),
+        RayKind::Random | RayKind::Edges => None,
+    }
+}
+
+/// Median, minimum and maximum of a set of samples.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Spread {
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(samples: &[f64]) -> Spread {
+        let mut v: Vec<f64> = samples.to_vec();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n == 0 {
+            return Spread::default();
+        }
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        };
+        Spread {
+            median,
+            min: v[0],
+            max: v[n - 1],
+        }
+    }
+}
+
+/// One measured configuration.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub backend: &'static str,
+    /// `single`, `packets` or `wavefront` (native sort + packets).
+    pub path: &'static str,
+    /// `given` or `sorted` (rays pre-sorted by our key, sort not timed).
+    pub order: &'static str,
+    /// Embree scene flags (`robust`/`default`); `-` for native.
+    pub flags: &'static str,
+    /// Embree's query flag (`coherent`/`incoherent`); `auto` for native.
+    pub query: &'static str,
+    pub threads: usize,
+    /// Median rate over the samples, and its spread.
+    pub mrays_per_s: f64,
+    pub spread: Spread,
+    /// Every sample, Mrays/s, in the order measured.
+    pub samples: Vec<f64>,
+    /// Median time of one pass over the set, seconds.
+    pub seconds: f64,
+    /// Median share of the wavefront sort in `seconds` (wavefront path only).
+    pub sort_seconds: f64,
+}
+
+#[derive(Debug, Serialize, Default)]
+pub struct PerRay {
+    pub nodes_per_ray: f64,
+    pub tris_per_ray: f64,
+    /// Mean active lanes per node visit (packets).
+    pub mean_active_lanes: f64,
+}
+
+impl PerRay {
+    fn of(c: Counters, rays: usize) -> PerRay {
+        let n = rays.max(1) as f64;
+        PerRay {
+            nodes_per_ray: c.nodes as f64 / n,
+            tris_per_ray: c.tris as f64 / n,
+            mean_active_lanes: if c.nodes > 0 {
+                c.active_lanes as f64 / c.nodes as f64
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct Target {
+    /// The winning native configuration.
+    pub native: String,
+    /// The winning Embree configuration.
+    pub embree: String,
+    pub ratio: f64,
+    /// The ratio the target asks for; `null` where there is none.
+    pub required: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct KindReport {
+    pub kind: RayKind,
+    pub rays: usize,
+    pub rows: Vec<Row>,
+    /// Native counters per ray (packets and single paths).
+    pub packet_counters: PerRay,
+    pub single_counters: PerRay,
+    /// Native at its best over Embree at its best, one thread, medians.
+    pub target: Option<Target>,
+    /// Embree's best coherent-flag packet rate over its best incoherent one (given order,
+    /// one thread): near 1 means the hint does not take effect.
+    pub embree_coherent_speedup: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct BuildRow {
+    pub backend: &'static str,
+    pub flags: &'static str,
+    pub threads: usize,
+    /// Median build time, and every sample.
+    pub seconds: f64,
+    pub samples: Vec<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SceneReport {
+    pub scene: String,
+    pub triangles: usize,
+    pub build: Vec<BuildRow>,
+    pub sah_cost: f64,
+    /// Embree robust HIGH build time over native's, one thread (≥ 1: native is faster).
+    pub build_target: Option<Target>,
+    pub kinds: Vec<KindReport>,
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool")
+}
+
+/// `warmup` untimed calls, then `reps` samples of `f`, seconds.
+fn samples(warmup: u32, reps: u32, mut f: impl FnMut() -> Duration) -> Vec<f64> {
+    for _ in 0..warmup {
+        f();
+    }
+    (0..reps.max(1)).map(|_| f().as_secs_f64()).collect()
+}
+
+/// The rays of one kind, the same set for the table, a `--kernel` loop and the criterion
+/// benches.
+pub fn ray_set(scene: &Scene, kind: RayKind, cfg: &Config) -> Result<RayBatch, BenchError> {
+    let pixels = cfg.size.0 as usize * cfg.size.1 as usize;
+    if pixels > MAX_SET {
+        return Err(BenchError::Input(format!(
+            "bench: --width {} --height {} is {pixels} camera rays, more than the {MAX_SET} a benchmark set may hold (about 4 GiB)",
+            cfg.size.0, cfg.size.1
+        )));
+    }
+    make_rays(scene, kind, cfg.random, 1, cfg.size, 1).map_err(|e| BenchError::Input(e.to_string()))
+}
+
+/// Measures one kind on `scene`: every job of every backend, interleaved round by round so
+/// that a noisy spell on the shared machine hits them alike.
+pub fn bench_kind(
+    scene: &Scene,
+    cfg: &Config,
+    native: &NativeIntersector,
+    embree: &[(&'static str, Box<dyn Intersector>)],
+    kind: RayKind,
+) -> Result<KindReport, BenchError> {
+    let rays = ray_set(scene, kind, cfg)?;
+    let occ = kind.occlusion();
+    let mut report = KindReport {
+        kind,
+        rays: rays.len(),
+        rows: Vec::new(),
+        packet_counters: PerRay::default(),
+        single_counters: PerRay::default(),
+        target: None,
+        embree_coherent_speedup: None,
+    };
+    if rays.is_empty() {
+        return Ok(report); // nothing to time: an empty scene, or no hits to bounce from
+    }
+    let given = jobs::queues(&rays);
+    let sorted = jobs::queues(&rays.permuted(&sort_order(&rays)));
+    let mut all: Vec<Job> = Vec::new();
+    for &t in &cfg.threads {
+        if cfg.native {
+            all.extend(jobs::native_jobs(native, &given, occ, t));
+        }
+        all.extend(jobs::embree_jobs(embree, &given, &sorted, occ, t));
+    }
+    let pools: Vec<(usize, rayon::ThreadPool)> = cfg
+        .threads
+        .iter()
+        .filter(|&&t| t > 1)
+        .map(|&t| (t, pool(t)))
+        .collect();
+    let pool_of = |t: usize| pools.iter().find(|(n, _)| *n == t).map(|(_, p)| p);
+    for _ in 0..cfg.warmup {
+        for j in &all {
+            j.run(pool_of(j.spec.threads));
+        }
+    }
+    let mut passes: Vec<Vec<Pass>> = vec![Vec::new(); all.len()];
+    for _ in 0..cfg.reps.max(1) {
+        for (j, job) in all.iter().enumerate() {
+            passes[j].push(job.run(pool_of(job.spec.threads)));
+        }
+    }
+    let n = rays.len() as f64;
+    report.rows = all
+        .iter()
+        .zip(&passes)
+        .map(|(job, p)| {
+            let rates: Vec<f64> = p.iter().map(|x| n / x.trace.as_secs_f64() / 1e6).collect();
+            let secs: Vec<f64> = p.iter().map(|x| x.trace.as_secs_f64()).collect();
+            let sort: Vec<f64> = p.iter().map(|x| x.sort.as_secs_f64()).collect();
+            let spread = Spread::of(&rates);
+            Row {
+                backend: job.spec.backend,
+                path: job.spec.path.name(),
+                order: job.spec.order,
+                flags: job.spec.flags,
+                query: job.spec.query,
+                threads: job.spec.threads,
+                mrays_per_s: spread.median,
+                spread,
+                samples: rates,
+                seconds: Spread::of(&secs).median,
+                sort_seconds: Spread::of(&sort).median,
+            }
+        })
+        .collect();
+    let coh = Coherence::detect(&rays);
+    report.packet_counters = PerRay::of(
+        native.count(&rays, TraceMode::Packets, coh, occ),
+        rays.len(),
+    );
+    report.single_counters =
+        PerRay::of(native.count(&rays, TraceMode::Single, coh, occ), rays.len());
+    report.target = target_for(kind, &report.rows);
+    report.embree_coherent_speedup = coherent_speedup(&report.rows);
+    Ok(report)
+}
+
+/// The fastest one-thread row that `f` accepts (by median).
+fn fastest(rows: &[Row], f: impl Fn(&Row) -> bool) -> Option<&Row> {
+    rows.iter()
+        .filter(|r| r.threads == 1 && f(r))
+        .max_by(|a, b| a.mrays_per_s.total_cmp(&b.mrays_per_s))
+}
+
+/// A row's configuration in a few words.
+pub fn describe(r: &Row) -> String {
+    if r.backend == "native" {
+        format!("native {}", r.path)
+    } else {
+        format!("embree {} {} {} {}", r.path, r.order, r.flags, r.query)
+    }
+}
+
+/// Native at its best (any path) over Embree at its best (any call, order, query flag and
+/// scene flags), one thread.
+fn target_for(kind: RayKind, rows: &[Row]) -> Option<Target> {
+    let n = fastest(rows, |r| r.backend == "native")?;
+    let e = fastest(rows, |r| r.backend == "embree")?;
+    Some(Target {
+        native: describe(n),
+        embree: describe(e),
+        ratio: n.mrays_per_s / e.mrays_per_s,
+        required: required(kind),
+    })
+}
+
+/// Embree's coherent-flag packets over its incoherent ones, both at their best (given order).
+fn coherent_speedup(rows: &[Row]) -> Option<f64> {
+    let pk = |q: &'static str| {
+        fastest(rows, |r| {
+            r.backend == "embree" && r.path == "packets" && r.order == "given" && r.query == q
+        })
+    };
+    Some(pk("coherent")?.mrays_per_s / pk("incoherent")?.mrays_per_s)
+}
+
+/// Intersectors by name (Embree's, one per scene-flag setting).
+pub type Named = Vec<(&'static str, Box<dyn Intersector>)>;
+
+/// Builds the Embree scenes to trace (robust and default flags) and times their builds into
+/// `build`; the embree build target compares the robust HIGH build with native's.
+#[cfg(feature = "embree")]
+fn embree_scenes(
+    tris: &[[glam::Vec3; 3]],
+    cfg: &Config,
+    build: &mut Vec<BuildRow>,
+) -> Result<Named, BenchError> {
+    use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
+    let all_flags = [
+        ("robust", SceneFlags::Robust),
+        ("default", SceneFlags::Default),
+    ];
+    // Every build is timed before the traced scenes exist: a live device's threads would
+    // join the build of a later "threads=1" device.
+    for (name, flags) in all_flags {
+        for &t in &cfg.threads {
+            let s = samples(cfg.warmup, cfg.reps, || {
+                // Scene build and commit only (device creation is outside Embree's timing).
+                let e = EmbreeIntersector::with_threads(tris, flags, Some(t));
+                e.map_or(Duration::MAX, |e| e.build_time)
+            });
+            build.push(BuildRow {
+                backend: "embree",
+                flags: name,
+                threads: t,
+                seconds: Spread::of(&s).median,
+                samples: s,
+            });
+        }
+    }
+    let mut out: Named = Vec::new();
+    for (name, flags) in all_flags {
+        // The traced scenes' devices keep Embree's default thread setting: with
+        // "threads=1" devices alive, the TBB worker that a 2-thread build started spun in
+        // sched_yield for the rest of the run, a whole core taken from every later
+        // measurement of both backends (rtcIntersect* runs on the caller's thread anyway).
+        let e = EmbreeIntersector::with_threads(tris, flags, None).map_err(BenchError::Runtime)?;
+        out.push((name, Box::new(e)));
+    }
+    Ok(out)
+}
+
+#[cfg(not(feature = "embree"))]
+fn embree_scenes(
+    _: &[[glam::Vec3; 3]],
+    _: &Config,
+    _: &mut Vec<BuildRow>,
+) -> Result<Named, BenchError> {
+    Err(BenchError::Input(
+        "bench: this build has no Embree backend (build with --features embree, or pass --backend native)".into(),
+    ))
+}
+
+/// Measures the builds and every kind of `cfg` on one scene; `progress` hears the kind
+/// being measured.
+pub fn bench_scene(
+    name: &str,
+    scene: &Scene,
+    cfg: &Config,
+    progress: &mut dyn FnMut(&str),
+) -> Result<SceneReport, BenchError> {
+    let tris = scene.triangles();
+    let mut build = Vec::new();
+    // The whole native structure is timed: the BVH2 with its blocks and the 8-wide tree.
+    for &t in &cfg.threads {
+        let workers = pool(t);
+        let s = samples(cfg.warmup, cfg.reps, || {
+            let t0 = Instant::now();
+            let b = workers.install(|| NativeIntersector::new(&tris, BuildQuality::default()));
+            let d = t0.elapsed();
+            drop(b);
+            d
+        });
+        build.push(BuildRow {
+            backend: "native",
+            flags: "-",
+            threads: t,
+            seconds: Spread::of(&s).median,
+            samples: s,
+        });
+    }
+    let native = NativeIntersector::new(&tris, BuildQuality::default())
+        .map_err(|e| BenchError::Input(e.to_string()))?;
+    let sah_cost = native.bvh.sah_cost();
+    let embree = if cfg.embree {
+        embree_scenes(&tris, cfg, &mut build)?
+    } else {
+        Vec::new()
+    };
+    let build_target = build_target(&build, tris.len());
+    let mut kinds = Vec::new();
+    for &k in &cfg.kinds {
+        progress(k.name());
+        kinds.push(bench_kind(scene, cfg, &native, &embree, k)?);
+    }
+    Ok(SceneReport {
+        scene: name.to_string(),
+        triangles: tris.len(),
+        build,
+        sah_cost,
+        build_target,
+        kinds,
+    })
+}
+
+/// Embree robust HIGH over native, one thread, medians (the build target).
+fn build_target(build: &[BuildRow], triangles: usize) -> Option<Target> {
+    let one = |b: &str, f: &str| {
+        build
+            .iter()
+            .find(|r| r.backend == b && r.flags == f && r.threads == 1)
+            .map(|r| r.seconds)
+    };
+    let (n, e) = (one("native", "-")?, one("embree", "robust")?);
+    (triangles > 0).then(|| Target {
+        native: "native build".into(),
+        embree: "embree robust HIGH build".into(),
+        ratio: e / n,
+        required: Some(1.0),
+    })
+}
+
+/// What a `--kernel` loop traced.
+#[derive(Debug, Serialize)]
+pub struct KernelReport {
+    pub kind: RayKind,
+    pub backend: &'static str,
+    pub path: &'static str,
+    pub threads: usize,
+    pub set_rays: usize,
+    pub rays_traced: usize,
+    pub seconds: f64,
+    pub mrays_per_s: f64,
+}
+
+/// Loops whole passes of `path` over `rays` on `acc` for at least `seconds` (a profiler's
+/// target): the same set and the same job as the table's row.
+pub fn kernel_loop(
+    acc: &dyn Intersector,
+    kind: RayKind,
+    rays: &RayBatch,
+    path: jobs::Path,
+    threads: usize,
+    seconds: f64,
+) -> KernelReport {
+    let queues = jobs::queues(rays);
+    let job = Job {
+        spec: jobs::JobSpec {
+            backend: acc.name(),
+            path,
+            order: "given",
+            flags: "-",
+            query: "auto",
+            threads,
+        },
+        acc,
+        queues: &queues,
+        occlusion: kind.occlusion(),
+        coherence: None,
+    };
+    let pool = (threads > 1).then(|| pool(threads));
+    let end = Instant::now() + Duration::from_secs_f64(seconds);
+    let t0 = Instant::now();
+    let mut traced = 0;
+    while Instant::now() < end {
+        job.run(pool.as_ref());
+        traced += rays.len();
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    KernelReport {
+        kind,
+        backend: acc.name(),
+        path: path.name(),
+        threads,
+        set_rays: rays.len(),
+        rays_traced: traced,
+        seconds: secs,
+        mrays_per_s: traced as f64 / secs / 1e6,
+    }
+}
+
+/// The CPU model, from /proc/cpuinfo.
+pub fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_is_the_median_and_the_extremes() {
+        let s = Spread::of(&[3.0, 1.0, 2.0]);
+        assert_eq!((s.median, s.min, s.max), (2.0, 1.0, 3.0));
+        let s = Spread::of(&[4.0, 1.0, 2.0, 10.0]);
+        assert_eq!((s.median, s.min, s.max), (3.0, 1.0, 10.0));
+        assert_eq!(Spread::of(&[]).median, 0.0);
+    }
+
+    #[test]
+    fn targets_take_the_fastest_of_each_side() {
+        let row = |backend, path, query, rate| Row {
+            backend,
+            path,
+            order: "given",
+            flags: if backend == "native" { "-" } else { "robust" },
+            query,
+            threads: 1,
+            mrays_per_s: rate,
+            spread: Spread::default(),
+            samples: vec![rate],
+            seconds: 1.0,
+            sort_seconds: 0.0,
+        };
+        let rows = vec![
+            row("native", "single", "auto", 5.0),
+            row("native", "packets", "auto", 8.0),
+            row("embree", "packets", "coherent", 20.0),
+            row("embree", "packets", "incoherent", 10.0),
+            row("embree", "single", "incoherent", 12.0),
+        ];
+        let t = target_for(RayKind::Primary, &rows).unwrap();
+        assert_eq!(t.ratio, 0.4);
+        assert_eq!(t.native, "native packets");
+        assert!(t.embree.contains("coherent") && !t.embree.contains("incoherent"));
+        assert_eq!(t.required, Some(1.0));
+        assert_eq!(coherent_speedup(&rows), Some(2.0));
+    }
+}
