@@ -112,9 +112,12 @@ mod tests {
             blocked += want.count_ones();
             free += (p.valid & !want).count_ones();
         }
+        // Both outcomes are well represented whatever the lane count (the test is not
+        // vacuous): each is over 1/12 of the valid lanes (16 lanes: 4 500 valid).
+        let valid = 300 * (LANES as u32 - 1);
         assert!(
-            blocked > 500 && free > 500,
-            "{blocked} blocked, {free} free"
+            blocked > valid / 12 && free > valid / 12,
+            "{blocked} blocked, {free} free of {valid}"
         );
     }
 }
