@@ -1,6 +1,6 @@
 //! packtrace: a data-oriented Whitted ray tracer for bicubic Bézier-patch scenes.
 //!
-//! Data flow (see `DESIGN.md`): [`scene`] reads a TOML scene into a [`scene::Scene`];
+//! Data flow (see `docs/DESIGN.md`): [`scene`] reads a TOML scene into a [`scene::Scene`];
 //! [`geometry`] tessellates patches and meshes into one triangle list; [`accel`] stores the
 //! triangles as structure-of-arrays under a BVH and traces rays singly or as SIMD packets
 //! behind the [`accel::Intersector`] trait; [`render`] generates camera rays, traces them as

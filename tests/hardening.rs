@@ -282,3 +282,35 @@ fn ray_kinds_that_come_out_empty_say_why() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("no lights"), "{}", stderr(&o));
 }
+
+/// A material whose light overflows f32 gives non-finite contributions: they are kept out
+/// of the image and counted (the count was once thrown away, so the summary warning the
+/// README promises could never fire). The scene parser bounds every number, so the material
+/// is made in code: a colour of f32::MAX under a light of intensity 2.
+#[test]
+fn non_finite_contributions_are_counted_and_kept_out_of_the_image() {
+    use packtrace::accel::build::bvh::BuildQuality;
+    use packtrace::render::{render, RenderOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("hot.toml");
+    std::fs::write(
+        &path,
+        "[camera]\nposition = [0.0, 3.0, 6.0]\nlook_at = [0.0, 0.0, 0.0]\n\n[[lights]]\nposition = [0.0, 5.0, 5.0]\nintensity = 2.0\n\n[materials.hot]\ndiffuse = 1.0\n\n[[objects]]\ntype = \"plane\"\nsize = 10\nmaterial = \"hot\"\n",
+    )
+    .unwrap();
+    let mut scene = packtrace::scene::load(&path, &Default::default()).unwrap();
+    let hot = scene.materials.iter().position(|m| m.kd == 1.0).unwrap();
+    scene.materials[hot].color = glam::Vec3::splat(f32::MAX);
+    let accel =
+        packtrace::accel::NativeIntersector::new(&scene.triangles(), BuildQuality::default())
+            .unwrap();
+    let mut o = RenderOptions::from_scene(&scene);
+    (o.width, o.height, o.spp) = (16, 12, 1);
+    let (film, st) = render(&scene, &accel, &o);
+    assert!(st.nonfinite > 0, "the overflowing light is counted");
+    assert_eq!(film.pixels.len(), 192);
+    assert!(
+        film.pixels.iter().all(|p| p.is_finite()),
+        "no pixel is NaN or infinite"
+    );
+}

@@ -14,6 +14,8 @@
 pub mod backends;
 pub mod build;
 pub mod stats;
+#[cfg(test)]
+pub mod testing;
 pub mod traverse;
 
 use glam::Vec3;

@@ -4,7 +4,6 @@
 
 /// Counter sink; [`NoStats`] is the zero-cost one.
 pub trait Stats: Default {
-    const ON: bool;
     fn node(&mut self, _active_lanes: u32) {}
     fn tris(&mut self, _n: u32, _active_lanes: u32) {}
 }
@@ -12,9 +11,7 @@ pub trait Stats: Default {
 /// Counting switched off: every call inlines to nothing.
 #[derive(Default)]
 pub struct NoStats;
-impl Stats for NoStats {
-    const ON: bool = false;
-}
+impl Stats for NoStats {}
 
 /// Counts per traversal step.
 #[derive(Default, Clone, Copy, Debug, serde::Serialize)]
@@ -27,7 +24,6 @@ pub struct Counters {
     pub active_lanes: u64,
 }
 impl Stats for Counters {
-    const ON: bool = true;
     #[inline(always)]
     fn node(&mut self, active: u32) {
         self.nodes += 1;

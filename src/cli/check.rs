@@ -28,7 +28,6 @@ pub struct CheckArgs {
 
 #[cfg(not(feature = "embree"))]
 pub fn run(_a: CheckArgs) -> Result<(), CliError> {
-    let _ = RayKind::Primary;
     Err(CliError::input("`check` needs the Embree backend: build with `--features embree` after scripts/setup-embree"))
 }
 

@@ -1,4 +1,4 @@
-//! NumPy `.npy` v1.0 files of the ray-file contract (DESIGN.md): rays as `<f4` (N, 8) C-order
+//! NumPy `.npy` v1.0 files of the ray-file contract (docs/DESIGN.md): rays as `<f4` (N, 8) C-order
 //! arrays, hits as the structured dtype `[('t','<f4'),('u','<f4'),('v','<f4'),('prim','<i4')]`.
 
 use crate::accel::{HitBatch, Ray, RayBatch};

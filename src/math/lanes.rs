@@ -95,6 +95,94 @@ pub fn load(s: &[f32], i: usize) -> F32s {
     F32s::new(a)
 }
 
+/// The operations the one triangle kernel needs, over any register of `N` f32 lanes: the
+/// single-ray test runs it on `f32x8` (one ray, eight triangle rows), the packet test on
+/// [`F32s`] (one triangle, a packet of rays). Every method is the `wide` method of the same
+/// name, so both instantiations perform the same IEEE operations in the same order.
+pub trait Lanes<const N: usize>:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+    + std::ops::BitAnd<Output = Self>
+    + std::ops::BitOr<Output = Self>
+    + std::ops::BitXor<Output = Self>
+    + std::ops::Not<Output = Self>
+{
+    fn splat(x: f32) -> Self;
+    fn from_array(a: [f32; N]) -> Self;
+    fn to_array(self) -> [f32; N];
+    fn simd_eq(self, o: Self) -> Self;
+    fn simd_ne(self, o: Self) -> Self;
+    fn simd_lt(self, o: Self) -> Self;
+    fn simd_gt(self, o: Self) -> Self;
+    fn simd_le(self, o: Self) -> Self;
+    fn simd_ge(self, o: Self) -> Self;
+    fn abs(self) -> Self;
+    fn is_finite(self) -> Self;
+    /// Bit `i` set where lane `i` of a mask is true.
+    fn to_bitmask(self) -> u32;
+}
+
+macro_rules! lanes_impl {
+    ($t:ty, $n:literal) => {
+        impl Lanes<$n> for $t {
+            #[inline(always)]
+            fn splat(x: f32) -> Self {
+                <$t>::splat(x)
+            }
+            #[inline(always)]
+            fn from_array(a: [f32; $n]) -> Self {
+                <$t>::new(a)
+            }
+            #[inline(always)]
+            fn to_array(self) -> [f32; $n] {
+                <$t>::to_array(self)
+            }
+            #[inline(always)]
+            fn simd_eq(self, o: Self) -> Self {
+                <$t>::simd_eq(self, o)
+            }
+            #[inline(always)]
+            fn simd_ne(self, o: Self) -> Self {
+                <$t>::simd_ne(self, o)
+            }
+            #[inline(always)]
+            fn simd_lt(self, o: Self) -> Self {
+                <$t>::simd_lt(self, o)
+            }
+            #[inline(always)]
+            fn simd_gt(self, o: Self) -> Self {
+                <$t>::simd_gt(self, o)
+            }
+            #[inline(always)]
+            fn simd_le(self, o: Self) -> Self {
+                <$t>::simd_le(self, o)
+            }
+            #[inline(always)]
+            fn simd_ge(self, o: Self) -> Self {
+                <$t>::simd_ge(self, o)
+            }
+            #[inline(always)]
+            fn abs(self) -> Self {
+                <$t>::abs(self)
+            }
+            #[inline(always)]
+            fn is_finite(self) -> Self {
+                <$t>::is_finite(self)
+            }
+            #[inline(always)]
+            fn to_bitmask(self) -> u32 {
+                <$t>::to_bitmask(self) as u32
+            }
+        }
+    };
+}
+lanes_impl!(wide::f32x8, 8);
+#[cfg(target_feature = "avx512f")]
+lanes_impl!(wide::f32x16, 16);
+
 /// A 3-vector whose components are SIMD lanes (one vector per lane).
 #[derive(Clone, Copy, Debug)]
 pub struct Vec3s {

@@ -2,12 +2,13 @@
 //! unrolls exactly into queues: each queued ray carries its pixel and the product of the
 //! k's along its path (its weight) and adds `weight · I_local` of whatever it hits.
 //!
-//! Per tile, one bounce is four stages, each a function of its own:
+//! Per tile, one bounce is five stages, each a function of its own:
 //! [`generate`] (camera rays) → [`queue_order`] (coherence, bounces ≥ 1: the order in which
-//! the queue is traced, sorted unless it is coherent already; the queue itself stays put) → trace (the [`Intersector`], one call
-//! per queue, through that order) → [`shade`] (local terms into a shadow queue, secondary
-//! rays into the next queue). Tiles are independent, so images are bit-identical for any
-//! thread count.
+//! the queue is traced, sorted unless it is coherent already; the queue itself stays put)
+//! → trace (the [`Intersector`], one call per queue, through that order) → [`shade`] (local
+//! terms into a shadow queue, secondary rays into the next queue) → [`trace_shadows`] (the
+//! shadow queue's occlusion, and the lit terms into the pixels). Tiles are independent, so
+//! images are bit-identical for any thread count.
 
 use super::camera::{sample_offset, PinholeCamera};
 use super::film::Film;
@@ -214,7 +215,7 @@ fn render_tile(
             }
         }
         next.clear();
-        shade(
+        st.nonfinite += shade(
             scene,
             &q,
             &hits,
@@ -223,13 +224,8 @@ fn render_tile(
             &mut shadow,
             &mut next,
         );
-        accel.occluded(&shadow.rays, &mut occluded, o.mode, Coherence::Incoherent);
         st.shadow += shadow.pixel.len() as u64;
-        for i in 0..shadow.pixel.len() {
-            if !occluded[i] {
-                acc[shadow.pixel[i] as usize] += shadow.radiance[i];
-            }
-        }
+        trace_shadows(accel, &shadow, o.mode, &mut occluded, &mut acc);
         // Guard: a non-finite value never reaches the framebuffer.
         for p in acc.iter_mut() {
             if !p.is_finite() {
@@ -269,6 +265,7 @@ fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQue
 /// `weight · ambient` at once, queue one shadow ray per light carrying `weight · direct`,
 /// and (when `recurse`) queue reflection/refraction rays whose weight stays above the cut.
 /// Returns the number of non-finite contributions dropped.
+#[must_use = "the count of dropped non-finite contributions feeds the render's warning"]
 fn shade(
     scene: &Scene,
     q: &PathQueue,
@@ -345,8 +342,26 @@ fn shade(
     dropped
 }
 
+/// Stage 4: the occlusion of the shadow queue, and the direct light of every unblocked
+/// shadow ray into its pixel (`occluded` is scratch space, kept across bounces).
+fn trace_shadows(
+    accel: &dyn Intersector,
+    shadow: &ShadowQueue,
+    mode: TraceMode,
+    occluded: &mut Vec<bool>,
+    acc: &mut [Vec3],
+) {
+    accel.occluded(&shadow.rays, occluded, mode, Coherence::Incoherent);
+    for i in 0..shadow.pixel.len() {
+        if !occluded[i] {
+            acc[shadow.pixel[i] as usize] += shadow.radiance[i];
+        }
+    }
+}
+
 /// Adds a contribution to a pixel unless it is NaN or infinite (returns 1 then).
 #[inline]
+#[must_use = "the count of dropped non-finite contributions feeds the render's warning"]
 fn add(acc: &mut [Vec3], px: u32, c: Vec3) -> u64 {
     if c.is_finite() {
         acc[px as usize] += c;
@@ -506,139 +521,5 @@ fn origin_keys(rays: &RayBatch, lo: Vec3, inv: Vec3, keys: &mut [u16]) {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn sort_groups_octants_and_is_a_permutation() {
-        let mut r = crate::math::rng::SplitMix(8);
-        let mut b = RayBatch::default();
-        for _ in 0..500 {
-            let d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
-            b.push(Ray::new(
-                Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()),
-                d,
-                0.0,
-                1.0,
-            ));
-        }
-        let p = sort_order(&b);
-        let keys: Vec<u32> = {
-            let lo = Vec3::ZERO;
-            p.iter()
-                .map(|&i| {
-                    let r = b.get(i as usize);
-                    sort_key(r.org, r.dir, lo, Vec3::ONE) >> 9
-                })
-                .collect()
-        };
-        assert!(keys.windows(2).all(|w| w[0] <= w[1]), "sorted by octant");
-        let mut seen = p.clone();
-        seen.sort();
-        assert_eq!(seen, (0..500).collect::<Vec<u32>>());
-        let oct = |i: u32| {
-            let d = b.get(i as usize).dir;
-            (d.x < 0.0) as u8 | ((d.y < 0.0) as u8) << 1 | ((d.z < 0.0) as u8) << 2
-        };
-        let changes = p.windows(2).filter(|w| oct(w[0]) != oct(w[1])).count();
-        assert!(
-            changes <= 7,
-            "octants must be contiguous, {changes} changes"
-        );
-    }
-
-    /// A queue in runs of one key (rays of neighbouring pixels) is traced as given; the same
-    /// rays shuffled are sorted, and the order is a permutation grouping the octants.
-    #[test]
-    fn coherent_queues_keep_their_order_and_others_are_sorted() {
-        let mut r = crate::math::rng::SplitMix(3);
-        let mut b = RayBatch::default();
-        for c in 0..64 {
-            // 64 patches of 40 rays: origins within one cell, one octant per patch.
-            let o = Vec3::new((c % 4) as f32, (c / 4 % 4) as f32, (c / 16) as f32) * 2.0;
-            let d = Vec3::new(1.0 - 2.0 * (c % 2) as f32, 0.5, -0.5);
-            for _ in 0..40 {
-                let j = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 0.1;
-                b.push(Ray::new(o + j, d + j, 0.0, 1.0));
-            }
-        }
-        assert!(queue_order(&b).is_none(), "runs of 40 rays are coherent");
-        let mut shuffled: Vec<u32> = (0..b.len() as u32).collect();
-        for i in (1..shuffled.len()).rev() {
-            shuffled.swap(i, (r.next_u64() % (i as u64 + 1)) as usize);
-        }
-        let s = b.permuted(&shuffled);
-        let order = queue_order(&s).expect("shuffled rays are sorted");
-        assert_eq!(order, sort_order(&s));
-        let mut seen = order.clone();
-        seen.sort();
-        assert_eq!(seen, (0..s.len() as u32).collect::<Vec<_>>());
-    }
-
-    /// Rays with awkward coordinates: NaN, ±∞, -0, values on cell boundaries, and a
-    /// count that leaves a partial SIMD block.
-    fn awkward_rays(n: usize) -> RayBatch {
-        let mut r = crate::math::rng::SplitMix(21);
-        let special = [
-            f32::NAN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            -0.0,
-            0.0,
-            1.0,
-            0.5,
-            0.125,
-        ];
-        let mut b = RayBatch::default();
-        for i in 0..n {
-            let mut c = || {
-                if i % 7 == 0 {
-                    special[(r.next_f32() * 8.0) as usize % 8]
-                } else {
-                    r.next_f32() * 2.0 - 0.5
-                }
-            };
-            let o = Vec3::new(c(), c(), c());
-            let d = Vec3::new(c(), c(), c()) - 0.25;
-            b.push(Ray::new(o, d, 0.0, 1.0));
-        }
-        b
-    }
-
-    #[test]
-    fn simd_keys_and_bounds_equal_the_scalar_definition() {
-        for n in [0, 1, LANES - 1, LANES, 3 * LANES + 5, 1000] {
-            let b = awkward_rays(n);
-            let (lo, hi) = origin_bounds(&b);
-            let mut slo = Vec3::INFINITY;
-            let mut shi = Vec3::NEG_INFINITY;
-            for i in 0..n {
-                for (a, x) in [b.ox[i], b.oy[i], b.oz[i]].into_iter().enumerate() {
-                    if x.is_finite() {
-                        slo[a] = slo[a].min(x);
-                        shi[a] = shi[a].max(x);
-                    }
-                }
-            }
-            assert_eq!((lo, hi), (slo, shi), "bounds of {n} rays");
-            let inv = Vec3::ONE / (hi - lo).max(Vec3::splat(1e-30));
-            let mut keys = vec![0u16; n];
-            origin_keys(&b, lo, inv, &mut keys);
-            for (i, &k) in keys.iter().enumerate() {
-                let r = b.get(i);
-                assert_eq!(
-                    k as u32,
-                    sort_key(r.org, r.dir, lo, inv),
-                    "ray {i} of {n}: {r:?}"
-                );
-            }
-            // The order is a stable sort by the full key.
-            let p = sort_order(&b);
-            assert_eq!(p.len(), n);
-            for w in p.windows(2) {
-                let (a, c) = (keys[w[0] as usize], keys[w[1] as usize]);
-                assert!(a < c || (a == c && w[0] < w[1]), "{w:?}: keys {a} {c}");
-            }
-        }
-    }
-}
+#[path = "wavefront_tests.rs"]
+mod tests;

@@ -85,11 +85,8 @@ impl std::ops::Deref for Nodes {
 /// Build quality presets of obvhs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
 pub enum BuildQuality {
-    /// obvhs' fast preset, the default: against the medium one below, teapot 262 k, build
-    /// 0.194-0.201 → 0.154-0.176 s (1 M: 0.64-0.84 → 0.59-0.62 s), SAH cost 4.9 → 4.8, and
-    /// traced (both binaries at once on the two cores) primary 0.99-1.00×, shadow
-    /// 0.95-1.03×, reflection 1.05-1.10×, "gens 2-4" 1.04-1.06× (`bench --kernel secondary`
-    /// then looped gen-1 reflection rays), random 0.95-1.03×.
+    /// obvhs' fast preset, the default: it builds faster than the medium one and traces as
+    /// fast (docs/PERFORMANCE.md, "Build presets").
     #[default]
     Fast,
     Medium,
@@ -101,20 +98,14 @@ impl BuildQuality {
         match self {
             // obvhs' fast preset, leaves merged as if a node visit cost 6 triangle tests
             // (the preset says 3): a leaf is one 8-row block, tested in one `f32x8` test by
-            // a single ray, so fuller leaves cost single rays nothing, and packets test
-            // min(lanes, rows). Teapot 262 k: 60.7 k → 41.9 k blocks (17.5 → 12.1 MB, 6.2
-            // rows per leaf), SAH cost (1 per triangle) 4.8 → 5.0. Both binaries at once on
-            // the two cores: gens 2-4 single 1.05-1.06×, packets 1.08×, wavefront
-            // 1.06-1.08×; refraction 1.07-1.09×, shadow 1.02-1.05×, primary 1.02-1.03×,
-            // random 1.01×. 10 and 20 measured the same as 6 (0.96-1.03×).
+            // a single ray, so fuller leaves cost single rays nothing (docs/PERFORMANCE.md,
+            // "Leaf size").
             BuildQuality::Fast => BvhBuildParams {
                 collapse_traversal_cost: 6.0,
                 ..BvhBuildParams::fast_build()
             },
             // obvhs' medium preset with lighter reinsertion (0.05 → 0.02 of the nodes) and
-            // none after the leaf collapse. Teapot at 1 M triangles, 1 thread: build
-            // 0.69-1.07 → 0.56-0.91 s (Embree HIGH robust 0.34-0.56 s in the same runs),
-            // nodes and triangles tested per ray within 1 % of the preset on every ray kind.
+            // none after the leaf collapse: a faster build, the same traversal counters.
             BuildQuality::Medium => BvhBuildParams {
                 reinsertion_batch_ratio: 0.02,
                 post_collapse_reinsertion_batch_ratio_multiplier: 0.0,

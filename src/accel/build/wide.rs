@@ -3,7 +3,6 @@
 //! eight in a handful of `f32x8` operations; hit children are visited nearest first.
 
 use crate::accel::build::bvh::{Bvh, Node};
-use std::mem::MaybeUninit;
 use wide::f32x8;
 
 /// Children per node.
@@ -49,36 +48,6 @@ impl WideNode {
     pub fn hi(&self, axis: usize) -> f32x8 {
         f32x8::new(self.max[axis])
     }
-}
-
-/// Pushes `entry(slot)` for every child in `hits` (bit set over the eight slots) onto
-/// `stack` from `*sp`, with the nearest by entry distance `ts` on top (popped first) and
-/// the others below it in slot order. A full farthest-first insertion sort branched on
-/// every comparison: teapot 262 k, single reflection rays 1.07-1.10× faster without it
-/// (and 1.08-1.11× on what `bench --kernel secondary` then looped: gen-1 reflection rays
-/// too). The caller guarantees room for eight entries.
-#[inline(always)]
-pub fn push_nearest_on_top<T>(
-    stack: &mut [MaybeUninit<T>],
-    sp: &mut usize,
-    ts: &[f32; WIDTH],
-    mut hits: u32,
-    entry: impl Fn(usize) -> T,
-) {
-    if hits == 0 {
-        return;
-    }
-    let (mut bt, mut at) = (f32::INFINITY, *sp);
-    while hits != 0 {
-        let s = hits.trailing_zeros() as usize;
-        hits &= hits - 1;
-        stack[*sp].write(entry(s));
-        if ts[s] < bt {
-            (bt, at) = (ts[s], *sp);
-        }
-        *sp += 1;
-    }
-    stack.swap(at, *sp - 1);
 }
 
 fn half_area(n: &Node) -> f32 {
@@ -334,27 +303,5 @@ mod tests {
             "{two} of {} wide nodes hold two children",
             w.len()
         );
-    }
-
-    /// Every child of `hits` is pushed once and the nearest ends on top.
-    #[test]
-    fn nearest_child_ends_on_top() {
-        let ts = [3.0, -1.0, 7.0, 0.5, 2.0, f32::INFINITY, 0.5, 9.0];
-        for hits in [0u32, 1, 0b1000_0000, 0b0100_1001, 0b1111_1101, 0xff] {
-            let mut stack = [const { MaybeUninit::<usize>::uninit() }; 12];
-            let mut sp = 2;
-            push_nearest_on_top(&mut stack, &mut sp, &ts, hits, |s| s);
-            assert_eq!(sp - 2, hits.count_ones() as usize);
-            // SAFETY: entries 2..sp were just written.
-            let got: Vec<usize> = (2..sp).map(|i| unsafe { stack[i].assume_init() }).collect();
-            let mut slots = got.clone();
-            slots.sort_unstable();
-            let want: Vec<usize> = (0..WIDTH).filter(|s| hits >> s & 1 == 1).collect();
-            assert_eq!(slots, want, "hits {hits:b}");
-            if let Some(&top) = got.last() {
-                let min = want.iter().map(|&s| ts[s]).fold(f32::INFINITY, f32::min);
-                assert_eq!(ts[top], min, "hits {hits:b}: top {top}");
-            }
-        }
     }
 }

@@ -17,15 +17,15 @@
 //! that test no lane can pass it: the frustum never culls a box the per-lane test accepts.
 
 use crate::accel::build::bvh::Bvh;
-use crate::accel::build::wide::{push_nearest_on_top, WideNode, EMPTY, WIDTH};
+use crate::accel::build::wide::{WideNode, EMPTY};
 #[cfg(test)]
 use crate::accel::stats::NoStats;
 use crate::accel::stats::Stats;
 use crate::accel::traverse::packet::{nearest_leaf, occlude_leaf, Packet, PacketHits};
 use crate::accel::traverse::single::ROBUST_SCALE;
+use crate::accel::traverse::stack::Stack;
 use crate::accel::Coherence;
 use crate::math::lanes::{bits, mask_from_bits, max_in, min_in, F32s};
-use std::mem::MaybeUninit;
 use wide::f32x8;
 
 /// Interval bound of a packet's rays, per axis, ready for eight child boxes at a time.
@@ -45,10 +45,10 @@ pub struct Frustum {
 
 impl Frustum {
     /// The bound of a packet the caller marks coherent ([`Coherence::Coherent`]: camera
-    /// rays, tiles of them); `None` for incoherent batches, which walk the BVH2 lane by lane.
-    /// Rays that start on a surface (shadow, reflection) span a cloud of origins that the
-    /// bound cannot split, so every leaf near the cloud is visited: teapot 262 k, shadow
-    /// packets fell from 16.1-16.7 to 1.4 Mrays/s and reflection lost 11-15 % when bounded.
+    /// rays, tiles of them); `None` for incoherent batches, which take the other walks
+    /// (nearest hits the BVH2 packet walk, occlusion the 8-wide packet walk). Rays that
+    /// start on a surface span a cloud of origins that the bound cannot split, so every
+    /// leaf near it would be visited (docs/PERFORMANCE.md, "Frustum culling").
     #[inline(always)]
     pub fn for_packet(p: &Packet, coh: Coherence) -> Option<Frustum> {
         match coh {
@@ -195,21 +195,17 @@ fn walk<S: Stats>(
     mut leaf: impl FnMut(usize, usize, u32, &mut F32s) -> u32,
 ) {
     // (wide node, INNER or the slot of a leaf child of that node, entry bound)
-    let mut stack = [const { MaybeUninit::<(u32, u32, f32)>::uninit() }; STACK];
-    stack[0].write((0, INNER, f32::NEG_INFINITY));
-    let mut sp = 1usize;
+    let mut stack = Stack::<(u32, u32, f32), STACK>::with((0, INNER, f32::NEG_INFINITY));
     let mut done = 0u32;
     let mut far = max_in(*tfar, p.valid);
-    while sp > 0 {
-        sp -= 1;
-        // SAFETY: entries 0..sp are written before sp grows past them (push below), so
-        // entry sp (< old sp) was written.
-        let (e, slot, t) = unsafe { stack[sp].assume_init() };
+    while let Some((e, slot, t)) = stack.pop() {
+        // Step 1: skip what lies beyond every live lane's nearest hit.
         if t > far {
             continue;
         }
         let n = &wide[e as usize];
         let live = p.valid & !done;
+        // Step 2: a leaf child: its box lane by lane, then its rows for the lanes inside.
         if slot != INNER {
             let s = slot as usize;
             let lo = [n.min[0][s], n.min[1][s], n.min[2][s]];
@@ -228,11 +224,11 @@ fn walk<S: Stats>(
             far = max_in(*tfar, p.valid);
             continue;
         }
+        // Step 3: an inner node against the frustum, eight boxes in one test.
         stats.node(live.count_ones());
         let (tmin, hits) = f.slab8(n, far);
         let ts = tmin.to_array();
-        debug_assert!(sp + WIDTH <= STACK);
-        push_nearest_on_top(&mut stack, &mut sp, &ts, hits, |s| {
+        stack.push_nearest_on_top(&ts, hits, |s| {
             if n.count[s] > 0 {
                 (e, s as u32, ts[s])
             } else {
@@ -246,7 +242,7 @@ fn walk<S: Stats>(
 pub(crate) mod tests {
     use super::*;
     use crate::accel::build::bvh::BuildQuality;
-    use crate::accel::build::wide::collapse;
+    use crate::accel::build::wide::{collapse, WIDTH};
     use crate::accel::traverse::packet;
     use crate::accel::{Ray, RayBatch};
     use crate::math::lanes::LANES;

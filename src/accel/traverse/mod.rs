@@ -5,5 +5,6 @@
 pub mod frustum;
 pub mod packet;
 pub mod single;
+pub mod stack;
 pub mod triangle;
 pub mod wide_packet;

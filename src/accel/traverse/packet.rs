@@ -7,10 +7,10 @@ use crate::accel::build::wide::{WideNode, EMPTY};
 use crate::accel::stats::Stats;
 use crate::accel::traverse::single::ROBUST_SCALE;
 use crate::accel::traverse::single::{self, leaf8, Sheared1};
+use crate::accel::traverse::stack::Stack;
 use crate::accel::traverse::triangle::{intersect_lanes, ShearedRays};
 use crate::accel::{Ray, RayBatch};
 use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
-use std::mem::MaybeUninit;
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
 /// `valid` and never report a hit.
@@ -164,12 +164,9 @@ pub struct Handover<'a> {
     pub wide_of: &'a [u32],
 }
 
-/// A packet hands its lanes over once at most this many are active. Embree's hybrid mode
-/// switches incoherent BVH8 packets at 14 of 16 lanes; our single-ray walk costs more per
-/// ray than our packets on coherent sets, so only a lone lane goes. `bench --kernel`,
-/// teapot 262 k, three interleaved 2 s runs against no handover: random rays 12.5-14.5 ->
-/// 15.3-17.7 Mrays/s, reflection unchanged (10.5-13.2 against 11.0-11.9); at 2 or 4 lanes
-/// random gains as much and reflection loses 4-10 %.
+/// A packet hands its lanes over once at most this many are active: only a lone lane goes,
+/// because our single-ray walk costs more per ray than our packets on coherent sets
+/// (figures: docs/PERFORMANCE.md, "Packet hand-over").
 pub const SWITCH: u32 = 1;
 
 /// Nearest hits of the packet.
@@ -372,20 +369,14 @@ fn walk<S: Stats>(
     if root == 0 {
         return;
     }
-    // Left uninitialised: zeroing its 3 KB cost every packet a memset (2.2 % of the gens
-    // 2-4 wavefront kernel).
-    let mut stack = [const { MaybeUninit::<(u32, u32, f32)>::uninit() }; MAX_DEPTH + 2];
-    stack[0].write((0, root, min_in(t, root)));
-    let mut sp = 1usize;
-    while sp > 0 {
-        sp -= 1;
-        // SAFETY: entries 0..sp are written before sp grows past them (the push below
-        // writes stack[sp], then increments sp), so entry sp (< old sp) was written.
-        let (mut node, mut active, tmin) = unsafe { stack[sp].assume_init() };
-        // Skip when every lane that reached it already has a nearer hit.
+    // (BVH2 node, the lanes that reached it, their smallest entry distance)
+    let mut stack = Stack::<(u32, u32, f32), { MAX_DEPTH + 2 }>::with((0, root, min_in(t, root)));
+    while let Some((mut node, mut active, tmin)) = stack.pop() {
+        // Step 1: skip when every lane that reached it already has a nearer hit.
         if active == 0 || tmin > max_in(*tfar, active) {
             continue;
         }
+        // Step 2: descend, following the nearer child and pushing the farther one.
         loop {
             let (wide_of, switch) = hand;
             if !wide_of.is_empty()
@@ -414,18 +405,27 @@ fn walk<S: Stats>(
             let br = bits(mr) & active;
             match (bl != 0, br != 0) {
                 (true, true) => {
+                    // The child nearer for most lanes that meet both goes first.
                     let both = bl & br;
                     let left_nearer = bits(tl.simd_le(tr)) & both;
-                    let (near, far, fm, ft, nm) =
-                        if left_nearer.count_ones() * 2 >= both.count_ones() {
-                            (l, l + 1, br, tr, bl)
-                        } else {
-                            (l + 1, l, bl, tl, br)
-                        };
-                    stack[sp].write((far as u32, fm, min_in(ft, fm)));
-                    sp += 1;
-                    node = near as u32;
-                    active = nm;
+                    let left = Child {
+                        node: l,
+                        lanes: bl,
+                        t: tl,
+                    };
+                    let right = Child {
+                        node: l + 1,
+                        lanes: br,
+                        t: tr,
+                    };
+                    let (near, far) = if left_nearer.count_ones() * 2 >= both.count_ones() {
+                        (left, right)
+                    } else {
+                        (right, left)
+                    };
+                    stack.push((far.node as u32, far.lanes, min_in(far.t, far.lanes)));
+                    node = near.node as u32;
+                    active = near.lanes;
                 }
                 (true, false) => {
                     node = l as u32;
@@ -441,6 +441,16 @@ fn walk<S: Stats>(
     }
 }
 
+/// One child of a BVH2 pair as the packet walk sees it.
+#[derive(Clone, Copy)]
+struct Child {
+    node: usize,
+    /// The active lanes that meet its box.
+    lanes: u32,
+    /// Their entry distances.
+    t: F32s,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -452,14 +462,9 @@ mod tests {
     /// every leaf of a soup, for packets aimed into it.
     #[test]
     fn leaf_strategies_agree_on_every_leaf() {
-        let mut r = SplitMix(31);
+        let tris = crate::accel::testing::soup(4000, 31, 10.0, 1.0);
+        let mut r = SplitMix(32);
         let mut v = |s: f32| Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * s;
-        let tris: Vec<[Vec3; 3]> = (0..4000)
-            .map(|_| {
-                let c = v(10.0);
-                [c, c + v(1.0) - 0.5, c + v(1.0) - 0.5]
-            })
-            .collect();
         let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
         let mut blocked = 0;
         for k in 0..40 {

@@ -5,13 +5,13 @@
 //! [`intersect_lanes`]: crate::accel::traverse::triangle::intersect_lanes
 
 use glam::Vec3;
-use std::mem::MaybeUninit;
 
 use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::Bvh;
-use crate::accel::build::wide::{push_nearest_on_top, WideNode, WIDTH};
+use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
-use crate::accel::traverse::triangle::{exact_zero_edges, refine_bary, ShearedRays};
+use crate::accel::traverse::stack::Stack;
+use crate::accel::traverse::triangle::{refine_bary, watertight, ShearedRays};
 use crate::accel::{Hit, Ray};
 use wide::f32x8;
 
@@ -65,8 +65,6 @@ impl Prepared {
     /// Entry distances into the eight child boxes within `[tnear, tfar]`, and the bit set of
     /// children the ray meets. No operand can be NaN (finite origin, finite reciprocal), so
     /// the plain min/max instructions serve.
-    ///
-    /// children the ray meets.
     #[inline(always)]
     fn slab8(&self, n: &WideNode, tfar: f32) -> (f32x8, u32) {
         let tx0 = (n.lo(0) - self.ox) * self.ix;
@@ -131,9 +129,9 @@ impl Sheared1 {
     }
 }
 
-/// The test of [`intersect_lanes`] for one ray against the eight SoA rows from `start`, in
-/// the same arithmetic (so the same watertightness argument holds). Returns the hit lanes
-/// among `live`, t and barycentrics.
+/// One ray against the eight SoA rows of the block from `start`: [`watertight`] on `f32x8`
+/// (so the same watertightness argument holds). Returns the hit rows among `live` (a bit
+/// set), t and barycentrics.
 #[inline(always)]
 pub(crate) fn leaf8(
     tris: &TriangleSoa,
@@ -146,51 +144,21 @@ pub(crate) fn leaf8(
     let ld = |col: usize| f32x8::new(*tris.column(start, col));
     let [kx, ky, kz] = r.k;
     let sp = f32x8::splat;
-    let (sx, sy, sz) = (sp(r.s[0]), sp(r.s[1]), sp(r.s[2]));
-    let tf = |v: usize| {
+    let (sx, sy) = (sp(r.s[0]), sp(r.s[1]));
+    let shear = |v: usize| {
         let az = ld(3 * v + kz) - sp(r.o[kz]);
         let ax = ld(3 * v + kx) - sp(r.o[kx]);
         let ay = ld(3 * v + ky) - sp(r.o[ky]);
         (ax - sx * az, ay - sy * az, az)
     };
-    let (ax, ay, az) = tf(0);
-    let (bx, by, bz) = tf(1);
-    let (cx, cy, cz) = tf(2);
-    let mut u = cx * by - cy * bx;
-    let mut v = ax * cy - ay * cx;
-    let mut w = bx * ay - by * ax;
-    let zero = f32x8::splat(0.0);
-    let zeros = (u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)).to_bitmask() & live;
-    if zeros != 0 {
-        let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
-        let a2 = [ax.to_array(), ay.to_array()];
-        let b2 = [bx.to_array(), by.to_array()];
-        let c2 = [cx.to_array(), cy.to_array()];
-        exact_zero_edges(zeros, &a2, &b2, &c2, [&mut ua, &mut va, &mut wa]);
-        u = f32x8::new(ua);
-        v = f32x8::new(va);
-        w = f32x8::new(wa);
-    }
-    let neg = u.simd_lt(zero) | v.simd_lt(zero) | w.simd_lt(zero);
-    let pos = u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero);
-    let det = u + v + w;
-    let tt = (u * az + v * bz + w * cz) * sz;
-    // As in intersect_lanes: no division unless some lane hits.
-    let (ts, adet) = (tt ^ (det & sp(-0.0)), det.abs());
-    let ok = !(neg & pos)
-        & det.simd_ne(zero)
-        & ts.simd_ge(sp(tnear) * adet)
-        & ts.simd_le(sp(tfar) * adet);
-    let m = ok.to_bitmask() & live;
-    if m == 0 {
-        return (0, zero, zero, zero);
-    }
-    let inv = sp(1.0) / det;
-    let t = tt * inv;
-    // tnear·|det| can underflow to 0 (tiny tnear, tiny det), and products of huge
-    // coordinates overflow: the divided t decides, and must be finite.
-    let m = m & (t.simd_ge(sp(tnear)) & t.simd_le(sp(tfar)) & t.is_finite()).to_bitmask();
-    (m, t, v * inv, w * inv)
+    let h = watertight(
+        &[shear(0), shear(1), shear(2)],
+        sp(r.s[2]),
+        sp(tnear),
+        sp(tfar),
+        live,
+    );
+    (h.mask.to_bitmask() & live, h.t, h.u, h.v)
 }
 
 /// Nearest hit of one ray.
@@ -290,17 +258,13 @@ fn walk<S: Stats>(
     mut leaf: impl FnMut(usize, usize, &mut f32) -> bool,
 ) {
     // (node or first row, leaf row count (0: inner node), entry distance)
-    let mut stack = [const { MaybeUninit::<(u32, u32, f32)>::uninit() }; STACK];
-    stack[0].write((root, 0, f32::NEG_INFINITY));
-    let mut sp = 1usize;
-    while sp > 0 {
-        sp -= 1;
-        // SAFETY: entries 0..sp are written before sp grows past them (push below), so
-        // entry sp (< old sp) was written.
-        let (e, count, t) = unsafe { stack[sp].assume_init() };
+    let mut stack = Stack::<(u32, u32, f32), STACK>::with((root, 0, f32::NEG_INFINITY));
+    while let Some((e, count, t)) = stack.pop() {
+        // Step 1: skip what lies beyond the nearest hit so far.
         if t > *tfar {
             continue;
         }
+        // Step 2: a leaf's rows, one 8-wide test.
         if count > 0 {
             stats.tris(count, 1);
             if leaf(e as usize, count as usize, tfar) {
@@ -308,14 +272,12 @@ fn walk<S: Stats>(
             }
             continue;
         }
+        // Step 3: an inner node's eight boxes in one test; its hit children pushed, the
+        // nearest on top. An empty slot's inverted box still passes: mask it out.
         let n = &wide[e as usize];
         stats.node(1);
         let (tmin, hits) = p.slab8(n, *tfar);
-        // An empty slot's inverted box still passes the slab test: mask it out.
-        debug_assert!(sp + WIDTH <= STACK);
         let ts = tmin.to_array();
-        push_nearest_on_top(&mut stack, &mut sp, &ts, hits & n.filled(), |s| {
-            (n.child[s], n.count[s], ts[s])
-        });
+        stack.push_nearest_on_top(&ts, hits & n.filled(), |s| (n.child[s], n.count[s], ts[s]));
     }
 }

@@ -1,7 +1,7 @@
 //! The watertight ray–triangle test (Woop, Benthin and Wald 2013), the one kernel that the
 //! single-ray and packet walks share, and the f64 refinement of the barycentrics of a hit.
 
-use crate::math::lanes::{bits, F32s, Mask, Vec3s, LANES};
+use crate::math::lanes::{bits, F32s, Lanes, Mask, Vec3s, LANES};
 
 use glam::Vec3;
 use wide::f64x8;
@@ -15,15 +15,6 @@ pub fn onto_triangle(u: f64, v: f64) -> (f64, f64) {
     } else {
         (u, v)
     }
-}
-
-/// Result of [`intersect_lanes`]: per lane, whether the ray hits within `[tnear, tfar]`, and
-/// the hit's t and barycentrics.
-pub struct LaneHits {
-    pub mask: Mask,
-    pub t: F32s,
-    pub u: F32s,
-    pub v: F32s,
 }
 
 /// Rays prepared for the watertight test (Woop, Benthin and Wald 2013): per lane the axis
@@ -160,74 +151,107 @@ pub fn edge_f64(bx: f32, by: f32, ax: f32, ay: f32) -> f32 {
     e as f32
 }
 
-/// Watertight ray–triangle test (Woop, Benthin and Wald, JCGT 2013), lane by lane: either
-/// the rays or the triangles (or both) vary across lanes.
+/// The sheared vertices of a triangle per lane: `(x, y, z)` of A, B and C in the ray's
+/// frame, where the ray is the +z axis ([`ShearedRays::transform`], or the single-ray setup
+/// in `traverse::single`).
+pub type ShearedTri<T> = [(T, T, T); 3];
+
+/// What [`watertight`] finds per lane: the lane mask of hits, their t and barycentrics.
+pub struct TriHits<T> {
+    pub mask: T,
+    pub t: T,
+    pub u: T,
+    pub v: T,
+}
+
+/// The watertight ray–triangle test (Woop, Benthin and Wald, JCGT 2013), the one kernel of
+/// the project, over any lane type: lane `i` tests the triangle `tri` (sheared into its
+/// ray's frame) against `[tnear, tfar]`. The single-ray walk runs it on `f32x8` (one ray,
+/// eight rows of a block), the packets on [`F32s`] (one row, a packet of rays).
 ///
-/// Each vertex is moved into the ray's sheared frame (the ray becomes the +z axis) by the
-/// same operations whichever triangle it belongs to; the 2D edge functions
-/// `U = C×B`, `V = A×C`, `W = B×A` are then exact in sign (rounding is monotonic, and an
-/// exactly-zero f32 result is recomputed in f64). The edge tests are thus exact predicates
-/// on one fixed planar point set: a ray can slip through no shared edge and no shared
-/// vertex. Zero counts as inside.
+/// Every vertex is moved into the ray's sheared frame by the same operations whichever
+/// triangle it belongs to; the 2D edge functions `U = C×B`, `V = A×C`, `W = B×A` are then
+/// exact in sign (rounding is monotonic, and an exactly-zero f32 result is recomputed in
+/// f64). The edge tests are thus exact predicates on one fixed planar point set: a ray can
+/// slip through no shared edge and no shared vertex. Zero counts as inside.
 ///
 /// Embree's convention: `u = V/(U+V+W)` weighs p1 and `v = W/(U+V+W)` weighs p2;
 /// `t = (U·Az + V·Bz + W·Cz)·Sz / (U+V+W)`.
-#[inline(always)]
+///
 /// `active`: the lanes whose result matters (bit i = lane i); only they get the f64
-/// recomputation of exactly-zero edge functions (padding lanes are all-zero triangles).
-pub fn intersect_lanes(
-    r: &ShearedRays,
-    tri: &[Vec3s; 3],
-    tnear: F32s,
-    tfar: F32s,
+/// recomputation of exactly-zero edge functions (padding rows are all-zero triangles), and
+/// when none of them hits, nothing is divided and the mask is all false.
+#[inline(always)]
+pub fn watertight<T: Lanes<N>, const N: usize>(
+    tri: &ShearedTri<T>,
+    sz: T,
+    tnear: T,
+    tfar: T,
     active: u32,
-) -> LaneHits {
-    let (ax, ay, az) = r.transform(&tri[0]);
-    let (bx, by, bz) = r.transform(&tri[1]);
-    let (cx, cy, cz) = r.transform(&tri[2]);
+) -> TriHits<T> {
+    let [(ax, ay, az), (bx, by, bz), (cx, cy, cz)] = *tri;
+    // Step 1: the edge functions, exact in sign.
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
-    let zero = F32s::splat(0.0);
-    let zeros = bits(u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)) & active;
+    let zero = T::splat(0.0);
+    let zeros = (u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero)).to_bitmask() & active;
     if zeros != 0 {
         let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
         let a2 = [ax.to_array(), ay.to_array()];
         let b2 = [bx.to_array(), by.to_array()];
         let c2 = [cx.to_array(), cy.to_array()];
         exact_zero_edges(zeros, &a2, &b2, &c2, [&mut ua, &mut va, &mut wa]);
-        u = F32s::new(ua);
-        v = F32s::new(va);
-        w = F32s::new(wa);
+        u = T::from_array(ua);
+        v = T::from_array(va);
+        w = T::from_array(wa);
     }
+    // Step 2: inside when no edge function has a sign opposite to another's.
     let neg = u.simd_lt(zero) | v.simd_lt(zero) | w.simd_lt(zero);
     let pos = u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero);
     let det = u + v + w;
-    let tt = (u * az + v * bz + w * cz) * r.sz;
-    // Interval test without dividing: sign(det)·T against tnear·|det| and tfar·|det|; the
-    // divisions run only when some lane hits.
-    let sign = det & F32s::splat(-0.0);
+    let tt = (u * az + v * bz + w * cz) * sz;
+    // Step 3: the interval without dividing: sign(det)·T against tnear·|det| and
+    // tfar·|det|; the division runs only when some lane hits.
+    let sign = det & T::splat(-0.0);
     let (ts, adet) = (tt ^ sign, det.abs());
     let mask =
         !(neg & pos) & det.simd_ne(zero) & ts.simd_ge(tnear * adet) & ts.simd_le(tfar * adet);
-    if bits(mask) & active == 0 {
-        return LaneHits {
-            mask: F32s::splat(0.0),
+    if mask.to_bitmask() & active == 0 {
+        return TriHits {
+            mask: zero,
             t: zero,
             u: zero,
             v: zero,
         };
     }
-    let inv = F32s::splat(1.0) / det;
+    // Step 4: t and barycentrics. tnear·|det| can underflow to 0 (tiny tnear, tiny det),
+    // and products of huge coordinates overflow: the divided t decides, and must be finite.
+    let inv = T::splat(1.0) / det;
     let t = tt * inv;
-    // tnear·|det| can underflow to 0 (tiny tnear, tiny det), and products of huge
-    // coordinates overflow: the divided t decides, and must be finite.
-    LaneHits {
+    TriHits {
         mask: mask & t.simd_ge(tnear) & t.simd_le(tfar) & t.is_finite(),
         t,
         u: v * inv,
         v: w * inv,
     }
+}
+
+/// The packet form of [`watertight`]: one triangle (splatted) against the packet's rays.
+#[inline(always)]
+pub fn intersect_lanes(
+    r: &ShearedRays,
+    tri: &[Vec3s; 3],
+    tnear: F32s,
+    tfar: F32s,
+    active: u32,
+) -> TriHits<F32s> {
+    let sheared = [
+        r.transform(&tri[0]),
+        r.transform(&tri[1]),
+        r.transform(&tri[2]),
+    ];
+    watertight(&sheared, r.sz, tnear, tfar, active)
 }
 
 /// Barycentrics `(u, v)` of the final hit, recomputed in f64 from the ray and the triangle

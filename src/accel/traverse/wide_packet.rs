@@ -8,8 +8,8 @@ use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
 use crate::accel::traverse::packet::{occlude_leaf, Packet};
+use crate::accel::traverse::stack::Stack;
 use crate::math::lanes::{bits, mask_from_bits, F32s};
-use std::mem::MaybeUninit;
 
 /// Stack entries: at most seven pending children per wide level, 1024 as in the
 /// single-ray walk.
@@ -21,21 +21,18 @@ const STACK: usize = 1024;
 pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut S) -> u32 {
     let mut blocked = 0u32;
     let mut tfar = p.tfar;
-    // Left uninitialised: zeroing its 8 KB cost every packet a memset.
-    let mut stack = [const { MaybeUninit::<(u32, u32)>::uninit() }; STACK];
-    stack[0].write((0, p.valid));
-    let mut sp = 1usize;
-    while sp > 0 {
-        sp -= 1;
-        // SAFETY: entries 0..sp are written before sp grows past them (the push below
-        // writes stack[sp], then increments sp), so entry sp (< old sp) was written.
-        let (e, lanes) = unsafe { stack[sp].assume_init() };
+    // (wide node, the lanes that reached it)
+    let mut stack = Stack::<(u32, u32), STACK>::with((0, p.valid));
+    while let Some((e, lanes)) = stack.pop() {
+        // Step 1: drop the lanes blocked since the node was pushed.
         let active = lanes & !blocked;
         if active == 0 {
             continue;
         }
         let n = &wide[e as usize];
         stats.node(active.count_ones());
+        // Step 2: each child's box for the live lanes; leaves are tested at once (an
+        // early block ends those lanes' walk), inner children pushed with their lanes.
         let mut filled = n.filled();
         while filled != 0 {
             let s = filled.trailing_zeros() as usize;
@@ -58,9 +55,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut 
                     tfar = mask_from_bits(hit).select(F32s::splat(f32::NEG_INFINITY), tfar);
                 }
             } else {
-                debug_assert!(sp < STACK);
-                stack[sp].write((n.child[s], m));
-                sp += 1;
+                stack.push((n.child[s], m));
             }
         }
     }
@@ -83,14 +78,9 @@ mod tests {
     /// some not): the wide packet walk blocks exactly the lanes that single rays find blocked.
     #[test]
     fn wide_packets_block_the_lanes_single_rays_block() {
-        let mut r = SplitMix(21);
+        let tris = crate::accel::testing::soup(5000, 21, 10.0, 0.8);
+        let mut r = SplitMix(22);
         let mut v = |s: f32| Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * s;
-        let tris: Vec<[Vec3; 3]> = (0..5000)
-            .map(|_| {
-                let c = v(10.0);
-                [c, c + v(0.8) - 0.4, c + v(0.8) - 0.4]
-            })
-            .collect();
         let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
         let wide = collapse(&bvh);
         let (mut blocked, mut free) = (0, 0);

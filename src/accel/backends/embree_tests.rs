@@ -1,0 +1,139 @@
+//! Tests of the Embree backend: struct layouts, flags, and the trait paths.
+use super::*;
+
+const TRI: [[Vec3; 3]; 1] = [[
+    Vec3::new(0.0, 0.0, 0.0),
+    Vec3::new(1.0, 0.0, 0.0),
+    Vec3::new(0.0, 1.0, 0.0),
+]];
+
+/// Guard bytes after both ray-hit structs: Embree must not write past them. With the
+/// 4.2 layouts (80 / 1280 bytes) it writes `instPrimID` 4 / 64 bytes past the end.
+#[test]
+fn embree_writes_nothing_past_our_rayhit_structs() {
+    let e = EmbreeIntersector::new(&TRI, SceneFlags::Robust).unwrap();
+    assert!(e.version >= VERSION_MIN, "version {}", e.version);
+    #[repr(C)]
+    struct Guarded1 {
+        rh: RtcRayHit,
+        guard: [u8; 64],
+    }
+    let mut g = Guarded1 {
+        rh: RtcRayHit {
+            ray: EmbreeIntersector::ray1(&Ray::new(
+                Vec3::new(0.25, 0.5, 1.0),
+                Vec3::new(0.0, 0.0, -1.0),
+                0.0,
+                10.0,
+            )),
+            hit: RtcHit {
+                ng: [0.0; 3],
+                u: 0.0,
+                v: 0.0,
+                prim_id: INVALID_ID,
+                geom_id: INVALID_ID,
+                inst_id: [INVALID_ID],
+                inst_prim_id: [INVALID_ID],
+            },
+        },
+        guard: [0xAB; 64],
+    };
+    // SAFETY: g.rh has the ≥4.3 layout and lives across the call.
+    unsafe {
+        sys::rtcIntersect1(
+            e.scene,
+            &mut g.rh as *mut RtcRayHit as *mut sys::RTCRayHit,
+            &mut EmbreeIntersector::args(Coherence::Incoherent),
+        )
+    };
+    assert_eq!(g.rh.hit.geom_id, 0);
+    assert!((g.rh.ray.tfar - 1.0).abs() < 1e-6);
+    assert!((g.rh.hit.u - 0.25).abs() < 1e-6 && (g.rh.hit.v - 0.5).abs() < 1e-6);
+    assert!(
+        g.guard.iter().all(|&b| b == 0xAB),
+        "Embree wrote past RtcRayHit"
+    );
+
+    #[repr(C, align(64))]
+    struct Guarded16 {
+        rh: RtcRayHit16,
+        guard: [u8; 256],
+    }
+    // SAFETY: all-zero is valid for these plain-data structs.
+    let mut g: Box<Guarded16> = Box::new(unsafe { std::mem::zeroed() });
+    g.guard = [0xAB; 256];
+    for l in 0..16 {
+        g.rh.ray.org_x[l] = 0.1 + 0.02 * l as f32;
+        g.rh.ray.org_y[l] = 0.2;
+        g.rh.ray.org_z[l] = 1.0;
+        g.rh.ray.dir_z[l] = -1.0;
+        g.rh.ray.tfar[l] = 10.0;
+        g.rh.ray.mask[l] = u32::MAX;
+        g.rh.hit.geom_id[l] = INVALID_ID;
+    }
+    let valid = [-1i32; 16];
+    // SAFETY: as above, 16 valid lanes, 64-byte aligned struct.
+    unsafe {
+        sys::rtcIntersect16(
+            valid.as_ptr(),
+            e.scene,
+            &mut g.rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
+            &mut EmbreeIntersector::args(Coherence::Coherent),
+        )
+    };
+    assert!(g.rh.hit.geom_id.iter().all(|&id| id == 0));
+    assert!(
+        g.guard.iter().all(|&b| b == 0xAB),
+        "Embree wrote past RtcRayHit16"
+    );
+}
+
+/// The flags the backend sends are the bindings' values, and those are Embree 4's
+/// documented ones (rtcore_common.h: `RTC_RAY_QUERY_FLAG_COHERENT = (1 << 16)`,
+/// rtcore_scene.h: `RTC_SCENE_FLAG_ROBUST = (1 << 2)`). The scene flags are read back
+/// from the committed scene, so a flag that does not reach Embree fails here.
+#[test]
+fn flags_sent_are_the_bindings_values() {
+    let (coh, feat) = EmbreeIntersector::query(Coherence::Coherent);
+    assert_eq!(coh, sys::RTCRayQueryFlags::COHERENT);
+    assert_eq!(coh.0, 1 << 16, "Embree 4's RTC_RAY_QUERY_FLAG_COHERENT");
+    assert_eq!(feat, sys::RTCFeatureFlags::RTC_FEATURE_FLAG_ALL);
+    let (inc, _) = EmbreeIntersector::query(Coherence::Incoherent);
+    assert_eq!(inc, sys::RTCRayQueryFlags::INCOHERENT);
+    assert_eq!(inc.0, 0);
+    let a = EmbreeIntersector::args(Coherence::Coherent);
+    assert_eq!(a.flags, sys::RTCRayQueryFlags::COHERENT);
+    let o = EmbreeIntersector::occ_args(Coherence::Coherent);
+    assert_eq!(o.flags, sys::RTCRayQueryFlags::COHERENT);
+    for (f, want) in [(SceneFlags::Robust, 1 << 2), (SceneFlags::Default, 0)] {
+        let e = EmbreeIntersector::new(&TRI, f).unwrap();
+        assert_eq!(e.scene_flags_in_effect(), f.to_rtc());
+        assert_eq!(e.scene_flags_in_effect().0, want, "{f:?}");
+    }
+}
+
+#[test]
+fn trait_paths_agree_on_a_known_hit() {
+    let e = EmbreeIntersector::new(&TRI, SceneFlags::Default).unwrap();
+    let r = Ray::new(
+        Vec3::new(0.25, 0.5, 2.0),
+        Vec3::new(0.0, 0.0, -2.0),
+        0.0,
+        f32::INFINITY,
+    );
+    let h = e.intersect1(&r);
+    assert_eq!(h.prim, 0);
+    assert!((h.t - 1.0).abs() < 1e-6);
+    let b = RayBatch::from_rays(&[
+        r,
+        Ray::new(Vec3::splat(f32::NAN), Vec3::X, 0.0, 1.0),
+        Ray::new(Vec3::new(5.0, 5.0, 1.0), -Vec3::Z, 0.0, 9.0),
+    ]);
+    let mut hb = HitBatch::default();
+    e.intersect(&b, &mut hb, TraceMode::Packets, Coherence::Incoherent);
+    assert_eq!(hb.prim, vec![0, -1, -1]);
+    let mut o = Vec::new();
+    e.occluded(&b, &mut o, TraceMode::Packets, Coherence::Incoherent);
+    assert_eq!(o, vec![true, false, false]);
+    assert!(e.occluded1(&r));
+}

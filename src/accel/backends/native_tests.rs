@@ -1,0 +1,264 @@
+//! Tests of the native backend: every path against brute force and against each other.
+use super::*;
+use crate::accel::traverse::triangle::intersect_one;
+use crate::math::rng::SplitMix;
+
+fn soup(n: usize, seed: u64) -> Vec<[Vec3; 3]> {
+    let mut r = SplitMix(seed);
+    (0..n)
+        .map(|_| {
+            let c = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 4.0;
+            let mut p = || c + (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5) * 0.8;
+            [p(), p(), p()]
+        })
+        .collect()
+}
+
+fn random_rays(n: usize, seed: u64) -> RayBatch {
+    let mut r = SplitMix(seed);
+    let mut b = RayBatch::with_capacity(n);
+    for _ in 0..n {
+        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 6.0 - 1.0;
+        let d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
+        b.push(Ray::new(o, d, 0.0, f32::INFINITY));
+    }
+    b
+}
+
+/// Brute force over every triangle: the reference the BVH kernels must equal.
+fn brute(tris: &[[Vec3; 3]], r: &Ray) -> Hit {
+    let mut best = Hit::MISS;
+    for (i, t) in tris.iter().enumerate() {
+        if let Some((t, u, v)) = intersect_one(r.org, r.dir, t, r.tnear, best.t.min(r.tfar)) {
+            if t < best.t {
+                best = Hit {
+                    t,
+                    u,
+                    v,
+                    prim: i as i32,
+                };
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn single_and_packet_kernels_equal_brute_force() {
+    let tris = soup(2000, 11);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let rays = random_rays(3001, 5);
+    let mut hs = HitBatch::default();
+    let mut hp = HitBatch::default();
+    acc.intersect(&rays, &mut hs, TraceMode::Single, Coherence::Incoherent);
+    acc.intersect(&rays, &mut hp, TraceMode::Packets, Coherence::Incoherent);
+    let mut hits = 0;
+    for i in 0..rays.len() {
+        let b = brute(&tris, &rays.get(i));
+        for h in [hs.get(i), hp.get(i)] {
+            assert_eq!(h.is_hit(), b.is_hit(), "ray {i}");
+            if b.is_hit() {
+                assert!(
+                    (h.t - b.t).abs() <= 1e-6 * b.t.max(1.0),
+                    "ray {i}: {h:?} vs {b:?}"
+                );
+                if h.prim == b.prim {
+                    assert!((h.u - b.u).abs() < 1e-5 && (h.v - b.v).abs() < 1e-5);
+                }
+            }
+        }
+        hits += b.is_hit() as usize;
+    }
+    assert!(hits > 500, "the test set must actually hit things: {hits}");
+}
+
+/// Handing lanes over to the wide tree (at the root, at 4 lanes, at 1) finds the same
+/// nearest hits as packets that never hand over.
+#[test]
+fn hybrid_packets_find_the_hits_of_plain_packets() {
+    let tris = soup(3000, 12);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let rays = random_rays(2001, 13);
+    let hand = packet::Handover {
+        wide: &acc.wide,
+        wide_of: &acc.wide_of,
+    };
+    let mut hits = 0;
+    for start in (0..rays.len()).step_by(LANES) {
+        let n = (rays.len() - start).min(LANES);
+        let p = Packet::load(&rays, start, n);
+        let plain = packet::intersect(&acc.bvh, &p, &mut NoStats);
+        for switch in [LANES as u32, 4, 1] {
+            let h = packet::intersect_hybrid(&acc.bvh, Some((hand, switch)), &p, &mut NoStats);
+            for l in 0..n {
+                assert_eq!(
+                    h.row[l] >= 0,
+                    plain.row[l] >= 0,
+                    "ray {} switch {switch}",
+                    start + l
+                );
+                if plain.row[l] >= 0 {
+                    let (a, b) = (h.t.as_array()[l], plain.t.as_array()[l]);
+                    assert!(
+                        (a - b).abs() <= 1e-6 * b.max(1.0),
+                        "ray {}: t {a} vs {b}",
+                        start + l
+                    );
+                }
+            }
+        }
+        hits += plain.row[..n].iter().filter(|&&r| r >= 0).count();
+    }
+    assert!(hits > 500, "the set must hit: {hits}");
+}
+
+#[test]
+fn occlusion_agrees_with_nearest_hit() {
+    let tris = soup(1000, 2);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Fast).unwrap();
+    let mut rays = random_rays(2000, 9);
+    for t in rays.tfar.iter_mut().step_by(2) {
+        *t = 0.7;
+    }
+    let mut h = HitBatch::default();
+    acc.intersect(&rays, &mut h, TraceMode::Single, Coherence::Incoherent);
+    for mode in [TraceMode::Single, TraceMode::Packets] {
+        let mut o = Vec::new();
+        acc.occluded(&rays, &mut o, mode, Coherence::Incoherent);
+        for i in 0..rays.len() {
+            assert_eq!(o[i], h.get(i).is_hit(), "ray {i} {mode:?}");
+        }
+    }
+}
+
+/// A hit at t = 0 lies before any tnear > 0, even when tnear·|det| underflows to zero
+/// (found by the ray fuzzer: the teapot's bottom centre, tnear = 2.6e-32).
+#[test]
+fn hits_before_a_tiny_tnear_are_rejected_in_every_kernel() {
+    let e = 1e-18f32;
+    let tris = [[
+        Vec3::new(-e, -e, 0.0),
+        Vec3::new(e, -e, 0.0),
+        Vec3::new(0.0, e, 0.0),
+    ]];
+    let acc = NativeIntersector::new(&tris, BuildQuality::Fast).unwrap();
+    let before = Ray::new(Vec3::ZERO, Vec3::Z, 1e-30, f32::INFINITY);
+    let at = Ray::new(Vec3::ZERO, Vec3::Z, 0.0, f32::INFINITY);
+    assert!(intersect_one(before.org, before.dir, &tris[0], before.tnear, before.tfar).is_none());
+    assert!(intersect_one(at.org, at.dir, &tris[0], at.tnear, at.tfar).is_some());
+    assert!(!acc.intersect1(&before).is_hit() && !acc.occluded1(&before));
+    assert!(acc.intersect1(&at).is_hit() && acc.occluded1(&at));
+    let b = RayBatch::from_rays(&[before, at]);
+    for mode in [TraceMode::Single, TraceMode::Packets] {
+        let mut h = HitBatch::default();
+        acc.intersect(&b, &mut h, mode, Coherence::Incoherent);
+        assert_eq!(h.prim, vec![-1, 0], "{mode:?}");
+        let mut o = Vec::new();
+        acc.occluded(&b, &mut o, mode, Coherence::Incoherent);
+        assert_eq!(o, vec![false, true], "{mode:?}");
+    }
+}
+
+#[test]
+fn invalid_rays_are_misses() {
+    let tris = soup(50, 1);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Fast).unwrap();
+    let c = Vec3::splat(2.0);
+    let bad = [
+        Ray::new(Vec3::splat(f32::NAN), Vec3::X, 0.0, 10.0),
+        Ray::new(c, Vec3::new(f32::INFINITY, 0.0, 0.0), 0.0, 10.0),
+        Ray::new(c, Vec3::ZERO, 0.0, 10.0),
+        Ray::new(c - Vec3::X * 5.0, Vec3::X, 5.0, 1.0),
+        Ray::new(c, Vec3::X, f32::NAN, 10.0),
+    ];
+    let b = RayBatch::from_rays(&bad);
+    for mode in [TraceMode::Single, TraceMode::Packets] {
+        let mut h = HitBatch::default();
+        acc.intersect(&b, &mut h, mode, Coherence::Incoherent);
+        assert!(h.prim.iter().all(|&p| p == -1));
+        assert!(h.t.iter().all(|t| *t == f32::INFINITY));
+        let mut o = Vec::new();
+        acc.occluded(&b, &mut o, mode, Coherence::Incoherent);
+        assert!(o.iter().all(|x| !x));
+    }
+}
+
+/// Wraps the native backend but keeps the trait's default (copying) ordered methods.
+struct Copying<'a>(&'a NativeIntersector);
+impl Intersector for Copying<'_> {
+    fn name(&self) -> &'static str {
+        "copying"
+    }
+    fn triangle_count(&self) -> usize {
+        self.0.triangle_count()
+    }
+    fn intersect1(&self, ray: &Ray) -> Hit {
+        self.0.intersect1(ray)
+    }
+    fn occluded1(&self, ray: &Ray) -> bool {
+        self.0.occluded1(ray)
+    }
+    fn intersect(&self, r: &RayBatch, h: &mut HitBatch, m: TraceMode, c: Coherence) {
+        self.0.intersect(r, h, m, c)
+    }
+    fn occluded(&self, r: &RayBatch, o: &mut Vec<bool>, m: TraceMode, c: Coherence) {
+        self.0.occluded(r, o, m, c)
+    }
+}
+
+#[test]
+fn ordered_tracing_answers_each_ray_in_its_own_slot() {
+    let tris = soup(1500, 4);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let mut rays = random_rays(1203, 8);
+    for t in rays.tfar.iter_mut().step_by(3) {
+        *t = 0.9;
+    }
+    // A scrambled order (reversed, then every pair swapped: copied before tracing), and
+    // one of mostly runs (packets of 16 in reverse order, every fourth one reversed
+    // inside: traced by gathering lanes).
+    let mut scrambled: Vec<u32> = (0..rays.len() as u32).rev().collect();
+    for p in scrambled.chunks_mut(2) {
+        p.reverse();
+    }
+    let all: Vec<u32> = (0..rays.len() as u32).collect();
+    let blocks = all.chunks_exact(LANES);
+    let tail = blocks.remainder();
+    let mut runs: Vec<u32> = Vec::new();
+    for (k, b) in blocks.rev().enumerate() {
+        let mut b = b.to_vec();
+        if k % 4 == 3 {
+            b.reverse();
+        }
+        runs.extend(b);
+    }
+    runs.extend(tail);
+    assert!(!mostly_runs(&scrambled) && mostly_runs(&runs));
+    let copying = Copying(&acc);
+    let backends: [&dyn Intersector; 2] = [&acc, &copying];
+    let inc = Coherence::Incoherent;
+    let (mut hits, mut occ) = (0, 0);
+    for (mode, order) in [TraceMode::Single, TraceMode::Packets]
+        .into_iter()
+        .flat_map(|m| [(m, &scrambled), (m, &runs)])
+    {
+        let mut want = HitBatch::default();
+        acc.intersect(&rays, &mut want, mode, inc);
+        let mut want_o = Vec::new();
+        acc.occluded(&rays, &mut want_o, mode, inc);
+        for b in backends {
+            let mut h = HitBatch::default();
+            b.intersect_ordered(&rays, order, &mut h, mode, inc);
+            assert_eq!(h, want, "{} {mode:?}", b.name());
+            let mut o = Vec::new();
+            b.occluded_ordered(&rays, order, &mut o, mode, inc);
+            assert_eq!(o, want_o, "{} {mode:?}", b.name());
+        }
+        hits += want.prim.iter().filter(|&&p| p >= 0).count();
+        occ += want_o.iter().filter(|&&x| x).count();
+    }
+    assert!(
+        hits > 300 && occ > 300,
+        "the set must hit: {hits} hits, {occ} occluded"
+    );
+}

@@ -1,0 +1,133 @@
+//! The traversal stack of every walk: a fixed-capacity array left uninitialised (zeroing
+//! the packet walk's 3 KB or the wide occlusion walk's 8 KB per packet cost a memset each
+//! time), and the one home of the walks' `unsafe`.
+
+use crate::accel::build::wide::WIDTH;
+use std::mem::MaybeUninit;
+
+/// A stack of at most `N` entries. Invariant: slots `0..len` hold values written by
+/// [`Stack::push`] and not yet popped.
+pub struct Stack<T: Copy, const N: usize> {
+    slots: [MaybeUninit<T>; N],
+    len: usize,
+}
+
+impl<T: Copy, const N: usize> Stack<T, N> {
+    /// A stack holding `first`.
+    #[inline(always)]
+    pub fn with(first: T) -> Self {
+        let mut s = Self {
+            slots: [const { MaybeUninit::uninit() }; N],
+            len: 0,
+        };
+        s.push(first);
+        s
+    }
+
+    /// Pushes `x`; more than `N` entries is a bug of the walk and panics (the index is
+    /// bounds-checked), never an overflow.
+    #[inline(always)]
+    pub fn push(&mut self, x: T) {
+        self.slots[self.len].write(x);
+        self.len += 1;
+    }
+
+    #[inline(always)]
+    pub fn pop(&mut self) -> Option<T> {
+        if self.len == 0 {
+            return None;
+        }
+        self.len -= 1;
+        // SAFETY: by the invariant, slot `len` (below the old `len`) was written by `push`
+        // and not popped since: `len` grows only in `push`, after the write.
+        Some(unsafe { self.slots[self.len].assume_init() })
+    }
+
+    #[inline(always)]
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    #[inline(always)]
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Pushes `entry(slot)` for every child in `hits` (bit set over a wide node's eight
+    /// slots), the nearest by entry distance `ts` on top (popped first), the others below it
+    /// in slot order: a full insertion sort branches on every comparison
+    /// (docs/PERFORMANCE.md, "Child order").
+    #[inline(always)]
+    pub fn push_nearest_on_top(
+        &mut self,
+        ts: &[f32; WIDTH],
+        mut hits: u32,
+        entry: impl Fn(usize) -> T,
+    ) {
+        if hits == 0 {
+            return;
+        }
+        let (mut bt, mut at) = (f32::INFINITY, self.len);
+        while hits != 0 {
+            let s = hits.trailing_zeros() as usize;
+            hits &= hits - 1;
+            if ts[s] < bt {
+                (bt, at) = (ts[s], self.len);
+            }
+            self.push(entry(s));
+        }
+        self.slots.swap(at, self.len - 1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pops_in_reverse_order_and_then_none() {
+        let mut s = Stack::<u32, 4>::with(1);
+        s.push(2);
+        s.push(3);
+        assert_eq!(s.len(), 3);
+        assert_eq!(
+            (s.pop(), s.pop(), s.pop(), s.pop()),
+            (Some(3), Some(2), Some(1), None)
+        );
+        assert!(s.is_empty());
+    }
+
+    #[test]
+    #[should_panic]
+    fn overflow_panics_instead_of_writing_past_the_end() {
+        let mut s = Stack::<u32, 2>::with(1);
+        s.push(2);
+        s.push(3);
+    }
+
+    /// Every child of `hits` is pushed once, the nearest ends on top, and what was below
+    /// stays.
+    #[test]
+    fn nearest_child_ends_on_top() {
+        let ts = [3.0, -1.0, 7.0, 0.5, 2.0, f32::INFINITY, 0.5, 9.0];
+        for hits in [0u32, 1, 0b1000_0000, 0b0100_1001, 0b1111_1101, 0xff] {
+            let mut s = Stack::<usize, 12>::with(100);
+            s.push(101);
+            s.push_nearest_on_top(&ts, hits, |k| k);
+            assert_eq!(s.len() - 2, hits.count_ones() as usize);
+            let mut got = Vec::new();
+            while s.len() > 2 {
+                got.push(s.pop().unwrap());
+            }
+            assert_eq!((s.pop(), s.pop()), (Some(101), Some(100)));
+            let mut slots = got.clone();
+            slots.sort_unstable();
+            let want: Vec<usize> = (0..WIDTH).filter(|k| hits >> k & 1 == 1).collect();
+            assert_eq!(slots, want, "hits {hits:b}");
+            if let Some(&top) = got.first() {
+                let best = want.iter().map(|&k| ts[k]).fold(f32::INFINITY, f32::min);
+                assert_eq!(ts[top], best, "hits {hits:b}: top {top}");
+            }
+        }
+    }
+}

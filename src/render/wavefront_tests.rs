@@ -1,0 +1,135 @@
+//! Tests of the wavefront renderer: queues, sort keys, orders and whole renders.
+use super::*;
+
+#[test]
+fn sort_groups_octants_and_is_a_permutation() {
+    let mut r = crate::math::rng::SplitMix(8);
+    let mut b = RayBatch::default();
+    for _ in 0..500 {
+        let d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
+        b.push(Ray::new(
+            Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()),
+            d,
+            0.0,
+            1.0,
+        ));
+    }
+    let p = sort_order(&b);
+    let keys: Vec<u32> = {
+        let lo = Vec3::ZERO;
+        p.iter()
+            .map(|&i| {
+                let r = b.get(i as usize);
+                sort_key(r.org, r.dir, lo, Vec3::ONE) >> 9
+            })
+            .collect()
+    };
+    assert!(keys.windows(2).all(|w| w[0] <= w[1]), "sorted by octant");
+    let mut seen = p.clone();
+    seen.sort();
+    assert_eq!(seen, (0..500).collect::<Vec<u32>>());
+    let oct = |i: u32| {
+        let d = b.get(i as usize).dir;
+        (d.x < 0.0) as u8 | ((d.y < 0.0) as u8) << 1 | ((d.z < 0.0) as u8) << 2
+    };
+    let changes = p.windows(2).filter(|w| oct(w[0]) != oct(w[1])).count();
+    assert!(
+        changes <= 7,
+        "octants must be contiguous, {changes} changes"
+    );
+}
+
+/// A queue in runs of one key (rays of neighbouring pixels) is traced as given; the same
+/// rays shuffled are sorted, and the order is a permutation grouping the octants.
+#[test]
+fn coherent_queues_keep_their_order_and_others_are_sorted() {
+    let mut r = crate::math::rng::SplitMix(3);
+    let mut b = RayBatch::default();
+    for c in 0..64 {
+        // 64 patches of 40 rays: origins within one cell, one octant per patch.
+        let o = Vec3::new((c % 4) as f32, (c / 4 % 4) as f32, (c / 16) as f32) * 2.0;
+        let d = Vec3::new(1.0 - 2.0 * (c % 2) as f32, 0.5, -0.5);
+        for _ in 0..40 {
+            let j = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 0.1;
+            b.push(Ray::new(o + j, d + j, 0.0, 1.0));
+        }
+    }
+    assert!(queue_order(&b).is_none(), "runs of 40 rays are coherent");
+    let mut shuffled: Vec<u32> = (0..b.len() as u32).collect();
+    for i in (1..shuffled.len()).rev() {
+        shuffled.swap(i, (r.next_u64() % (i as u64 + 1)) as usize);
+    }
+    let s = b.permuted(&shuffled);
+    let order = queue_order(&s).expect("shuffled rays are sorted");
+    assert_eq!(order, sort_order(&s));
+    let mut seen = order.clone();
+    seen.sort();
+    assert_eq!(seen, (0..s.len() as u32).collect::<Vec<_>>());
+}
+
+/// Rays with awkward coordinates: NaN, ±∞, -0, values on cell boundaries, and a
+/// count that leaves a partial SIMD block.
+fn awkward_rays(n: usize) -> RayBatch {
+    let mut r = crate::math::rng::SplitMix(21);
+    let special = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        -0.0,
+        0.0,
+        1.0,
+        0.5,
+        0.125,
+    ];
+    let mut b = RayBatch::default();
+    for i in 0..n {
+        let mut c = || {
+            if i % 7 == 0 {
+                special[(r.next_f32() * 8.0) as usize % 8]
+            } else {
+                r.next_f32() * 2.0 - 0.5
+            }
+        };
+        let o = Vec3::new(c(), c(), c());
+        let d = Vec3::new(c(), c(), c()) - 0.25;
+        b.push(Ray::new(o, d, 0.0, 1.0));
+    }
+    b
+}
+
+#[test]
+fn simd_keys_and_bounds_equal_the_scalar_definition() {
+    for n in [0, 1, LANES - 1, LANES, 3 * LANES + 5, 1000] {
+        let b = awkward_rays(n);
+        let (lo, hi) = origin_bounds(&b);
+        let mut slo = Vec3::INFINITY;
+        let mut shi = Vec3::NEG_INFINITY;
+        for i in 0..n {
+            for (a, x) in [b.ox[i], b.oy[i], b.oz[i]].into_iter().enumerate() {
+                if x.is_finite() {
+                    slo[a] = slo[a].min(x);
+                    shi[a] = shi[a].max(x);
+                }
+            }
+        }
+        assert_eq!((lo, hi), (slo, shi), "bounds of {n} rays");
+        let inv = Vec3::ONE / (hi - lo).max(Vec3::splat(1e-30));
+        let mut keys = vec![0u16; n];
+        origin_keys(&b, lo, inv, &mut keys);
+        for (i, &k) in keys.iter().enumerate() {
+            let r = b.get(i);
+            assert_eq!(
+                k as u32,
+                sort_key(r.org, r.dir, lo, inv),
+                "ray {i} of {n}: {r:?}"
+            );
+        }
+        // The order is a stable sort by the full key.
+        let p = sort_order(&b);
+        assert_eq!(p.len(), n);
+        for w in p.windows(2) {
+            let (a, c) = (keys[w[0] as usize], keys[w[1] as usize]);
+            assert!(a < c || (a == c && w[0] < w[1]), "{w:?}: keys {a} {c}");
+        }
+    }
+}
