@@ -55,6 +55,16 @@ pub struct RtcRayHit16 {
     pub hit: RtcHit16,
 }
 
+/// The valid mask of a 16-wide call. Embree reads it with one aligned 64-byte vector load,
+/// so it must be 64-byte aligned like the ray packet: a plain `[i32; 16]` on the stack is
+/// 4-byte aligned, and whether it happened to be 64-byte aligned depended on the stack
+/// depth, which made `bench` crash with a general protection fault inside Embree in some
+/// runs and not others (dmesg: `general protection fault ... in libembree4`).
+#[repr(C, align(64))]
+#[derive(Clone, Copy, Debug)]
+pub struct Valid16(pub [i32; 16]);
+
+const _: () = assert!(std::mem::align_of::<Valid16>() == 64);
 const _: () = assert!(std::mem::size_of::<RtcRayHit>() == 96);
 const _: () = assert!(std::mem::size_of::<RtcRayHit16>() == 1344);
 
@@ -290,15 +300,15 @@ impl EmbreeIntersector {
     /// Loads up to 16 rays from `start` into `r16`, the step both packet calls share:
     /// returns how many rays were taken and Embree's valid mask (-1 for a ray the tracers
     /// accept, 0 for an invalid one, which Embree must not touch, and for missing lanes).
-    fn load16(rays: &RayBatch, start: usize, r16: &mut sys::RTCRay16) -> (usize, [i32; 16]) {
+    fn load16(rays: &RayBatch, start: usize, r16: &mut sys::RTCRay16) -> (usize, Valid16) {
         let n = (rays.len() - start).min(16);
-        let mut valid = [0i32; 16];
+        let mut valid = Valid16([0; 16]);
         for l in 0..n {
             let r = rays.get(start + l);
             if !r.is_valid() {
                 continue;
             }
-            valid[l] = -1;
+            valid.0[l] = -1;
             r16.org_x[l] = r.org.x;
             r16.org_y[l] = r.org.y;
             r16.org_z[l] = r.org.z;
@@ -324,22 +334,22 @@ impl EmbreeIntersector {
     ) {
         let (n, valid) = Self::load16(rays, start, &mut rh.ray);
         for l in 0..n {
-            if valid[l] != 0 {
+            if valid.0[l] != 0 {
                 rh.hit.geom_id[l] = INVALID_ID;
             }
         }
-        // SAFETY: valid has 16 entries; rh has the ≥4.3 RTCRayHit16 layout and 64-byte
-        // alignment (Box honours the type's alignment).
+        // SAFETY: valid has 16 entries and 64-byte alignment (Valid16); rh has the ≥4.3
+        // RTCRayHit16 layout and 64-byte alignment (Box honours the type's alignment).
         unsafe {
             sys::rtcIntersect16(
-                valid.as_ptr(),
+                valid.0.as_ptr(),
                 self.scene,
                 rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
                 args,
             )
         };
         for l in 0..n {
-            if valid[l] != 0 && rh.hit.geom_id[l] != INVALID_ID {
+            if valid.0[l] != 0 && rh.hit.geom_id[l] != INVALID_ID {
                 hits.set(
                     start + l,
                     Hit {
@@ -364,10 +374,11 @@ impl EmbreeIntersector {
     ) {
         let (n, valid) = Self::load16(rays, start, r16);
 
-        // SAFETY: RTCRay16's layout did not change in 4.3; valid has 16 entries.
-        unsafe { sys::rtcOccluded16(valid.as_ptr(), self.scene, r16, args) };
+        // SAFETY: RTCRay16's layout did not change in 4.3 and it is 64-byte aligned; valid
+        // has 16 entries and 64-byte alignment (Valid16).
+        unsafe { sys::rtcOccluded16(valid.0.as_ptr(), self.scene, r16, args) };
         for l in 0..n {
-            out[start + l] = valid[l] != 0 && r16.tfar[l] == f32::NEG_INFINITY;
+            out[start + l] = valid.0[l] != 0 && r16.tfar[l] == f32::NEG_INFINITY;
         }
     }
 }

@@ -71,11 +71,11 @@ fn embree_writes_nothing_past_our_rayhit_structs() {
         g.rh.ray.mask[l] = u32::MAX;
         g.rh.hit.geom_id[l] = INVALID_ID;
     }
-    let valid = [-1i32; 16];
+    let valid = Valid16([-1; 16]);
     // SAFETY: as above, 16 valid lanes, 64-byte aligned struct.
     unsafe {
         sys::rtcIntersect16(
-            valid.as_ptr(),
+            valid.0.as_ptr(),
             e.scene,
             &mut g.rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
             &mut EmbreeIntersector::args(Coherence::Coherent),
@@ -136,4 +136,53 @@ fn trait_paths_agree_on_a_known_hit() {
     e.occluded(&b, &mut o, TraceMode::Packets, Coherence::Incoherent);
     assert_eq!(o, vec![true, false, false]);
     assert!(e.occluded1(&r));
+}
+
+/// Packet calls from stacks of every 16-byte offset, on a real tree, give the right hits.
+/// The guard against the fault itself is the compile-time `align_of::<Valid16>() == 64`:
+/// Embree loads the valid mask with an aligned 64-byte vector load, the mask was once a
+/// plain `[i32; 16]` on the stack, and `bench` crashed in some runs (a build with the mask
+/// 4-byte aligned crashed in 1 of 2 runs of `bench --steps 125 --kinds primary,shadow`;
+/// this small test did not trigger the faulting path).
+#[test]
+fn packet_calls_work_at_any_stack_depth() {
+    // A 64 × 64 grid of quads in z = 0 (a real tree: Embree's packet kernels only run their
+    // vector loads of the mask past the root), and camera-like rays onto it.
+    let mut tris = Vec::new();
+    for i in 0..64 {
+        for j in 0..64 {
+            let p = |a: i32, b: i32| Vec3::new((i + a) as f32, (j + b) as f32, 0.0);
+            tris.push([p(0, 0), p(1, 0), p(1, 1)]);
+            tris.push([p(0, 0), p(1, 1), p(0, 1)]);
+        }
+    }
+    let e = EmbreeIntersector::new(&tris, SceneFlags::Robust).unwrap();
+    let rays: Vec<Ray> = (0..4096)
+        .map(|i| {
+            let target = Vec3::new((i % 64) as f32 + 0.3, (i / 64) as f32 + 0.6, 0.0);
+            let o = Vec3::new(32.0, 32.0, 50.0);
+            Ray::new(o, target - o, 0.0, 10.0)
+        })
+        .collect();
+    let b = RayBatch::from_rays(&rays);
+    // A frame with N bytes of locals shifts its callee's stack by N (rounded to 16):
+    // N = 16, 32, 48, 64 cover every 16-byte offset modulo 64.
+    #[inline(never)]
+    fn shifted<const N: usize>(f: &dyn Fn()) {
+        let pad = std::hint::black_box([0u8; N]);
+        f();
+        std::hint::black_box(pad);
+    }
+    let run = || {
+        let mut h = HitBatch::default();
+        e.intersect(&b, &mut h, TraceMode::Packets, Coherence::Coherent);
+        assert!(h.prim.iter().all(|&p| p >= 0), "every ray hits the grid");
+        let mut o = Vec::new();
+        e.occluded(&b, &mut o, TraceMode::Packets, Coherence::Incoherent);
+        assert!(o.iter().all(|&x| x));
+    };
+    shifted::<16>(&run);
+    shifted::<32>(&run);
+    shifted::<48>(&run);
+    shifted::<64>(&run);
 }
