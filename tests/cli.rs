@@ -220,7 +220,17 @@ fn the_good_scene_renders() {
     let out = dir.path().join("out.png");
     let o = run(&["render", p.to_str().unwrap(), "-o", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(out.exists());
+    // A complete image of the scene's size that shows something besides the background.
+    let img = image::open(&out).unwrap().to_rgb8();
+    let (w, h) = img.dimensions();
+    assert!(w > 0 && h > 0);
+    let corner = *img.get_pixel(0, 0);
+    let differ = img.pixels().filter(|p| **p != corner).count();
+    assert!(
+        differ * 20 > (w * h) as usize,
+        "{differ} of {} pixels differ from the background",
+        w * h
+    );
 }
 
 #[test]
@@ -237,7 +247,7 @@ fn toml_syntax_error_names_line_and_column() {
             .replace("fov", "x")
             .replace("look_at = [0, 1, 0]", "look_at == [0, 1, 0]"),
         "syntax2.toml:3:",
-        "",
+        "extra `=`",
     );
 }
 
@@ -561,6 +571,37 @@ fn bench_kernel_loops_the_tables_ray_set() {
     let size = |k: &str| sizes.iter().find(|(n, _)| n == k).unwrap().1;
     // Gens 2-4 are a different set from gen 1, so the test can tell them apart.
     assert_ne!(size("secondary"), size("reflection"));
+    // The table's sets have the sizes that `packtrace rays` (another path to the same
+    // generators) and the flags give, so a wrong set cannot hide behind itself.
+    assert_eq!(size("primary"), 96 * 64);
+    assert_eq!(size("random"), 1000);
+    assert_eq!(size("random-hit"), 1000);
+    let dir = tempfile::tempdir().unwrap();
+    for k in ["shadow", "reflection", "refraction", "secondary"] {
+        let f = dir.path().join(format!("{k}.npy"));
+        let o = run(&[
+            "rays",
+            k,
+            scene.to_str().unwrap(),
+            "--steps",
+            "11",
+            "--width",
+            "96",
+            "--height",
+            "64",
+            "-o",
+            f.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let n = packtrace::io::npy::read_rays(&std::fs::read(&f).unwrap())
+            .unwrap()
+            .len();
+        assert_eq!(
+            size(k) as usize,
+            n,
+            "{k}: the table's set is the rays command's set"
+        );
+    }
     for k in kinds {
         let mut args = vec!["bench", "--kernel", k, "--seconds", "0.05"];
         args.extend(common);

@@ -314,3 +314,256 @@ fn non_finite_contributions_are_counted_and_kept_out_of_the_image() {
         "no pixel is NaN or infinite"
     );
 }
+
+/// Rays of the teapot scene in a file, for the output tests.
+fn teapot_rays(dir: &Path, n: &str) -> std::path::PathBuf {
+    let rays = dir.join("r.npy");
+    let o = run(&[
+        "rays",
+        "random-hit",
+        s(&scenes_dir().join("teapot.toml")),
+        "-n",
+        n,
+        "-o",
+        s(&rays),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    rays
+}
+
+fn hits_of(bytes: &[u8]) -> packtrace::accel::HitBatch {
+    packtrace::io::npy::read_hits(bytes).unwrap()
+}
+
+/// `-o` onto a symlink writes through it: the link stays a link, its target gets the file.
+#[test]
+fn outputs_write_through_symlinks() {
+    let dir = tempfile::tempdir().unwrap();
+    let rays = teapot_rays(dir.path(), "300");
+    std::fs::create_dir(dir.path().join("real")).unwrap();
+    let teapot = scenes_dir().join("teapot.toml");
+    for (args, name) in [
+        (vec!["trace", s(&teapot), "--rays", s(&rays)], "hits.npy"),
+        (
+            vec!["render", s(&teapot), "--width", "8", "--height", "6"],
+            "img.png",
+        ),
+        (vec!["export", s(&teapot)], "mesh.obj"),
+    ] {
+        let real = dir.path().join("real").join(name);
+        std::fs::write(&real, b"old").unwrap();
+        let link = dir.path().join(format!("link-{name}"));
+        std::os::unix::fs::symlink(format!("real/{name}"), &link).unwrap();
+        let mut a = args.clone();
+        a.extend(["-o", s(&link)]);
+        let o = run(&a);
+        assert!(o.status.success(), "{a:?}: {}", stderr(&o));
+        let meta = std::fs::symlink_metadata(&link).unwrap();
+        assert!(
+            meta.file_type().is_symlink(),
+            "{name}: the link stays a link"
+        );
+        let got = std::fs::read(&real).unwrap();
+        assert!(
+            got.len() > 3 && got != b"old",
+            "{name}: the target got the output"
+        );
+    }
+    let names: Vec<String> = std::fs::read_dir(dir.path().join("real"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names.len(),
+        3,
+        "only the three targets, no temporary: {names:?}"
+    );
+}
+
+/// `-` reads rays from standard input and writes to standard output; `/dev/stdout` and a
+/// FIFO are written straight (no temporary, no rename: the FIFO stays a FIFO).
+#[test]
+fn pipes_and_special_files_are_written_straight() {
+    use std::io::{Read, Write};
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    let rays = teapot_rays(dir.path(), "500");
+    let teapot = scenes_dir().join("teapot.toml");
+    let file = dir.path().join("h.npy");
+    let o = run(&["trace", s(&teapot), "--rays", s(&rays), "-o", s(&file)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let want = std::fs::read(&file).unwrap();
+    // --rays - -o -
+    let mut child = bin()
+        .args(["trace", s(&teapot), "--rays", "-", "-o", "-"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let bytes = std::fs::read(&rays).unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let feeder = std::thread::spawn(move || stdin.write_all(&bytes));
+    let out = child.wait_with_output().unwrap();
+    feeder.join().unwrap().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(out.stdout, want, "stdin to stdout gives the file's bytes");
+    // -o /dev/stdout into a pipe
+    let o = run(&["trace", s(&teapot), "--rays", s(&rays), "-o", "/dev/stdout"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(o.stdout, want);
+    // a FIFO
+    let fifo = dir.path().join("fifo");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let f2 = fifo.clone();
+    let reader = std::thread::spawn(move || {
+        let mut v = Vec::new();
+        std::fs::File::open(&f2)
+            .unwrap()
+            .read_to_end(&mut v)
+            .unwrap();
+        v
+    });
+    let o = run(&["trace", s(&teapot), "--rays", s(&rays), "-o", s(&fifo)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(reader.join().unwrap(), want);
+    use std::os::unix::fs::FileTypeExt;
+    assert!(std::fs::symlink_metadata(&fifo)
+        .unwrap()
+        .file_type()
+        .is_fifo());
+    assert_eq!(hits_of(&want).len(), 500);
+    // rays and export to standard output
+    let o = run(&[
+        "rays",
+        "primary",
+        s(&teapot),
+        "--width",
+        "4",
+        "--height",
+        "3",
+        "-o",
+        "-",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(packtrace::io::npy::read_rays(&o.stdout).unwrap().len(), 12);
+    let o = run(&["export", s(&teapot), "--steps", "2", "-o", "-"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .any(|l| l.starts_with("f ")));
+}
+
+/// SIGTERM while a large output is being made or written: exit 130, no temporary left, and
+/// no partial target; or, if the command won the race, a complete file.
+#[test]
+fn sigterm_mid_write_leaves_no_temporary_and_no_partial_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.npy");
+    let teapot = scenes_dir().join("teapot.toml");
+    for delay_ms in [300u64, 900] {
+        let _ = std::fs::remove_file(&big);
+        let child = bin()
+            .args([
+                "rays",
+                "random",
+                s(&teapot),
+                "-n",
+                "12000000",
+                "-o",
+                s(&big),
+            ])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status();
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        let tmps: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains(".tmp-"))
+            .collect();
+        assert!(tmps.is_empty(), "temporaries left: {tmps:?}");
+        match out.status.code() {
+            Some(130) => {
+                assert!(!big.exists(), "interrupted before the rename: no target");
+                assert!(err.contains("interrupted: no output written"), "{err}");
+            }
+            Some(0) => {
+                let n = packtrace::io::npy::read_rays(&std::fs::read(&big).unwrap())
+                    .unwrap()
+                    .len();
+                assert_eq!(n, 12_000_000, "a finished file is complete");
+            }
+            c => panic!("exit {c:?}: {err}"),
+        }
+    }
+}
+
+/// Keys hold per object type, and keys that would be ignored together are errors, each
+/// naming the file, the line and column of the key, and the key.
+#[test]
+fn keys_of_another_object_type_and_conflicting_keys_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let head = "[camera]\nposition = [0.0, 2.0, 8.0]\nlook_at = [0.0, 0.0, 0.0]\n\n[[objects]]\n";
+    let cases = [
+        (
+            "type = \"sphere\"\nradius = 1.0\npoints = [[0,0,0],[1,0,0],[1,1,0],[0,1,0]]\n",
+            "points",
+            8,
+        ),
+        ("type = \"sphere\"\nsize = 2.0\n", "size", 7),
+        ("type = \"sphere\"\nfile = \"x.obj\"\n", "file", 7),
+        ("type = \"sphere\"\nsteps = 4\n", "steps", 7),
+        ("type = \"plane\"\nsize = 4.0\nradius = 2.0\n", "radius", 8),
+        (
+            "type = \"bezier\"\nfile = \"teapot.bpt\"\nsteps = 6\nflatness = 0.01\n",
+            "steps",
+            8,
+        ),
+        (
+            "type = \"bezier\"\nfile = \"teapot.bpt\"\nmax_steps = 6\n",
+            "max_steps",
+            8,
+        ),
+    ];
+    std::fs::copy(
+        scenes_dir().join("teapot.bpt"),
+        dir.path().join("teapot.bpt"),
+    )
+    .unwrap();
+    for (i, (obj, key, line)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("k{i}.toml"));
+        std::fs::write(&p, format!("{head}{obj}")).unwrap();
+        let o = run(&["render", s(&p), "-o", s(&dir.path().join("x.png"))]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{obj}: {err}");
+        assert!(
+            err.contains(&format!("k{i}.toml:{line}:1")),
+            "{key} at line {line}: {err}"
+        );
+        assert!(err.contains(&format!("`{key}`")), "{err}");
+    }
+    // The same keys on their own types are fine.
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, format!("{head}type = \"sphere\"\nradius = 1.0\nrings = 8\n\n[[objects]]\ntype = \"plane\"\nsize = 4.0\nsteps = 2\n")).unwrap();
+    let o = run(&[
+        "render",
+        s(&p),
+        "-o",
+        s(&dir.path().join("ok.png")),
+        "--width",
+        "8",
+        "--height",
+        "6",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}

@@ -50,7 +50,18 @@ fn image(scene: &Scene) -> Vec<glam::Vec3> {
     let acc = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium).unwrap();
     let (film, st) = render(scene, &acc, &RenderOptions::from_scene(scene));
     assert_eq!(st.nonfinite, 0, "non-finite contributions");
-    assert!(film.pixels.iter().all(|p| p.is_finite()));
+    // The scene is seen: a good share of the pixels is not the background (the film's
+    // guard keeps every pixel finite, so finiteness alone would prove nothing).
+    let bg = scene.settings.background;
+    let seen = film
+        .pixels
+        .iter()
+        .filter(|p| (**p - bg).abs().max_element() > 1e-3)
+        .count();
+    assert!(
+        seen * 10 > film.pixels.len(),
+        "only {seen} pixels show the scene"
+    );
     film.pixels
 }
 

@@ -140,7 +140,8 @@ pub struct RenderArgs {
 pub struct ExportArgs {
     /// Scene file (.toml) or mesh (.obj).
     pub scene: PathBuf,
-    /// Output mesh (.obj).
+    /// Output mesh (.obj); `-` for standard output. A symlink is written through; a
+    /// device or FIFO is written straight; a regular file is replaced whole.
     #[arg(short, long, value_name = "MESH.obj")]
     pub output: PathBuf,
     #[command(flatten)]
@@ -160,10 +161,12 @@ pub enum Order {
 pub struct TraceArgs {
     /// Scene file (.toml) or mesh (.obj).
     pub input: PathBuf,
-    /// Rays: .npy, float32 (N, 8): ox oy oz dx dy dz tnear tfar.
+    /// Rays: .npy, float32 (N, 8): ox oy oz dx dy dz tnear tfar; `-` for standard input.
     #[arg(long, value_name = "RAYS.npy")]
     pub rays: PathBuf,
-    /// Hits: .npy, structured (t, u, v, prim); a miss is t = inf, prim = -1.
+    /// Hits: .npy, structured (t, u, v, prim); a miss is t = inf, prim = -1. `-` for
+    /// standard output; a symlink is written through, a device or FIFO straight, a regular
+    /// file replaced whole.
     #[arg(short, long, value_name = "HITS.npy")]
     pub output: PathBuf,
     #[arg(long, value_enum, default_value_t = Backend::Native)]
@@ -190,7 +193,8 @@ pub struct RaysArgs {
     pub kind: RayKind,
     /// Scene file (.toml) or mesh (.obj).
     pub input: PathBuf,
-    /// Output ray file (.npy).
+    /// Output ray file (.npy); `-` for standard output (symlinks written through, devices
+    /// and FIFOs straight, regular files replaced whole).
     #[arg(short, long, value_name = "RAYS.npy")]
     pub output: PathBuf,
     /// Number of rays (random, random-hit, edges); at most 2^28, the ray-file limit.
@@ -237,7 +241,7 @@ pub fn make_rays(
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
-    crate::render::film::install_interrupt_cleanup();
+    crate::io::output::install_interrupt_cleanup();
     match cli.cmd {
         Command::Render(a) => cmd_render(a),
         Command::Export(a) => cmd_export(a),
@@ -277,10 +281,16 @@ fn check_output_dir(p: &Path) -> Result<()> {
 
 /// Writes bytes atomically (temporary file beside the target, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    crate::render::film::write_atomically(path, |tmp| {
-        std::fs::write(tmp, bytes).map_err(|e| format!("{}: cannot write: {e}", path.display()))
-    })
-    .map_err(CliError::runtime)
+    write_output(path, |w| w.write_all(bytes))
+}
+
+/// Writes an output whole, streamed through `write` ([`crate::io::output`]: `-` and devices
+/// straight, regular files through a temporary and a rename, symlinks written through).
+pub fn write_output(
+    path: &Path,
+    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<()> {
+    crate::io::output::write_with(path, write).map_err(CliError::runtime)
 }
 
 fn cmd_render(a: RenderArgs) -> Result<()> {
@@ -354,13 +364,29 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
     )
 }
 
-/// Reads a RAYS file; errors are bad input naming the file.
+/// Reads a RAYS file (`-`: standard input); errors are bad input naming the file.
 pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
+    let max = npy::MAX_RAYS as u64 * 32 + 65536;
+    if p.as_os_str() == "-" {
+        use std::io::Read;
+        let mut bytes = Vec::new();
+        std::io::stdin()
+            .lock()
+            .take(max + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| CliError::input(format!("standard input: cannot read: {e}")))?;
+        if bytes.len() as u64 > max {
+            return Err(CliError::input(format!(
+                "standard input: more than {} rays can take ({max} bytes)",
+                npy::MAX_RAYS
+            )));
+        }
+        return npy::read_rays(&bytes).map_err(|e| CliError::input(format!("standard input: {e}")));
+    }
     // Refuse an oversized file before reading it into memory.
     let len = std::fs::metadata(p)
         .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?
         .len();
-    let max = npy::MAX_RAYS as u64 * 32 + 65536;
     if len > max {
         return Err(CliError::input(format!(
             "{}: {len} bytes is more than {} rays can take ({max} bytes)",
@@ -422,6 +448,11 @@ pub fn trace_parallel(
 }
 
 fn cmd_trace(a: TraceArgs) -> Result<()> {
+    if a.json && crate::io::output::target(&a.output) == crate::io::output::Target::Stdout {
+        return Err(CliError::input(
+            "--json prints its summary on standard output, which `-o -` already takes: write the hits to a file, or drop --json",
+        ));
+    }
     check_output_dir(&a.output)?;
     let scene = load_scene(&a.input, &a.load)?;
     let rays = read_rays_file(&a.rays)?;
@@ -438,7 +469,7 @@ fn cmd_trace(a: TraceArgs) -> Result<()> {
     let sorted = matches!(a.order, Order::Sorted);
     let hits = trace_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
     let trace = tt.elapsed().as_secs_f64();
-    write_atomic(&a.output, &npy::write_hits(&hits))?;
+    write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
     let hit_count = hits.prim.iter().filter(|&&p| p >= 0).count();
     if a.json {
         println!(
@@ -492,7 +523,7 @@ fn cmd_rays(a: RaysArgs) -> Result<()> {
         )));
     }
     let rays = make_rays(&scene, a.kind, a.count, a.seed, size, a.generation)?;
-    write_atomic(&a.output, &npy::write_rays(&rays))?;
+    write_output(&a.output, |w| npy::write_rays_to(w, &rays))?;
     let why = match a.kind {
         _ if !rays.is_empty() => "",
         RayKind::Edges => {

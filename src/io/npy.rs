@@ -136,30 +136,55 @@ fn header(descr: &str, shape: &str) -> Vec<u8> {
     out
 }
 
-/// Writes rays as a `<f4` (N, 8) array.
-pub fn write_rays(r: &RayBatch) -> Vec<u8> {
-    let mut out = header("'<f4'", &format!("({}, 8)", r.len()));
-    out.reserve(r.len() * 32);
-    for i in 0..r.len() {
-        for v in [
-            r.ox[i], r.oy[i], r.oz[i], r.dx[i], r.dy[i], r.dz[i], r.tnear[i], r.tfar[i],
-        ] {
-            out.extend_from_slice(&v.to_le_bytes());
+/// Rows encoded per write call of the streaming writers: the output is never built whole.
+const ROWS_PER_WRITE: usize = 4096;
+
+/// Streams rays as a `<f4` (N, 8) array into `w`.
+pub fn write_rays_to(w: &mut dyn std::io::Write, r: &RayBatch) -> std::io::Result<()> {
+    w.write_all(&header("'<f4'", &format!("({}, 8)", r.len())))?;
+    let mut buf = Vec::with_capacity(ROWS_PER_WRITE * 32);
+    for start in (0..r.len()).step_by(ROWS_PER_WRITE) {
+        buf.clear();
+        for i in start..(start + ROWS_PER_WRITE).min(r.len()) {
+            for v in [
+                r.ox[i], r.oy[i], r.oz[i], r.dx[i], r.dy[i], r.dz[i], r.tnear[i], r.tfar[i],
+            ] {
+                buf.extend_from_slice(&v.to_le_bytes());
+            }
         }
+        w.write_all(&buf)?;
     }
+    Ok(())
+}
+
+/// Rays as a `<f4` (N, 8) array, in memory.
+pub fn write_rays(r: &RayBatch) -> Vec<u8> {
+    let mut out = Vec::with_capacity(128 + r.len() * 32);
+    write_rays_to(&mut out, r).expect("writing to memory");
     out
 }
 
-/// Writes hits in the structured dtype.
-pub fn write_hits(h: &HitBatch) -> Vec<u8> {
-    let mut out = header(HIT_DESCR, &format!("({},)", h.len()));
-    out.reserve(h.len() * 16);
-    for i in 0..h.len() {
-        out.extend_from_slice(&h.t[i].to_le_bytes());
-        out.extend_from_slice(&h.u[i].to_le_bytes());
-        out.extend_from_slice(&h.v[i].to_le_bytes());
-        out.extend_from_slice(&h.prim[i].to_le_bytes());
+/// Streams hits in the structured dtype into `w`.
+pub fn write_hits_to(w: &mut dyn std::io::Write, h: &HitBatch) -> std::io::Result<()> {
+    w.write_all(&header(HIT_DESCR, &format!("({},)", h.len())))?;
+    let mut buf = Vec::with_capacity(ROWS_PER_WRITE * 16);
+    for start in (0..h.len()).step_by(ROWS_PER_WRITE) {
+        buf.clear();
+        for i in start..(start + ROWS_PER_WRITE).min(h.len()) {
+            buf.extend_from_slice(&h.t[i].to_le_bytes());
+            buf.extend_from_slice(&h.u[i].to_le_bytes());
+            buf.extend_from_slice(&h.v[i].to_le_bytes());
+            buf.extend_from_slice(&h.prim[i].to_le_bytes());
+        }
+        w.write_all(&buf)?;
     }
+    Ok(())
+}
+
+/// Hits in the structured dtype, in memory.
+pub fn write_hits(h: &HitBatch) -> Vec<u8> {
+    let mut out = Vec::with_capacity(128 + h.len() * 16);
+    write_hits_to(&mut out, h).expect("writing to memory");
     out
 }
 

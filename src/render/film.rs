@@ -1,55 +1,8 @@
-//! The framebuffer (linear f32 RGB) and its output as sRGB PNG or linear OpenEXR. Images are
-//! written to a temporary file beside the target and renamed into place once complete, so
-//! the target is never a partial image.
+//! The framebuffer (linear f32 RGB) and its output as sRGB PNG or linear OpenEXR, written
+//! whole through [`crate::io::output`] (never a partial image at the target).
 
 use glam::Vec3;
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-
-/// Temporary files being written; an interrupt (see [`install_interrupt_cleanup`]) removes
-/// them, so a stopped run leaves neither a partial target nor a stray temporary.
-static PENDING: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
-
-/// On SIGINT/SIGTERM: remove every pending temporary file and exit with status 130. The
-/// target of a write is only ever replaced by a rename of a complete file.
-pub fn install_interrupt_cleanup() {
-    let _ = ctrlc::set_handler(|| {
-        if let Ok(p) = PENDING.lock() {
-            for f in p.iter() {
-                let _ = std::fs::remove_file(f);
-            }
-        }
-        eprintln!("interrupted: no output written");
-        std::process::exit(130);
-    });
-}
-
-/// Writes a file atomically: `write` fills a temporary beside `path`, which is renamed over
-/// `path` when complete, or removed on error or interrupt.
-pub fn write_atomically(
-    path: &Path,
-    write: impl FnOnce(&Path) -> Result<(), String>,
-) -> Result<(), String> {
-    let tmp = temp_beside(path);
-    if let Ok(mut p) = PENDING.lock() {
-        p.push(tmp.clone());
-    }
-    let res = write(&tmp).and_then(|_| {
-        std::fs::rename(&tmp, path).map_err(|e| {
-            format!(
-                "{}: cannot move the finished file into place: {e}",
-                path.display()
-            )
-        })
-    });
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    if let Ok(mut p) = PENDING.lock() {
-        p.retain(|f| f != &tmp);
-    }
-    res
-}
+use std::path::Path;
 
 /// Linear RGB pixels, row-major, top row first.
 #[derive(Clone, Debug, PartialEq)]
@@ -108,37 +61,33 @@ impl Film {
             .collect()
     }
 
-    /// Writes the image atomically (temporary file, then rename).
+    /// The image encoded as `fmt` (PNG: 8-bit sRGB; EXR: linear f32).
+    pub fn encode(&self, fmt: Format) -> Result<Vec<u8>, String> {
+        let mut out = std::io::Cursor::new(Vec::new());
+        let res = match fmt {
+            Format::Png => image::RgbImage::from_raw(self.width, self.height, self.to_srgb8())
+                .expect("buffer size matches")
+                .write_to(&mut out, image::ImageFormat::Png),
+            Format::Exr => {
+                let data: Vec<f32> = self.pixels.iter().flat_map(|p| p.to_array()).collect();
+                image::Rgb32FImage::from_raw(self.width, self.height, data)
+                    .expect("buffer size matches")
+                    .write_to(&mut out, image::ImageFormat::OpenExr)
+            }
+        };
+        res.map_err(|e| format!("cannot encode the image: {e}"))?;
+        Ok(out.into_inner())
+    }
+
+    /// Writes the image whole (see [`crate::io::output`]: a temporary beside a regular file,
+    /// renamed into place; straight to a device, a FIFO or standard output).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let fmt = Format::from_path(path)
             .ok_or_else(|| format!("{}: unknown image type (use .png or .exr)", path.display()))?;
-        write_atomically(path, |tmp| {
-            let res = match fmt {
-                Format::Png => image::RgbImage::from_raw(self.width, self.height, self.to_srgb8())
-                    .expect("buffer size matches")
-                    .save_with_format(tmp, image::ImageFormat::Png),
-                Format::Exr => {
-                    let data: Vec<f32> = self.pixels.iter().flat_map(|p| p.to_array()).collect();
-                    image::Rgb32FImage::from_raw(self.width, self.height, data)
-                        .expect("buffer size matches")
-                        .save_with_format(tmp, image::ImageFormat::OpenExr)
-                }
-            };
-            res.map_err(|e| format!("{}: cannot write the image: {e}", path.display()))
-        })
-    }
-}
-
-/// `DIR/.NAME.tmp-PID` beside the target (same filesystem, so the rename is atomic).
-pub fn temp_beside(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = format!(".{name}.tmp-{}", std::process::id());
-    match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.join(tmp),
-        _ => PathBuf::from(tmp),
+        let bytes = self
+            .encode(fmt)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        crate::io::output::write_with(path, |w| w.write_all(&bytes))
     }
 }
 

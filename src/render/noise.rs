@@ -110,6 +110,19 @@ mod tests {
         }
         assert!(min < -0.5 && max > 0.5);
         assert_eq!(perlin(Vec3::new(3.0, -2.0, 7.0)), 0.0);
-        assert!(turbulence(Vec3::new(0.3, 0.7, 0.1), 5) >= 0.0);
+        // Turbulence is the sum of |noise| over octaves of halving weight: one octave is
+        // |noise| itself, each octave adds a term in [0, 1.1 / 2^k].
+        for _ in 0..1000 {
+            let q = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 20.0 - 10.0;
+            assert_eq!(turbulence(q, 1), perlin(q).abs());
+            for k in 1..6u32 {
+                let step = turbulence(q, k + 1) - turbulence(q, k);
+                let w = 1.0 / (1u32 << k) as f32;
+                assert!(
+                    (-1e-6..=1.1 * w + 1e-6).contains(&step),
+                    "octave {k}: {step}"
+                );
+            }
+        }
     }
 }

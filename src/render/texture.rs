@@ -56,8 +56,17 @@ mod tests {
             for _ in 0..2000 {
                 let q = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 4.0 - 2.0;
                 let c = eval(&t, q);
-                assert_eq!(c, eval(&t, q), "{kind:?} must be deterministic");
                 assert!(c.min_element() >= 0.0 && c.max_element() <= 1.0);
+                if kind == TextureKind::Checker {
+                    // Cells of side `scale`: the parity of the cell's integer coordinates.
+                    let cell = |x: f32| (x / 0.5).floor() as i64;
+                    let odd = (cell(q.x) + cell(q.y) + cell(q.z)).rem_euclid(2) == 1;
+                    assert_eq!(c, if odd { Vec3::ONE } else { Vec3::ZERO }, "{q}");
+                } else {
+                    // Solid noise textures are continuous: a step of 1e-4 changes little.
+                    let d = (eval(&t, q + Vec3::splat(1e-4)) - c).abs().max_element();
+                    assert!(d < 0.05, "{kind:?} jumps by {d} at {q}");
+                }
                 seen_lo |= c.x < 0.25;
                 seen_hi |= c.x > 0.75;
             }

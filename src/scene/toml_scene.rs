@@ -439,6 +439,83 @@ fn transform(o: &RawObject) -> Affine3A {
     Affine3A::from_scale_rotation_translation(s, q, t)
 }
 
+impl RawObject {
+    /// The type-specific keys this object sets, by name.
+    fn type_keys(&self) -> Vec<&'static str> {
+        let set = [
+            ("file", self.file.is_some()),
+            ("patches", self.patches.is_some()),
+            ("steps", self.steps.is_some()),
+            ("flatness", self.flatness.is_some()),
+            ("max_steps", self.max_steps.is_some()),
+            ("center", self.center.is_some()),
+            ("radius", self.radius.is_some()),
+            ("rings", self.rings.is_some()),
+            ("segments", self.segments.is_some()),
+            ("size", self.size.is_some()),
+            ("points", self.points.is_some()),
+        ];
+        set.iter().filter(|(_, s)| *s).map(|(k, _)| *k).collect()
+    }
+}
+
+/// The type-specific keys each object type takes (every type also takes `name`,
+/// `material`, `translate`, `rotate`, `scale` and `normals`).
+fn keys_of(kind: Kind) -> &'static [&'static str] {
+    match kind {
+        Kind::Bezier => &["file", "patches", "steps", "flatness", "max_steps"],
+        Kind::Mesh => &["file"],
+        Kind::Sphere => &["center", "radius", "rings", "segments"],
+        Kind::Plane => &["size", "steps"],
+        Kind::Quad => &["points", "steps"],
+    }
+}
+
+/// "Unknown keys are errors" per object type, and keys that would be silently ignored
+/// together: `steps` with `flatness` (one tessellation or the other), `max_steps` without
+/// `flatness` (it caps adaptive grids only).
+fn check_keys(o: &RawObject) -> Result<(), String> {
+    let allowed = keys_of(o.kind);
+    let kind = format!("{:?}", o.kind).to_lowercase();
+    for k in o.type_keys() {
+        if !allowed.contains(&k) {
+            return Err(format!(
+                "a {kind} object has no key `{k}` (its own keys: {}; and name, material, translate, rotate, scale, normals)",
+                allowed.join(", ")
+            ));
+        }
+    }
+    if o.kind == Kind::Bezier {
+        if o.steps.is_some() && o.flatness.is_some() {
+            return Err("`steps` (a uniform grid) and `flatness` (an adaptive one) exclude each other: give one".into());
+        }
+        if o.max_steps.is_some() && o.flatness.is_none() {
+            return Err(
+                "`max_steps` caps adaptive grids only: give `flatness` too, or drop it".into(),
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The position of `key = ` in the object's text from `at`, for error messages; `at` when
+/// it cannot be found.
+fn key_position(text: &str, at: usize, key: &str) -> usize {
+    let rest = &text[at.min(text.len())..];
+    let end = rest.find("[[").filter(|&e| e > 0).unwrap_or(rest.len());
+    rest[..end]
+        .match_indices(key)
+        .find(|(i, _)| {
+            let before = rest[..*i].chars().next_back();
+            let after = rest[i + key.len()..].trim_start().starts_with('=');
+            matches!(
+                before,
+                None | Some('\n') | Some(' ') | Some('\t') | Some('{') | Some(',')
+            ) && after
+        })
+        .map_or(at, |(i, _)| at + i)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn object_mesh(
     o: &RawObject,
@@ -451,6 +528,11 @@ fn object_mesh(
     so_far: u64,
 ) -> Result<TriMesh, SceneError> {
     let err = |msg: String| SceneError::at(path, text, at, msg);
+    if let Err(msg) = check_keys(o) {
+        // Point at the offending key where it can be found.
+        let key = msg.split('`').nth(1).unwrap_or("");
+        return Err(SceneError::at(path, text, key_position(text, at, key), msg));
+    }
     if let Some(s) = &o.scale {
         let bad = match s.get_ref() {
             Scale::Uniform(f) => f.0 == 0.0,
