@@ -15,6 +15,9 @@ use crate::math::lanes::LANES;
 use glam::Vec3;
 use wide::f64x8;
 
+/// Hits refined per two-pass block (a multiple of eight; 17 columns of it fit in 4.4 KB).
+const REFINE_BLOCK: usize = 64;
+
 /// Native tracer over one BVH.
 pub struct NativeIntersector {
     /// The BVH2 (packets) and the triangles.
@@ -158,29 +161,44 @@ impl NativeIntersector {
     /// Stage after traversal: the f64 barycentrics of every hit in `pending` (ray, SoA row),
     /// eight hits per [`refine_bary8`] call. Primary single rays: refining one hit at a
     /// time took 22 % of the kernel.
+    ///
+    /// Blocks of [`REFINE_BLOCK`] hits go in two passes: their rays and triangles are
+    /// first copied into f32 columns, then read back eight lanes at a time. Filling the
+    /// f64 lanes straight from scalar stores made every vector load wait on a failed
+    /// store-to-load forwarding: 12.5 % of the primary packet kernel sat on one such load.
     fn refine(&self, rays: &RayBatch, pending: &[(u32, u32)], hits: &mut HitBatch) {
-        for group in pending.chunks(8) {
-            let z = [[0.0f64; 8]; 3];
-            let (mut o, mut d, mut p) = (z, z, [z; 3]);
-            let mut fb = ([0.0f32; 8], [0.0f32; 8]);
-            for (l, &(i, row)) in group.iter().enumerate() {
-                let (i, r) = (i as usize, rays.get(i as usize));
+        for block in pending.chunks(REFINE_BLOCK) {
+            // Pass 1: columns o.xyz, d.xyz, p0.xyz, p1.xyz, p2.xyz, and the f32 fallback.
+            let mut col = [[0.0f32; REFINE_BLOCK]; 17];
+            for (k, &(i, row)) in block.iter().enumerate() {
+                let i = i as usize;
                 let tri = self.bvh.tris.row(row as usize);
-                for a in 0..3 {
-                    o[a][l] = r.org[a] as f64;
-                    d[a][l] = r.dir[a] as f64;
-                    for (v, pv) in p.iter_mut().enumerate() {
-                        pv[a][l] = tri[v][a] as f64;
+                let ray = [rays.ox[i], rays.oy[i], rays.oz[i], rays.dx[i], rays.dy[i], rays.dz[i]];
+                for (c, x) in ray.into_iter().enumerate() {
+                    col[c][k] = x;
+                }
+                for v in 0..3 {
+                    for a in 0..3 {
+                        col[6 + 3 * v + a][k] = tri[v][a];
                     }
                 }
-                fb.0[l] = hits.u[i];
-                fb.1[l] = hits.v[i];
+                col[15][k] = hits.u[i];
+                col[16][k] = hits.v[i];
             }
-            let x = |c: [[f64; 8]; 3]| c.map(f64x8::new);
-            let (u, v) = refine_bary8(x(o), x(d), p.map(x), fb);
-            for (l, &(i, _)) in group.iter().enumerate() {
-                hits.u[i as usize] = u[l];
-                hits.v[i as usize] = v[l];
+            // Pass 2: eight hits at a time.
+            for (g, group) in block.chunks(8).enumerate() {
+                let f32s = |c: usize| -> [f32; 8] {
+                    col[c][8 * g..8 * g + 8].try_into().expect("eight lanes")
+                };
+                let lane = |c: usize| f64x8::new(f32s(c).map(f64::from));
+                let o = [lane(0), lane(1), lane(2)];
+                let d = [lane(3), lane(4), lane(5)];
+                let p = [0, 1, 2].map(|v| [lane(6 + 3 * v), lane(7 + 3 * v), lane(8 + 3 * v)]);
+                let (u, v) = refine_bary8(o, d, p, (f32s(15), f32s(16)));
+                for (l, &(i, _)) in group.iter().enumerate() {
+                    hits.u[i as usize] = u[l];
+                    hits.v[i as usize] = v[l];
+                }
             }
         }
     }
