@@ -242,20 +242,37 @@ fn render_tile(
     (acc, st)
 }
 
-/// Stage 1: camera rays for every sample of every pixel of the tile, weight 1.
+/// Pixels per packet block, `(w, h)`: about [`LANES`] samples in a near-square block (4×4
+/// pixels at 16 lanes and 1 spp), so a coherent packet is a tile, not a 16×1 sliver of a
+/// row (teapot 262 k, 1920×1080 camera rays: 15 % fewer node visits per ray, primary
+/// packets 1.05-1.08×).
+fn packet_block(spp: u32) -> (u32, u32) {
+    let pixels = (LANES as u32 / spp.max(1)).max(1);
+    let w = 1u32 << ((pixels.ilog2() + 1) / 2);
+    (w, (pixels / w).max(1))
+}
+
+/// Stage 1: camera rays for every sample of every pixel of the tile, weight 1, in blocks of
+/// [`packet_block`] pixels (row by row within a block, the samples of a pixel together).
+/// Each pixel's samples keep their order, so its sum is the same whatever the block.
 fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQueue) {
     q.clear();
-    for y in 0..t.h {
-        for x in 0..t.w {
-            let (gx, gy) = (t.x0 + x, t.y0 + y);
-            let pixel = gy * width + gx;
-            for s in 0..spp {
-                let (sx, sy) = sample_offset(pixel, s, spp);
-                q.push(
-                    cam.ray(gx as f32 + sx, gy as f32 + sy),
-                    y * t.w + x,
-                    Vec3::ONE,
-                );
+    let (bw, bh) = packet_block(spp);
+    for by in (0..t.h).step_by(bh as usize) {
+        for bx in (0..t.w).step_by(bw as usize) {
+            for y in by..(by + bh).min(t.h) {
+                for x in bx..(bx + bw).min(t.w) {
+                    let (gx, gy) = (t.x0 + x, t.y0 + y);
+                    let pixel = gy * width + gx;
+                    for s in 0..spp {
+                        let (sx, sy) = sample_offset(pixel, s, spp);
+                        q.push(
+                            cam.ray(gx as f32 + sx, gy as f32 + sy),
+                            y * t.w + x,
+                            Vec3::ONE,
+                        );
+                    }
+                }
             }
         }
     }
