@@ -703,3 +703,64 @@ fn bench_runs_from_anywhere_and_reports_every_sample() {
         .unwrap()
         .contains("| primary | native | packets |"));
 }
+
+/// `trace --occluded` writes OCC.npy (|u1, shape (N,)): 1 exactly where the nearest-hit
+/// trace finds a hit within [tnear, tfar], on both paths; `--stats` adds per-ray counters
+/// to the JSON; `-q` prints nothing.
+#[test]
+fn trace_occluded_writes_the_any_hit_answers() {
+    let dir = tempfile::tempdir().unwrap();
+    let teapot = scenes_dir().join("teapot.toml");
+    let t = teapot.to_str().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    for kind in ["shadow", "random-hit"] {
+        let rays = p(&format!("{kind}.npy"));
+        let o = run(&[
+            "rays", kind, t, "--width", "64", "--height", "48", "-n", "3000", "-o", &rays,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = run(&["trace", t, "--rays", &rays, "-o", &p("h.npy"), "-q"]);
+        assert!(
+            o.status.success() && o.stderr.is_empty(),
+            "-q: {}",
+            stderr(&o)
+        );
+        let hits = packtrace::io::npy::read_hits(&std::fs::read(p("h.npy")).unwrap()).unwrap();
+        for single in [false, true] {
+            let mut args = vec![
+                "trace",
+                t,
+                "--rays",
+                &rays,
+                "--occluded",
+                "--json",
+                "--stats",
+            ];
+            let out = p("occ.npy");
+            args.extend(["-o", &out]);
+            if single {
+                args.push("--single");
+            }
+            let o = run(&args);
+            assert!(o.status.success(), "{}", stderr(&o));
+            let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            assert_eq!(j["query"], "occluded");
+            assert!(j["stats"]["nodes_per_ray"].as_f64().unwrap() > 0.0);
+            let occ = packtrace::io::npy::read_occ(&std::fs::read(&out).unwrap()).unwrap();
+            assert_eq!(occ.len(), hits.len());
+            let blocked = occ.iter().filter(|&&b| b).count();
+            assert_eq!(j["hits"].as_u64().unwrap() as usize, blocked);
+            for i in 0..occ.len() {
+                assert_eq!(
+                    occ[i],
+                    hits.prim[i] >= 0,
+                    "{kind} ray {i} (single {single})"
+                );
+            }
+            assert!(
+                blocked > 0 && blocked < occ.len() || kind == "random-hit",
+                "{kind}: {blocked}"
+            );
+        }
+    }
+}

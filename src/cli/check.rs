@@ -22,6 +22,9 @@ pub struct CheckArgs {
     /// Print one JSON object with a record per ray set.
     #[arg(long)]
     pub json: bool,
+    /// Print only the failing sets and the PASS/FAIL line.
+    #[arg(short, long)]
+    pub quiet: bool,
     #[command(flatten)]
     pub load: LoadArgs,
 }
@@ -58,6 +61,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
                 ("reflection", RayKind::Reflection),
                 ("refraction", RayKind::Refraction),
                 ("random", RayKind::Random),
+                ("random-hit", RayKind::RandomHit),
                 ("edges", RayKind::Edges),
             ] {
                 v.push((
@@ -88,12 +92,30 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         native.intersect(rays, &mut hn, TraceMode::Packets, Coherence::Incoherent);
         embree.intersect(rays, &mut he, TraceMode::Packets, Coherence::Incoherent);
         let ag = compare(rays, &tris, &hn, &he, &th, *edge);
-        let fails = ag.failures(&th);
+        let mut fails = ag.failures(&th);
+        // The occlusion form of the same set: rtcOccluded16 against the native any-hit
+        // packets. On edge/vertex rays a native-only block is excused, as a native-only hit.
+        let (mut on, mut oe) = (Vec::new(), Vec::new());
+        native.occluded(rays, &mut on, TraceMode::Packets, Coherence::Incoherent);
+        embree.occluded(rays, &mut oe, TraceMode::Packets, Coherence::Incoherent);
+        let occ_native_only = on.iter().zip(&oe).filter(|(n, e)| **n && !**e).count();
+        let occ_embree_only = on.iter().zip(&oe).filter(|(n, e)| !**n && **e).count();
+        let excused = if *edge { occ_native_only } else { 0 };
+        let occ_agree =
+            1.0 - (occ_native_only + occ_embree_only - excused) as f64 / rays.len() as f64;
+        if occ_agree < th.hit_miss {
+            fails.push(format!(
+                "occlusion agreement {:.4} % < {:.4} %",
+                occ_agree * 100.0,
+                th.hit_miss * 100.0
+            ));
+        }
         failed |= !fails.is_empty();
-        if !a.json {
+        if !a.json && (!a.quiet || !fails.is_empty()) {
             println!(
-                "{name:>10}: {} rays, hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
+                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
                 ag.rays,
+                occ_agree * 100.0,
                 ag.hit_miss_fraction() * 100.0,
                 ag.same_prim_fraction() * 100.0,
                 ag.prim_ties,
@@ -120,13 +142,29 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
                 );
             }
         }
-        records.push(serde_json::json!({ "set": name, "edge_rays": edge, "agreement": ag, "failures": fails }));
+        records.push(serde_json::json!({
+            "set": name,
+            "edge_rays": edge,
+            "agreement": ag,
+            "occlusion": { "agree": occ_agree, "native_only": occ_native_only, "embree_only": occ_embree_only },
+            "failures": fails,
+        }));
     }
     if a.json {
         println!(
             "{}",
             serde_json::json!({ "triangles": tris.len(), "embree_version": embree.version, "thresholds": th, "sets": records })
         );
+    }
+    if !a.json {
+        let n = records.len();
+        if failed {
+            println!(
+                "FAIL: {n} ray sets checked, some below the thresholds (see FAIL lines above)"
+            );
+        } else {
+            println!("PASS: {n} ray sets checked, every one within the thresholds");
+        }
     }
     if failed {
         Err(CliError::runtime("agreement below the thresholds"))

@@ -144,6 +144,9 @@ pub struct ExportArgs {
     /// device or FIFO is written straight; a regular file is replaced whole.
     #[arg(short, long, value_name = "MESH.obj")]
     pub output: PathBuf,
+    /// No summary line.
+    #[arg(short, long)]
+    pub quiet: bool,
     #[command(flatten)]
     pub load: LoadArgs,
 }
@@ -179,9 +182,23 @@ pub struct TraceArgs {
     /// Trace rays singly instead of as packets.
     #[arg(long)]
     pub single: bool,
-    /// Print one JSON object: rays, triangles, build_seconds, trace_seconds, mrays_per_s.
+    /// Any-hit instead of the nearest hit: write OCC.npy, dtype |u1, shape (N,), 1 where
+    /// something lies in [tnear, tfar] (Embree: rtcOccluded1/16).
+    #[arg(long)]
+    pub occluded: bool,
+    /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
+    /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s, and with
+    /// --stats the counters.
     #[arg(long)]
     pub json: bool,
+    /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active
+    /// lanes per node visit (native backend; a separate counting pass over the same rays
+    /// after the timed one, so the timing pays nothing).
+    #[arg(long)]
+    pub stats: bool,
+    /// No summary line.
+    #[arg(short, long)]
+    pub quiet: bool,
     #[command(flatten)]
     pub load: LoadArgs,
 }
@@ -213,6 +230,9 @@ pub struct RaysArgs {
     /// Bounce generation for shadow/reflection/refraction (1 = from the primary hits).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub generation: u32,
+    /// No summary line.
+    #[arg(short, long)]
+    pub quiet: bool,
     #[command(flatten)]
     pub load: LoadArgs,
 }
@@ -361,7 +381,16 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
     write_atomic(
         &a.output,
         crate::geometry::mesh::write_obj(&scene.mesh).as_bytes(),
-    )
+    )?;
+    if !a.quiet {
+        eprintln!(
+            "{}: {} triangles, {} vertices",
+            a.output.display(),
+            scene.mesh.tris.len(),
+            scene.mesh.positions.len()
+        );
+    }
+    Ok(())
 }
 
 /// Reads a RAYS file (`-`: standard input); errors are bad input naming the file.
@@ -399,16 +428,16 @@ pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
     npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))
 }
 
-/// Traces a batch on `threads` threads in chunks; `hits[i]` is ray `i`'s hit. With `sorted`,
-/// each chunk is traced in its [`queue_order`](crate::render::wavefront::queue_order) (the
-/// wavefront's: sorted unless coherent already).
-pub fn trace_parallel(
-    accel: &dyn Intersector,
+/// Runs `work` over the batch in chunks on `threads` threads (0: all cores) and returns
+/// the chunks' answers in ray order. With `sorted`, each chunk is handed its
+/// [`queue_order`](crate::render::wavefront::queue_order) (the wavefront's: sorted unless
+/// coherent already); every chunk's coherence hint is decided from its own rays.
+fn trace_chunks<T: Send>(
     rays: &RayBatch,
-    mode: TraceMode,
     threads: usize,
     sorted: bool,
-) -> HitBatch {
+    work: impl Fn(&RayBatch, Option<&[u32]>, Coherence) -> T + Sync,
+) -> Vec<T> {
     // Sorted queues are sorted one at a time, as the renderer does (a whole file at once
     // misses the cache: ~100 ns/ray at 2 M rays against ~5 ns/ray in 64 k queues).
     let chunk = if sorted { 1 << 16 } else { 4096 };
@@ -421,22 +450,34 @@ pub fn trace_parallel(
             .par_iter()
             .map(|&(s, e)| {
                 let part = rays.range(s, e);
-                let mut h = HitBatch::default();
                 let order = sorted.then(|| crate::render::wavefront::queue_order(&part));
-                // The chunk's own rays decide its coherence hint, for either backend.
-                let coh = Coherence::detect(&part);
-                match order.flatten() {
-                    Some(o) => accel.intersect_ordered(&part, &o, &mut h, mode, coh),
-                    None => accel.intersect(&part, &mut h, mode, coh),
-                }
-                h
+                work(&part, order.flatten().as_deref(), Coherence::detect(&part))
             })
             .collect::<Vec<_>>()
     };
-    let parts = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
         Ok(p) => p.install(run),
         Err(_) => run(),
-    };
+    }
+}
+
+/// Nearest hits of a batch on `threads` threads, in chunks ([`trace_chunks`]); `hits[i]`
+/// is ray `i`'s hit.
+pub fn trace_parallel(
+    accel: &dyn Intersector,
+    rays: &RayBatch,
+    mode: TraceMode,
+    threads: usize,
+    sorted: bool,
+) -> HitBatch {
+    let parts = trace_chunks(rays, threads, sorted, |part, order, coh| {
+        let mut h = HitBatch::default();
+        match order {
+            Some(o) => accel.intersect_ordered(part, o, &mut h, mode, coh),
+            None => accel.intersect(part, &mut h, mode, coh),
+        }
+        h
+    });
     let mut out = HitBatch::default();
     for p in parts {
         out.t.extend(p.t);
@@ -447,10 +488,86 @@ pub fn trace_parallel(
     out
 }
 
+/// Occlusion of a batch on `threads` threads, in chunks ([`trace_chunks`]).
+pub fn occlude_parallel(
+    accel: &dyn Intersector,
+    rays: &RayBatch,
+    mode: TraceMode,
+    threads: usize,
+    sorted: bool,
+) -> Vec<bool> {
+    let parts = trace_chunks(rays, threads, sorted, |part, order, coh| {
+        let mut o = Vec::new();
+        match order {
+            Some(ord) => accel.occluded_ordered(part, ord, &mut o, mode, coh),
+            None => accel.occluded(part, &mut o, mode, coh),
+        }
+        o
+    });
+    parts.concat()
+}
+
+/// Per-ray traversal counters of a trace (`--stats`): pbrt's `--stats` for our kernels.
+#[derive(Debug, serde::Serialize)]
+pub struct TraceStats {
+    pub rays: usize,
+    /// Node visits per ray (wide nodes for single rays and occlusion packets, BVH2 nodes or
+    /// frustum steps for nearest-hit packets).
+    pub nodes_per_ray: f64,
+    /// Triangle tests per ray (one triangle against one ray or one packet).
+    pub tris_per_ray: f64,
+    /// Mean active lanes per node visit (packets; 1 for single rays).
+    pub mean_active_lanes: f64,
+}
+
+impl TraceStats {
+    fn of(c: crate::accel::stats::Counters, rays: usize) -> Self {
+        let n = rays.max(1) as f64;
+        TraceStats {
+            rays,
+            nodes_per_ray: c.nodes as f64 / n,
+            tris_per_ray: c.tris as f64 / n,
+            mean_active_lanes: if c.nodes > 0 {
+                c.active_lanes as f64 / c.nodes as f64
+            } else {
+                0.0
+            },
+        }
+    }
+    fn line(&self) -> String {
+        format!(
+            "stats: {:.2} nodes/ray, {:.2} triangle tests/ray, {:.1} mean active lanes per node visit",
+            self.nodes_per_ray, self.tris_per_ray, self.mean_active_lanes
+        )
+    }
+}
+
+/// The counting pass of `--stats`: the native kernels' counting instantiation over the
+/// same rays, in 4 k-ray chunks with their own coherence hints, as the timed pass.
+fn trace_stats(
+    tris: &[[glam::Vec3; 3]],
+    rays: &RayBatch,
+    mode: TraceMode,
+    occluded: bool,
+) -> Result<TraceStats> {
+    let native = NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?;
+    let mut c = crate::accel::stats::Counters::default();
+    for s in (0..rays.len()).step_by(4096) {
+        let part = rays.range(s, (s + 4096).min(rays.len()));
+        c.add(&native.count(&part, mode, Coherence::detect(&part), occluded));
+    }
+    Ok(TraceStats::of(c, rays.len()))
+}
+
 fn cmd_trace(a: TraceArgs) -> Result<()> {
     if a.json && crate::io::output::target(&a.output) == crate::io::output::Target::Stdout {
         return Err(CliError::input(
             "--json prints its summary on standard output, which `-o -` already takes: write the hits to a file, or drop --json",
+        ));
+    }
+    if a.stats && a.backend != Backend::Native {
+        return Err(CliError::input(
+            "--stats counts the native kernels' steps: use it with --backend native",
         ));
     }
     check_output_dir(&a.output)?;
@@ -467,35 +584,55 @@ fn cmd_trace(a: TraceArgs) -> Result<()> {
     };
     let tt = Instant::now();
     let sorted = matches!(a.order, Order::Sorted);
-    let hits = trace_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
-    let trace = tt.elapsed().as_secs_f64();
-    write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
-    let hit_count = hits.prim.iter().filter(|&&p| p >= 0).count();
-    if a.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "backend": accel.name(),
-                "rays": rays.len(),
-                "hits": hit_count,
-                "triangles": tris.len(),
-                "build_seconds": build,
-                "trace_seconds": trace,
-                "mrays_per_s": rays.len() as f64 / trace.max(1e-12) / 1e6,
-            })
-        );
+    let hit_count = if a.occluded {
+        let occ = occlude_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
+        let trace = tt.elapsed();
+        write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
+        (occ.iter().filter(|&&o| o).count(), trace)
     } else {
+        let hits = trace_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
+        let trace = tt.elapsed();
+        write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
+        (hits.prim.iter().filter(|&&p| p >= 0).count(), trace)
+    };
+    let (hit_count, trace) = (hit_count.0, hit_count.1.as_secs_f64());
+    let stats = if a.stats {
+        Some(trace_stats(&tris, &rays, mode, a.occluded)?)
+    } else {
+        None
+    };
+    let query = if a.occluded { "occluded" } else { "nearest" };
+    if a.json {
+        let mut j = serde_json::json!({
+            "backend": accel.name(),
+            "query": query,
+            "rays": rays.len(),
+            "hits": hit_count,
+            "triangles": tris.len(),
+            "build_seconds": build,
+            "trace_seconds": trace,
+            "mrays_per_s": rays.len() as f64 / trace.max(1e-12) / 1e6,
+        });
+        if let Some(s) = &stats {
+            j["stats"] = serde_json::to_value(s).expect("plain numbers");
+        }
+        println!("{j}");
+    } else if !a.quiet {
         eprintln!(
-            "{}: {} rays, {} hits, {} triangles [{}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
+            "{}: {} rays, {} {}, {} triangles [{}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
             a.output.display(),
             rays.len(),
             hit_count,
+            if a.occluded { "occluded" } else { "hits" },
             tris.len(),
             accel.name(),
             build,
             trace,
             rays.len() as f64 / trace.max(1e-12) / 1e6
         );
+        if let Some(s) = &stats {
+            eprintln!("{}", s.line());
+        }
     }
     Ok(())
 }
@@ -534,6 +671,8 @@ fn cmd_rays(a: RaysArgs) -> Result<()> {
         }
         _ => " (the scene has no triangles)",
     };
-    eprintln!("{}: {} rays{why}", a.output.display(), rays.len());
+    if !a.quiet || rays.is_empty() {
+        eprintln!("{}: {} rays{why}", a.output.display(), rays.len());
+    }
     Ok(())
 }

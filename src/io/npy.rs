@@ -218,9 +218,66 @@ pub fn read_hits(bytes: &[u8]) -> Result<HitBatch, String> {
     Ok(out)
 }
 
+/// Streams occlusion answers as a `|u1` (N,) array into `w`: 1 where something lies in
+/// `[tnear, tfar]`, 0 otherwise (the `OCC.npy` of `trace --occluded`).
+pub fn write_occ_to(w: &mut dyn std::io::Write, occ: &[bool]) -> std::io::Result<()> {
+    w.write_all(&header("'|u1'", &format!("({},)", occ.len())))?;
+    for chunk in occ.chunks(ROWS_PER_WRITE * 16) {
+        let bytes: Vec<u8> = chunk.iter().map(|&b| b as u8).collect();
+        w.write_all(&bytes)?;
+    }
+    Ok(())
+}
+
+/// Reads an occlusion file written by [`write_occ_to`].
+pub fn read_occ(bytes: &[u8]) -> Result<Vec<bool>, String> {
+    let h = parse_header(bytes)?;
+    if !matches!(h.descr.as_str(), "|u1" | "<u1" | "u1") || h.shape.len() != 1 {
+        return Err(format!(
+            "not an occlusion file: dtype {} shape {:?}",
+            h.descr, h.shape
+        ));
+    }
+    let data = &bytes[h.data_offset..];
+    if data.len() != h.shape[0] {
+        return Err(format!(
+            "byte {}: {} data bytes, expected {}",
+            h.data_offset,
+            data.len(),
+            h.shape[0]
+        ));
+    }
+    data.iter()
+        .enumerate()
+        .map(|(i, &b)| match b {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(format!("byte {}: {b} is not 0 or 1", h.data_offset + i)),
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn occlusion_files_round_trip_and_are_numpy_u1() {
+        let occ = vec![true, false, false, true, true];
+        let mut b = Vec::new();
+        write_occ_to(&mut b, &occ).unwrap();
+        let h = parse_header(&b).unwrap();
+        assert_eq!(
+            (h.descr.as_str(), h.shape.as_slice()),
+            ("|u1", &[5usize][..])
+        );
+        assert_eq!(h.data_offset % 64, 0);
+        assert_eq!(&b[h.data_offset..], &[1, 0, 0, 1, 1]);
+        assert_eq!(read_occ(&b).unwrap(), occ);
+        let mut bad = b.clone();
+        *bad.last_mut().unwrap() = 7;
+        assert!(read_occ(&bad).unwrap_err().contains("not 0 or 1"));
+    }
 
     #[test]
     fn rays_round_trip_and_header_is_aligned() {

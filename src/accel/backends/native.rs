@@ -173,7 +173,9 @@ impl NativeIntersector {
             for (k, &(i, row)) in block.iter().enumerate() {
                 let i = i as usize;
                 let tri = self.bvh.tris.row(row as usize);
-                let ray = [rays.ox[i], rays.oy[i], rays.oz[i], rays.dx[i], rays.dy[i], rays.dz[i]];
+                let ray = [
+                    rays.ox[i], rays.oy[i], rays.oz[i], rays.dx[i], rays.dy[i], rays.dz[i],
+                ];
                 for (c, x) in ray.into_iter().enumerate() {
                     col[c][k] = x;
                 }
