@@ -248,7 +248,7 @@ fn render_tile(
 /// packets 1.05-1.08×).
 fn packet_block(spp: u32) -> (u32, u32) {
     let pixels = (LANES as u32 / spp.max(1)).max(1);
-    let w = 1u32 << ((pixels.ilog2() + 1) / 2);
+    let w = 1u32 << pixels.ilog2().div_ceil(2);
     (w, (pixels / w).max(1))
 }
 
