@@ -1,6 +1,6 @@
 //! `packtrace check`: native against Embree on the same rays; exit 1 below the thresholds.
 
-use super::{CliError, LoadArgs, RayKind};
+use super::{CliError, LoadArgs};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -40,6 +40,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     use crate::accel::{
         build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
     };
+    use super::RayKind;
     use crate::check::agreement::{compare, Thresholds};
 
     let scene = super::load_scene(&a.input, &a.load)?;
