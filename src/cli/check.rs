@@ -36,11 +36,11 @@ pub fn run(_a: CheckArgs) -> Result<(), CliError> {
 
 #[cfg(feature = "embree")]
 pub fn run(a: CheckArgs) -> Result<(), CliError> {
+    use super::RayKind;
     use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
     use crate::accel::{
         build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,
     };
-    use super::RayKind;
     use crate::check::agreement::{compare, Thresholds};
 
     let scene = super::load_scene(&a.input, &a.load)?;
