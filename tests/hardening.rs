@@ -458,8 +458,10 @@ fn pipes_and_special_files_are_written_straight() {
         .any(|l| l.starts_with("f ")));
 }
 
-/// SIGTERM while a large output is being made or written: exit 130, no temporary left, and
-/// no partial target; or, if the command won the race, a complete file.
+/// SIGTERM while a large output is being made or written: exit 130, no temporary left, no
+/// partial target, and a message that says what is true: "no output written" when there
+/// is no target, "interrupted after writing" when the rename had already happened; or,
+/// if the command won the race, exit 0 and a complete file.
 #[test]
 fn sigterm_mid_write_leaves_no_temporary_and_no_partial_file() {
     let dir = tempfile::tempdir().unwrap();
@@ -493,10 +495,14 @@ fn sigterm_mid_write_leaves_no_temporary_and_no_partial_file() {
             .collect();
         assert!(tmps.is_empty(), "temporaries left: {tmps:?}");
         match out.status.code() {
-            Some(130) => {
-                assert!(!big.exists(), "interrupted before the rename: no target");
-                assert!(err.contains("interrupted: no output written"), "{err}");
+            Some(130) if big.exists() => {
+                assert!(err.contains("interrupted after writing"), "{err}");
+                let n = packtrace::io::npy::read_rays(&std::fs::read(&big).unwrap())
+                    .unwrap()
+                    .len();
+                assert_eq!(n, 12_000_000, "the file named as written is complete");
             }
+            Some(130) => assert!(err.contains("interrupted: no output written"), "{err}"),
             Some(0) => {
                 let n = packtrace::io::npy::read_rays(&std::fs::read(&big).unwrap())
                     .unwrap()

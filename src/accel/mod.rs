@@ -276,6 +276,7 @@ impl Coherence {
     /// its magnitude, so a pinhole camera's tiles and rows pass) and one direction octant.
     /// Rays that start on a surface (shadow, reflection) have spread origins and are not:
     /// the frustum bound of such a packet is loose (see `frustum::Frustum::for_packet`).
+    #[must_use]
     pub fn detect(rays: &RayBatch) -> Coherence {
         let lanes = crate::math::lanes::LANES;
         let packets = rays.len() / lanes;
@@ -318,8 +319,10 @@ pub trait Intersector: Sync {
     /// Number of triangles.
     fn triangle_count(&self) -> usize;
     /// Nearest hit of one ray.
+    #[must_use]
     fn intersect1(&self, ray: &Ray) -> Hit;
     /// Whether anything lies in `[tnear, tfar]` along the ray.
+    #[must_use]
     fn occluded1(&self, ray: &Ray) -> bool;
     /// Nearest hits of a batch (hits is resized to the batch).
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence);

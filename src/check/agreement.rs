@@ -110,6 +110,7 @@ impl Agreement {
 
     /// The failed conditions (empty: agreement holds). On edge/vertex rays native-only hits
     /// and Embree leaks are excused, native misses where Embree hits are not.
+    #[must_use]
     pub fn failures(&self, th: &Thresholds) -> Vec<String> {
         let edge_rays = self.edge_rays;
         let mut f = Vec::new();
@@ -202,6 +203,7 @@ fn p999(v: &mut [f64]) -> f64 {
 
 /// Compares `native` and `embree` hits of `rays`; `edge_rays`: the set aims at t = 1 targets
 /// on the surface (see `packtrace rays edges`).
+#[must_use]
 pub fn compare(
     rays: &RayBatch,
     tris: &[[Vec3; 3]],

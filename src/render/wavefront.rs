@@ -413,6 +413,7 @@ const CELLS: usize = 1 << 12;
 /// Stage 2: the permutation that orders `rays` by [`sort_key`], a stable counting sort over
 /// 4096 cells (bounds, keys, count, place). 64 k-ray reflection queue of the teapot:
 /// 5 ns/ray (it was 28 ns/ray before the SIMD key loop and the run-wise count).
+#[must_use]
 pub fn sort_order(rays: &RayBatch) -> Vec<u32> {
     order_of(&keys(rays))
 }
@@ -427,6 +428,7 @@ pub const COHERENT_RUN: usize = 2 * LANES;
 /// cell boundaries. Teapot 262 k, bench queues of 64 k rays: reflection, refraction and
 /// shadow rays from the camera hits run 80-240 rays long and are kept as given; gens 2-4
 /// run 6-19 and random rays 1, and are sorted.
+#[must_use]
 pub fn queue_order(rays: &RayBatch) -> Option<Vec<u32>> {
     let k = keys(rays);
     let runs = runs(&k).count();

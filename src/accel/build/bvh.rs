@@ -137,6 +137,7 @@ pub enum BuildError {
 /// edge differences are exact in f64 (24-bit significands, so for all but extreme exponent
 /// spreads), each cross-product term is a product of two of them (at most 50 bits, exact),
 /// and the difference of two doubles is zero only when they are equal.
+#[must_use]
 pub fn has_area(t: &[Vec3; 3]) -> bool {
     let d = |a: Vec3, b: Vec3| {
         [

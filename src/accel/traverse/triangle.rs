@@ -182,6 +182,7 @@ pub struct TriHits<T> {
 /// recomputation of exactly-zero edge functions (padding rows are all-zero triangles), and
 /// when none of them hits, nothing is divided and the mask is all false.
 #[inline(always)]
+#[must_use]
 pub fn watertight<T: Lanes<N>, const N: usize>(
     tri: &ShearedTri<T>,
     sz: T,
@@ -261,6 +262,7 @@ pub fn intersect_lanes(
 /// through the hit point, whose error along the ray grows the same way. [`refine_bary8`]
 /// computes the same, bit for bit, eight hits at a time.
 #[inline]
+#[must_use]
 pub fn refine_bary(o: Vec3, d: Vec3, p: &[Vec3; 3], fallback: (f32, f32)) -> (f32, f32) {
     let f = |q: Vec3| [q.x as f64, q.y as f64, q.z as f64];
     let (u, v, ok) = mt_f64(f(o), f(d), [f(p[0]), f(p[1]), f(p[2])]);
