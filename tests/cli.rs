@@ -764,3 +764,40 @@ fn trace_occluded_writes_the_any_hit_answers() {
         }
     }
 }
+
+/// `render --stats` counts the same rays the render traced, in a second, counted pass.
+#[test]
+fn render_stats_count_every_traced_ray() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s.png");
+    let o = run(&[
+        "render",
+        scenes_dir().join("recursive.toml").to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--width",
+        "48",
+        "--height",
+        "36",
+        "--stats",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    let total: u64 = ["primary", "shadow", "secondary"]
+        .iter()
+        .map(|k| {
+            let before = err.split(&format!(" {k}")).next().unwrap();
+            before.rsplit(' ').next().unwrap().parse::<u64>().unwrap()
+        })
+        .sum();
+    let counted: u64 = err
+        .split(" rays counted")
+        .next()
+        .and_then(|s| s.rsplit('(').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no stats line in {err}"));
+    assert_eq!(counted, total, "{err}");
+    assert!(err.contains("nodes/ray") && err.contains("mean active lanes"), "{err}");
+    let o = run(&["render", scenes_dir().join("teapot.toml").to_str().unwrap(), "-o", out.to_str().unwrap(), "--stats", "--backend", "embree"]);
+    assert_eq!(o.status.code(), Some(2), "--stats needs the native backend");
+}

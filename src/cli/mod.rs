@@ -132,6 +132,11 @@ pub struct RenderArgs {
     /// No progress bar and no summary line.
     #[arg(short, long)]
     pub quiet: bool,
+    /// After the timed render, render again through the native kernels' counting
+    /// instantiation and print per-ray counters: nodes visited, triangles tested, mean
+    /// active lanes per node visit (native backend; the timed render pays nothing).
+    #[arg(long)]
+    pub stats: bool,
     #[command(flatten)]
     pub load: LoadArgs,
 }
@@ -320,6 +325,11 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             a.output.display()
         )));
     }
+    if a.stats && a.backend != Backend::Native {
+        return Err(CliError::input(
+            "--stats counts the native kernels' steps: use it with --backend native",
+        ));
+    }
     check_output_dir(&a.output)?;
     let t0 = Instant::now();
     let scene = load_scene(&a.scene, &a.load)?;
@@ -350,6 +360,21 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     let build = tb.elapsed().as_secs_f64();
     let (film, st) = render(&scene, accel.as_ref(), &o);
     film.save(&a.output).map_err(CliError::runtime)?;
+    let stats = if a.stats {
+        let native =
+            NativeIntersector::new(&tris, BuildQuality::default()).map_err(CliError::input)?;
+        let counting = crate::accel::backends::native::Counting::new(&native);
+        let quiet = RenderOptions {
+            progress: false,
+            ..o.clone()
+        };
+        let _ = render(&scene, &counting, &quiet);
+        let c = *counting.counters.lock().expect("counters");
+        let n = counting.rays.load(std::sync::atomic::Ordering::Relaxed) as usize;
+        Some(TraceStats::of(c, n))
+    } else {
+        None
+    };
     if st.nonfinite > 0 {
         eprintln!("warning: {} NaN or infinite contributions were kept out of the image (a bug: please report the scene)", st.nonfinite);
     }
@@ -371,6 +396,9 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             st.secondary,
             st.total() as f64 / st.seconds / 1e6
         );
+    }
+    if let Some(s) = stats {
+        eprintln!("{} ({} rays counted)", s.line(), s.rays);
     }
     Ok(())
 }
