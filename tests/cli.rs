@@ -797,7 +797,101 @@ fn render_stats_count_every_traced_ray() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no stats line in {err}"));
     assert_eq!(counted, total, "{err}");
-    assert!(err.contains("nodes/ray") && err.contains("mean active lanes"), "{err}");
-    let o = run(&["render", scenes_dir().join("teapot.toml").to_str().unwrap(), "-o", out.to_str().unwrap(), "--stats", "--backend", "embree"]);
+    assert!(
+        err.contains("nodes/ray") && err.contains("mean active lanes"),
+        "{err}"
+    );
+    let o = run(&[
+        "render",
+        scenes_dir().join("teapot.toml").to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--stats",
+        "--backend",
+        "embree",
+    ]);
     assert_eq!(o.status.code(), Some(2), "--stats needs the native backend");
+}
+
+/// `check` says who is right on disagreeing rays (the f64 referee), dumps them, ends in
+/// PASS or FAIL, and takes its thresholds and Embree's scene flags from the command line.
+#[cfg(feature = "embree")]
+#[test]
+fn check_referees_dumps_and_takes_thresholds() {
+    let dir = tempfile::tempdir().unwrap();
+    let soup = dir.path().join("soup.obj");
+    std::fs::write(&soup, soup_obj(3000, 9)).unwrap();
+    let dump = dir.path().join("d.npy");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = run(&[
+        "check",
+        &s(&soup),
+        "-n",
+        "20000",
+        "--dump",
+        &s(&dump),
+        "--embree-flags",
+        "default",
+        "--json",
+    ]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let sets = j["sets"].as_array().unwrap();
+    let disagreeing: u64 = sets
+        .iter()
+        .filter_map(|s| s["referee"]["disagreeing"].as_u64())
+        .sum();
+    assert!(disagreeing > 0, "a soup's edge rays disagree somewhere");
+    let bytes = std::fs::read(&dump).unwrap();
+    let h = packtrace::io::npy::parse_header(&bytes).unwrap();
+    assert_eq!(h.shape, vec![disagreeing as usize]);
+    assert!(h.descr.contains("native_prim") && h.descr.contains("embree_t"));
+    assert_eq!(bytes.len() - h.data_offset, 24 * disagreeing as usize);
+    for s in sets
+        .iter()
+        .filter(|s| s["referee"]["disagreeing"].as_u64() > Some(0))
+    {
+        let r = &s["referee"];
+        let judged = |b: &str| {
+            ["right", "wrong", "tie"]
+                .iter()
+                .map(|k| r[b][k].as_u64().unwrap())
+                .sum::<u64>()
+        };
+        assert_eq!(judged("native"), judged("embree"));
+        assert_eq!(
+            judged("native"),
+            r["disagreeing"].as_u64().unwrap().min(300)
+        );
+    }
+    // The last line agrees with the exit status, whatever the thresholds: exit 1 and
+    // FAIL, with a FAIL line per failing set, or exit 0 and PASS.
+    for (hm, sp) in [("100", "100"), ("0", "0"), ("99.99", "99.9")] {
+        let o = run(&[
+            "check",
+            &s(&soup),
+            "-n",
+            "20000",
+            "--min-hit-miss",
+            hm,
+            "--min-same-prim",
+            sp,
+        ]);
+        let out = String::from_utf8_lossy(&o.stdout).into_owned();
+        let last = out.lines().last().unwrap_or("");
+        match o.status.code() {
+            Some(1) => assert!(
+                last.starts_with("FAIL:") && out.contains("            FAIL: "),
+                "{out}"
+            ),
+            Some(0) => assert!(last.starts_with("PASS:") && !out.contains("FAIL"), "{out}"),
+            c => panic!("exit {c:?}: {}", stderr(&o)),
+        }
+        if hm == "100" {
+            assert_eq!(
+                o.status.code(),
+                Some(1),
+                "a soup's edge rays cannot all agree: {out}"
+            );
+        }
+    }
 }

@@ -152,8 +152,11 @@ impl Agreement {
             ));
         }
         // Rays aimed at edges and vertices meet triangles at their corners, where Embree's
-        // Plücker barycentrics lose digits; there native is held to the f64 solution.
-        if !edge_rays && self.bary_p999 > th.bary_p999 {
+        // Plücker barycentrics lose digits; there native is held to the f64 solution. So it
+        // is wherever Embree's own barycentrics are off against f64 (rays from far away:
+        // random-hit origins, teapot 262 k, Embree 1.3e-4 from f64, native 3e-8).
+        let embree_off = self.embree_bary_ref_p999 > th.bary_p999;
+        if !edge_rays && !embree_off && self.bary_p999 > th.bary_p999 {
             f.push(format!(
                 "p99.9 barycentric difference {:.3e} > {:.1e}",
                 self.bary_p999, th.bary_p999

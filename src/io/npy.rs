@@ -122,7 +122,9 @@ pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
     Ok(b)
 }
 
-fn header(descr: &str, shape: &str) -> Vec<u8> {
+/// A v1.0 header for `descr` (a NumPy dtype literal) and `shape` (a tuple literal),
+/// padded so that the data starts on a 64-byte boundary.
+pub fn header(descr: &str, shape: &str) -> Vec<u8> {
     let mut dict = format!("{{'descr': {descr}, 'fortran_order': False, 'shape': {shape}, }}");
     // Pad so that magic + 4 + header is a multiple of 64, ending in '\n'.
     while !(MAGIC.len() + 4 + dict.len() + 1).is_multiple_of(64) {
