@@ -1,0 +1,64 @@
+"""packtrace from Python: scenes, rays and images as NumPy arrays.
+
+    import packtrace
+    s = packtrace.Scene.load("scenes/teapot.toml")   # or Scene.from_mesh(vertices, faces)
+    hits = s.trace(rays)        # rays: (N, 8) float32 -> structured array as HITS.npy
+    occ = s.occluded(rays)      # (N,) uint8, 1 where something lies in [tnear, tfar]
+    img = s.render(width=640, height=480, spp=4)   # (H, W, 3) float32, linear RGB
+
+The GIL is released while tracing and rendering; tracing runs on all cores.
+"""
+
+import numpy as np
+
+from . import _native
+
+__version__ = _native.__version__
+
+#: The dtype of HITS.npy: a miss is t = inf, u = v = 0, prim = -1.
+HIT_DTYPE = np.dtype([("t", "<f4"), ("u", "<f4"), ("v", "<f4"), ("prim", "<i4")])
+
+
+def _rays(rays):
+    r = np.ascontiguousarray(rays, dtype=np.float32)
+    if r.ndim != 2 or r.shape[1] != 8:
+        raise ValueError(f"rays must have shape (N, 8), not {r.shape}")
+    return r
+
+
+class Scene:
+    """A scene (TOML scene file, OBJ mesh, or arrays) and its BVH."""
+
+    def __init__(self, native):
+        self._s = native
+
+    @classmethod
+    def load(cls, path):
+        """Loads a .toml scene or an .obj mesh; errors name the file, line and column."""
+        return cls(_native.Scene.load(str(path)))
+
+    @classmethod
+    def from_mesh(cls, vertices, faces):
+        """A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32, 0-based."""
+        v = np.ascontiguousarray(vertices, dtype=np.float32)
+        f = np.ascontiguousarray(faces, dtype=np.int32)
+        return cls(_native.Scene.from_mesh(v, f))
+
+    @property
+    def triangles(self):
+        return self._s.triangles
+
+    def trace(self, rays):
+        """Nearest hits of (N, 8) float32 rays, as a structured array of HIT_DTYPE."""
+        t, u, v, prim = self._s._trace(_rays(rays))
+        out = np.empty(t.shape[0], dtype=HIT_DTYPE)
+        out["t"], out["u"], out["v"], out["prim"] = t, u, v, prim
+        return out
+
+    def occluded(self, rays):
+        """Any-hit of (N, 8) float32 rays: (N,) uint8."""
+        return self._s.occluded(_rays(rays))
+
+    def render(self, width=None, height=None, spp=None, depth=None):
+        """The image, (H, W, 3) float32 linear RGB; defaults from the scene file."""
+        return self._s.render(width=width, height=height, spp=spp, depth=depth)

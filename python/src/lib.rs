@@ -1,0 +1,217 @@
+//! `import packtrace`: scenes, rays and images as NumPy arrays. The Python package
+//! (`python/packtrace/__init__.py`) wraps this extension module: it turns the hit columns
+//! into the structured dtype of HITS.npy.
+
+use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use packtrace::accel::build::bvh::BuildQuality;
+use packtrace::accel::{
+    Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode,
+};
+use packtrace::geometry::TriMesh;
+use packtrace::render::{render, RenderOptions};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+/// A loaded scene and its native BVH.
+#[pyclass(module = "packtrace._native")]
+struct Scene {
+    scene: packtrace::scene::Scene,
+    accel: NativeIntersector,
+}
+
+fn value_err(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// Rays of an (N, 8) float32 array (ox oy oz dx dy dz tnear tfar), C order.
+fn ray_batch(rays: &PyReadonlyArray2<f32>) -> PyResult<RayBatch> {
+    let shape = rays.shape();
+    if shape[1] != 8 {
+        return Err(value_err(format!(
+            "rays must have shape (N, 8), not {shape:?}"
+        )));
+    }
+    let flat = rays
+        .as_slice()
+        .map_err(|_| value_err("rays must be a C-contiguous float32 array"))?;
+    let mut b = RayBatch::with_capacity(shape[0]);
+    for r in flat.chunks_exact(8) {
+        b.push(Ray::new(
+            glam::Vec3::new(r[0], r[1], r[2]),
+            glam::Vec3::new(r[3], r[4], r[5]),
+            r[6],
+            r[7],
+        ));
+    }
+    Ok(b)
+}
+
+impl Scene {
+    fn from_scene(scene: packtrace::scene::Scene) -> PyResult<Self> {
+        let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
+            .map_err(value_err)?;
+        Ok(Self { scene, accel })
+    }
+}
+
+/// Traces in 4 k-ray chunks on all cores, each chunk's coherence decided from its rays.
+fn chunked<T: Send>(rays: &RayBatch, f: impl Fn(&RayBatch, Coherence) -> T + Sync) -> Vec<T> {
+    use rayon::prelude::*;
+    let chunks: Vec<(usize, usize)> = (0..rays.len())
+        .step_by(4096)
+        .map(|s| (s, (s + 4096).min(rays.len())))
+        .collect();
+    chunks
+        .par_iter()
+        .map(|&(s, e)| {
+            let part = rays.range(s, e);
+            f(&part, Coherence::detect(&part))
+        })
+        .collect()
+}
+
+#[pymethods]
+impl Scene {
+    /// Loads a scene file (.toml) or a mesh (.obj) and builds its BVH.
+    #[staticmethod]
+    fn load(path: &str) -> PyResult<Self> {
+        let s = packtrace::scene::load(std::path::Path::new(path), &Default::default())
+            .map_err(value_err)?;
+        Self::from_scene(s)
+    }
+
+    /// A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32 (0-based).
+    #[staticmethod]
+    fn from_mesh(vertices: PyReadonlyArray2<f32>, faces: PyReadonlyArray2<i32>) -> PyResult<Self> {
+        let (vs, fs) = (vertices.shape(), faces.shape());
+        if vs[1] != 3 || fs[1] != 3 {
+            return Err(value_err(format!(
+                "vertices must be (V, 3) and faces (F, 3), not {vs:?} and {fs:?}"
+            )));
+        }
+        let v = vertices
+            .as_slice()
+            .map_err(|_| value_err("vertices must be C-contiguous"))?;
+        let f = faces
+            .as_slice()
+            .map_err(|_| value_err("faces must be C-contiguous"))?;
+        let mut m = TriMesh::default();
+        for p in v.chunks_exact(3) {
+            m.positions.push(glam::Vec3::new(p[0], p[1], p[2]));
+            m.normals.push(glam::Vec3::Z);
+        }
+        for (k, t) in f.chunks_exact(3).enumerate() {
+            let mut tri = [0u32; 3];
+            for (j, &i) in t.iter().enumerate() {
+                if i < 0 || i as usize >= vs[0] {
+                    return Err(value_err(format!(
+                        "face {k}: vertex index {i} is not in 0..{}",
+                        vs[0]
+                    )));
+                }
+                tri[j] = i as u32;
+            }
+            m.tris.push(tri);
+        }
+        m.apply_normal_mode(Default::default());
+        Self::from_scene(packtrace::scene::Scene::from_mesh(m, "mesh"))
+    }
+
+    /// Triangles in the scene.
+    #[getter]
+    fn triangles(&self) -> usize {
+        self.accel.triangle_count()
+    }
+
+    /// Nearest hits: the columns (t, u, v, prim) of HITS.npy.
+    fn _trace<'py>(
+        &self,
+        py: Python<'py>,
+        rays: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<(
+        Bound<'py, PyArray1<f32>>,
+        Bound<'py, PyArray1<f32>>,
+        Bound<'py, PyArray1<f32>>,
+        Bound<'py, PyArray1<i32>>,
+    )> {
+        let b = ray_batch(&rays)?;
+        let parts = py.allow_threads(|| {
+            chunked(&b, |part, coh| {
+                let mut h = HitBatch::default();
+                self.accel.intersect(part, &mut h, TraceMode::Packets, coh);
+                h
+            })
+        });
+        let mut h = HitBatch::default();
+        for p in parts {
+            h.t.extend(p.t);
+            h.u.extend(p.u);
+            h.v.extend(p.v);
+            h.prim.extend(p.prim);
+        }
+        Ok((
+            PyArray1::from_vec_bound(py, h.t),
+            PyArray1::from_vec_bound(py, h.u),
+            PyArray1::from_vec_bound(py, h.v),
+            PyArray1::from_vec_bound(py, h.prim),
+        ))
+    }
+
+    /// Occlusion: (N,) uint8, 1 where something lies in [tnear, tfar].
+    fn occluded<'py>(
+        &self,
+        py: Python<'py>,
+        rays: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray1<u8>>> {
+        let b = ray_batch(&rays)?;
+        let parts = py.allow_threads(|| {
+            chunked(&b, |part, coh| {
+                let mut o = Vec::new();
+                self.accel.occluded(part, &mut o, TraceMode::Packets, coh);
+                o
+            })
+        });
+        let occ: Vec<u8> = parts.concat().into_iter().map(u8::from).collect();
+        Ok(PyArray1::from_vec_bound(py, occ))
+    }
+
+    /// Renders the scene: (H, W, 3) float32, linear RGB.
+    #[pyo3(signature = (width=None, height=None, spp=None, depth=None))]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        width: Option<u32>,
+        height: Option<u32>,
+        spp: Option<u32>,
+        depth: Option<u32>,
+    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        let mut o = RenderOptions::from_scene(&self.scene);
+        o.width = width.unwrap_or(o.width);
+        o.height = height.unwrap_or(o.height);
+        o.spp = spp.unwrap_or(o.spp);
+        o.max_depth = depth.unwrap_or(o.max_depth);
+        o.progress = false;
+        if o.width == 0
+            || o.height == 0
+            || o.width > 16384
+            || o.height > 16384
+            || o.spp == 0
+            || o.spp > 4096
+        {
+            return Err(value_err(
+                "width and height must be in 1..=16384, spp in 1..=4096",
+            ));
+        }
+        let (film, _) = py.allow_threads(|| render(&self.scene, &self.accel, &o));
+        let flat: Vec<f32> = film.pixels.iter().flat_map(|p| p.to_array()).collect();
+        let arr = PyArray1::from_vec_bound(py, flat);
+        Ok(arr.reshape([o.height as usize, o.width as usize, 3])?)
+    }
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Scene>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,111 @@
+"""The Python module against the command line and against known answers."""
+
+import os
+import pathlib
+import subprocess
+
+import numpy as np
+import pytest
+
+import packtrace
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+TEAPOT = ROOT / "scenes" / "teapot.toml"
+
+
+def camera_rays(n=20000, seed=1):
+    """Rays from one eye towards random points around the teapot."""
+    g = np.random.default_rng(seed)
+    o = np.array([0.0, 4.6, 11.0], np.float32)
+    target = g.uniform([-3.5, -0.5, -2.5], [3.5, 3.5, 2.5], size=(n, 3)).astype(np.float32)
+    r = np.zeros((n, 8), np.float32)
+    r[:, 0:3] = o
+    r[:, 3:6] = target - o
+    r[:, 7] = np.inf
+    return r
+
+
+def test_trace_gives_the_command_lines_hits(tmp_path):
+    s = packtrace.Scene.load(TEAPOT)
+    rays = camera_rays()
+    hits = s.trace(rays)
+    assert hits.dtype == packtrace.HIT_DTYPE and hits.shape == (len(rays),)
+    assert (hits["prim"] >= 0).sum() > 1000, "the rays reach the teapot"
+    exe = ROOT / "target" / "release" / "packtrace"
+    if not exe.exists():
+        pytest.skip("no release binary to compare with (cargo build --release)")
+    np.save(tmp_path / "r.npy", rays)
+    subprocess.run([str(exe), "trace", str(TEAPOT), "--rays", str(tmp_path / "r.npy"),
+                    "-o", str(tmp_path / "h.npy"), "-q"], check=True)
+    cli = np.load(tmp_path / "h.npy")
+    assert cli.dtype == hits.dtype
+    assert np.array_equal(cli["prim"], hits["prim"])
+    assert np.array_equal(cli["t"], hits["t"])
+    assert np.array_equal(cli["u"], hits["u"]) and np.array_equal(cli["v"], hits["v"])
+
+
+def test_occluded_is_exactly_the_rays_that_hit():
+    s = packtrace.Scene.load(TEAPOT)
+    rays = camera_rays(5000, seed=2)
+    occ = s.occluded(rays)
+    assert occ.dtype == np.uint8 and occ.shape == (5000,)
+    assert np.array_equal(occ.astype(bool), s.trace(rays)["prim"] >= 0)
+    # Shorten every ray to end before its hit: nothing is in the way any more.
+    short = rays.copy()
+    t = s.trace(rays)["t"]
+    short[:, 7] = np.where(np.isfinite(t), t * 0.5, np.inf)
+    assert not s.occluded(short)[np.isfinite(t)].any()
+
+
+def test_from_mesh_hits_a_known_triangle_with_embree_barycentrics():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)
+    f = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    s = packtrace.Scene.from_mesh(v, f)
+    assert s.triangles == 2
+    rays = np.array([[0.75, 0.25, 2, 0, 0, -1, 0, np.inf],
+                     [0.25, 0.75, 2, 0, 0, -2, 0, np.inf],
+                     [5.0, 5.0, 2, 0, 0, -1, 0, np.inf],
+                     [0.5, 0.2, 2, 0, 0, -1, 0, 1.0]], np.float32)
+    h = s.trace(rays)
+    assert list(h["prim"]) == [0, 1, -1, -1]
+    assert h["t"][0] == pytest.approx(2.0) and h["t"][1] == pytest.approx(1.0)
+    # Hit point (1-u-v) p0 + u p1 + v p2 in the face's vertex order.
+    for i, face in [(0, f[0]), (1, f[1])]:
+        p = v[face]
+        point = (1 - h["u"][i] - h["v"][i]) * p[0] + h["u"][i] * p[1] + h["v"][i] * p[2]
+        assert np.allclose(point[:2], rays[i, :2], atol=1e-6)
+    assert h["t"][2] == np.inf and h["u"][2] == 0 and h["v"][2] == 0
+
+
+def test_bad_arrays_are_value_errors():
+    s = packtrace.Scene.load(TEAPOT)
+    with pytest.raises(ValueError, match=r"\(N, 8\)"):
+        s.trace(np.zeros((4, 7), np.float32))
+    with pytest.raises(ValueError, match="vertex index"):
+        packtrace.Scene.from_mesh(np.zeros((3, 3), np.float32), np.array([[0, 1, 3]], np.int32))
+    with pytest.raises(ValueError):
+        packtrace.Scene.load(ROOT / "scenes" / "no-such-scene.toml")
+    with pytest.raises(ValueError):
+        s.render(width=0, height=4)
+
+
+def test_render_is_an_hwc_float_image_of_the_scene():
+    s = packtrace.Scene.load(TEAPOT)
+    img = s.render(width=40, height=30, spp=1)
+    assert img.shape == (30, 40, 3) and img.dtype == np.float32
+    assert np.isfinite(img).all()
+    background = img[0, 0]
+    assert (np.abs(img - background).max(axis=2) > 1e-3).mean() > 0.1, "the teapot is in view"
+    again = s.render(width=40, height=30, spp=1)
+    assert np.array_equal(img, again), "renders are deterministic"
+
+
+def test_trace_from_threads_agrees():
+    import concurrent.futures as cf
+    s = packtrace.Scene.load(TEAPOT)
+    rays = camera_rays(8000, seed=3)
+    want = s.trace(rays)
+    with cf.ThreadPoolExecutor(2) as ex:
+        got = list(ex.map(lambda _: s.trace(rays), range(4)))
+    for g in got:
+        assert np.array_equal(g, want)
