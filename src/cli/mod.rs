@@ -177,8 +177,10 @@ pub struct TraceArgs {
     /// file replaced whole.
     #[arg(short, long, value_name = "HITS.npy")]
     pub output: PathBuf,
+    /// The tracer: our native BVH and kernels, or Embree 4 (feature `embree`).
     #[arg(long, value_enum, default_value_t = Backend::Native)]
     pub backend: Backend,
+    /// The order rays are traced in (hits always come back in file order).
     #[arg(long, value_enum, default_value_t = Order::Given)]
     pub order: Order,
     /// Worker threads (0: all cores).
