@@ -12,20 +12,8 @@ use packtrace::io::npy;
 use packtrace::scene::{bpt::parse_bpt, parse_toml, Limits};
 use proptest::prelude::*;
 
-fn cases() -> u32 {
-    std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(256)
-}
-
 fn seed() -> proptest::test_runner::RngSeed {
-    use proptest::test_runner::RngSeed;
-    match std::env::var("PROPTEST_SEED").ok().as_deref() {
-        Some("random") => RngSeed::Random,
-        Some(n) => RngSeed::Fixed(n.parse().expect("PROPTEST_SEED: a number or 'random'")),
-        None => RngSeed::Fixed(0x7061_636b_7472),
-    }
+    common::seed(0x7061_636b_7472)
 }
 
 fn limits() -> Limits {
@@ -77,7 +65,7 @@ const TOKENS: &[&str] = &[
 
 proptest! {
     // PROPTEST_CASES raises the count for a long run.
-    #![proptest_config(ProptestConfig { cases: cases(), rng_seed: seed(), .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: common::cases(), rng_seed: seed(), .. ProptestConfig::default() })]
 
     #[test]
     fn scene_toml_never_panics(edits in proptest::collection::vec((any::<usize>(), any::<u8>(), any::<u8>()), 1..12)) {

@@ -9,6 +9,7 @@
 //! 256 cases per run from a fixed seed in the normal suite; a long run is
 //! `PROPTEST_SEED=random PROPTEST_CASES=10000 cargo test --release --test pipeline`.
 
+mod common;
 use glam::Vec3;
 use packtrace::accel::build::bvh::BuildQuality;
 use packtrace::accel::{
@@ -19,20 +20,8 @@ use packtrace::render::{render, RenderOptions};
 use packtrace::scene::Scene;
 use proptest::prelude::*;
 
-fn cases() -> u32 {
-    std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(256)
-}
-
 fn seed() -> proptest::test_runner::RngSeed {
-    use proptest::test_runner::RngSeed;
-    match std::env::var("PROPTEST_SEED").ok().as_deref() {
-        Some("random") => RngSeed::Random,
-        Some(n) => RngSeed::Fixed(n.parse().expect("PROPTEST_SEED: a number or 'random'")),
-        None => RngSeed::Fixed(0x7069_7065),
-    }
+    common::seed(0x7069_7065)
 }
 
 /// One piece of a generated scene, in units of `scale` around `offset`.
@@ -111,7 +100,7 @@ fn rays_for(scene: &Scene, n: usize) -> RayBatch {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(), rng_seed: seed(), .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: common::cases(), rng_seed: seed(), .. ProptestConfig::default() })]
 
     #[test]
     fn generated_scenes_go_through_the_whole_pipeline(

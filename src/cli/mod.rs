@@ -5,15 +5,17 @@
 
 pub mod bench;
 pub mod check;
+pub mod trace;
+
+pub use trace::{occlude_parallel, read_rays_file, trace_parallel, Order, TraceArgs, TraceStats};
 
 use crate::accel::build::bvh::BuildQuality;
-use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::accel::{Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::io::npy;
 pub use crate::rays::RayKind;
 use crate::render::{render, RenderOptions};
 use crate::scene::{self, Limits, Scene};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use rayon::prelude::*;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -156,60 +158,6 @@ pub struct ExportArgs {
     pub load: LoadArgs,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum Order {
-    /// Trace in file order.
-    Given,
-    /// The wavefront's order, in queues of 64 k rays: sorted by its key unless a queue's rays
-    /// already come in runs of one key (then as given); hits come back in file order.
-    Sorted,
-}
-
-#[derive(Args, Debug)]
-pub struct TraceArgs {
-    /// Scene file (.toml) or mesh (.obj).
-    pub input: PathBuf,
-    /// Rays: .npy, float32 (N, 8): ox oy oz dx dy dz tnear tfar; `-` for standard input.
-    #[arg(long, value_name = "RAYS.npy")]
-    pub rays: PathBuf,
-    /// Hits: .npy, structured (t, u, v, prim); a miss is t = inf, prim = -1. `-` for
-    /// standard output; a symlink is written through, a device or FIFO straight, a regular
-    /// file replaced whole.
-    #[arg(short, long, value_name = "HITS.npy")]
-    pub output: PathBuf,
-    /// The tracer: our native BVH and kernels, or Embree 4 (feature `embree`).
-    #[arg(long, value_enum, default_value_t = Backend::Native)]
-    pub backend: Backend,
-    /// The order rays are traced in (hits always come back in file order).
-    #[arg(long, value_enum, default_value_t = Order::Given)]
-    pub order: Order,
-    /// Worker threads (0: all cores).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    /// Trace rays singly instead of as packets.
-    #[arg(long)]
-    pub single: bool,
-    /// Any-hit instead of the nearest hit: write OCC.npy, dtype |u1, shape (N,), 1 where
-    /// something lies in [tnear, tfar] (Embree: rtcOccluded1/16).
-    #[arg(long)]
-    pub occluded: bool,
-    /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
-    /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s, and with
-    /// --stats the counters.
-    #[arg(long)]
-    pub json: bool,
-    /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active
-    /// lanes per node visit (native backend; a separate counting pass over the same rays
-    /// after the timed one, so the timing pays nothing).
-    #[arg(long)]
-    pub stats: bool,
-    /// No summary line.
-    #[arg(short, long)]
-    pub quiet: bool,
-    #[command(flatten)]
-    pub load: LoadArgs,
-}
-
 #[derive(Args, Debug)]
 pub struct RaysArgs {
     /// What rays to make.
@@ -272,7 +220,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Command::Render(a) => cmd_render(a),
         Command::Export(a) => cmd_export(a),
-        Command::Trace(a) => cmd_trace(a),
+        Command::Trace(a) => trace::cmd_trace(a),
         Command::Rays(a) => cmd_rays(a),
         Command::Check(a) => check::run(a),
         Command::Bench(a) => bench::run(a),
@@ -419,250 +367,6 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
             scene.mesh.tris.len(),
             scene.mesh.positions.len()
         );
-    }
-    Ok(())
-}
-
-/// Reads a RAYS file (`-`: standard input); errors are bad input naming the file.
-pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
-    let max = npy::MAX_RAYS as u64 * 32 + 65536;
-    if p.as_os_str() == "-" {
-        use std::io::Read;
-        let mut bytes = Vec::new();
-        std::io::stdin()
-            .lock()
-            .take(max + 1)
-            .read_to_end(&mut bytes)
-            .map_err(|e| CliError::input(format!("standard input: cannot read: {e}")))?;
-        if bytes.len() as u64 > max {
-            return Err(CliError::input(format!(
-                "standard input: more than {} rays can take ({max} bytes)",
-                npy::MAX_RAYS
-            )));
-        }
-        return npy::read_rays(&bytes).map_err(|e| CliError::input(format!("standard input: {e}")));
-    }
-    // Refuse an oversized file before reading it into memory.
-    let len = std::fs::metadata(p)
-        .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?
-        .len();
-    if len > max {
-        return Err(CliError::input(format!(
-            "{}: {len} bytes is more than {} rays can take ({max} bytes)",
-            p.display(),
-            npy::MAX_RAYS
-        )));
-    }
-    let bytes = std::fs::read(p)
-        .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?;
-    npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))
-}
-
-/// Runs `work` over the batch in chunks on `threads` threads (0: all cores) and returns
-/// the chunks' answers in ray order. With `sorted`, each chunk is handed its
-/// [`queue_order`](crate::render::wavefront::queue_order) (the wavefront's: sorted unless
-/// coherent already); every chunk's coherence hint is decided from its own rays.
-fn trace_chunks<T: Send>(
-    rays: &RayBatch,
-    threads: usize,
-    sorted: bool,
-    work: impl Fn(&RayBatch, Option<&[u32]>, Coherence) -> T + Sync,
-) -> Vec<T> {
-    // Sorted queues are sorted one at a time, as the renderer does (a whole file at once
-    // misses the cache: ~100 ns/ray at 2 M rays against ~5 ns/ray in 64 k queues).
-    let chunk = if sorted { 1 << 16 } else { 4096 };
-    let chunks: Vec<(usize, usize)> = (0..rays.len())
-        .step_by(chunk)
-        .map(|s| (s, (s + chunk).min(rays.len())))
-        .collect();
-    let run = || {
-        chunks
-            .par_iter()
-            .map(|&(s, e)| {
-                let part = rays.range(s, e);
-                let order = sorted.then(|| crate::render::wavefront::queue_order(&part));
-                work(&part, order.flatten().as_deref(), Coherence::detect(&part))
-            })
-            .collect::<Vec<_>>()
-    };
-    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
-        Ok(p) => p.install(run),
-        Err(_) => run(),
-    }
-}
-
-/// Nearest hits of a batch on `threads` threads, in chunks ([`trace_chunks`]); `hits[i]`
-/// is ray `i`'s hit.
-pub fn trace_parallel(
-    accel: &dyn Intersector,
-    rays: &RayBatch,
-    mode: TraceMode,
-    threads: usize,
-    sorted: bool,
-) -> HitBatch {
-    let parts = trace_chunks(rays, threads, sorted, |part, order, coh| {
-        let mut h = HitBatch::default();
-        match order {
-            Some(o) => accel.intersect_ordered(part, o, &mut h, mode, coh),
-            None => accel.intersect(part, &mut h, mode, coh),
-        }
-        h
-    });
-    let mut out = HitBatch::default();
-    for p in parts {
-        out.t.extend(p.t);
-        out.u.extend(p.u);
-        out.v.extend(p.v);
-        out.prim.extend(p.prim);
-    }
-    out
-}
-
-/// Occlusion of a batch on `threads` threads, in chunks ([`trace_chunks`]).
-pub fn occlude_parallel(
-    accel: &dyn Intersector,
-    rays: &RayBatch,
-    mode: TraceMode,
-    threads: usize,
-    sorted: bool,
-) -> Vec<bool> {
-    let parts = trace_chunks(rays, threads, sorted, |part, order, coh| {
-        let mut o = Vec::new();
-        match order {
-            Some(ord) => accel.occluded_ordered(part, ord, &mut o, mode, coh),
-            None => accel.occluded(part, &mut o, mode, coh),
-        }
-        o
-    });
-    parts.concat()
-}
-
-/// Per-ray traversal counters of a trace (`--stats`): pbrt's `--stats` for our kernels.
-#[derive(Debug, serde::Serialize)]
-pub struct TraceStats {
-    pub rays: usize,
-    /// Node visits per ray (wide nodes for single rays and occlusion packets, BVH2 nodes or
-    /// frustum steps for nearest-hit packets).
-    pub nodes_per_ray: f64,
-    /// Triangle tests per ray (one triangle against one ray or one packet).
-    pub tris_per_ray: f64,
-    /// Mean active lanes per node visit (packets; 1 for single rays).
-    pub mean_active_lanes: f64,
-}
-
-impl TraceStats {
-    fn of(c: crate::accel::stats::Counters, rays: usize) -> Self {
-        let n = rays.max(1) as f64;
-        TraceStats {
-            rays,
-            nodes_per_ray: c.nodes as f64 / n,
-            tris_per_ray: c.tris as f64 / n,
-            mean_active_lanes: if c.nodes > 0 {
-                c.active_lanes as f64 / c.nodes as f64
-            } else {
-                0.0
-            },
-        }
-    }
-    fn line(&self) -> String {
-        format!(
-            "stats: {:.2} nodes/ray, {:.2} triangle tests/ray, {:.1} mean active lanes per node visit",
-            self.nodes_per_ray, self.tris_per_ray, self.mean_active_lanes
-        )
-    }
-}
-
-/// The counting pass of `--stats`: the native kernels' counting instantiation over the
-/// same rays, in 4 k-ray chunks with their own coherence hints, as the timed pass.
-fn trace_stats(
-    tris: &[[glam::Vec3; 3]],
-    rays: &RayBatch,
-    mode: TraceMode,
-    occluded: bool,
-) -> Result<TraceStats> {
-    let native = NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?;
-    let mut c = crate::accel::stats::Counters::default();
-    for s in (0..rays.len()).step_by(4096) {
-        let part = rays.range(s, (s + 4096).min(rays.len()));
-        c.add(&native.count(&part, mode, Coherence::detect(&part), occluded));
-    }
-    Ok(TraceStats::of(c, rays.len()))
-}
-
-fn cmd_trace(a: TraceArgs) -> Result<()> {
-    if a.json && crate::io::output::target(&a.output) == crate::io::output::Target::Stdout {
-        return Err(CliError::input(
-            "--json prints its summary on standard output, which `-o -` already takes: write the hits to a file, or drop --json",
-        ));
-    }
-    if a.stats && a.backend != Backend::Native {
-        return Err(CliError::input(
-            "--stats counts the native kernels' steps: use it with --backend native",
-        ));
-    }
-    check_output_dir(&a.output)?;
-    let scene = load_scene(&a.input, &a.load)?;
-    let rays = read_rays_file(&a.rays)?;
-    let tris = scene.triangles();
-    let tb = Instant::now();
-    let accel = build_backend(a.backend, &tris)?;
-    let build = tb.elapsed().as_secs_f64();
-    let mode = if a.single {
-        TraceMode::Single
-    } else {
-        TraceMode::Packets
-    };
-    let tt = Instant::now();
-    let sorted = matches!(a.order, Order::Sorted);
-    let hit_count = if a.occluded {
-        let occ = occlude_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
-        let trace = tt.elapsed();
-        write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
-        (occ.iter().filter(|&&o| o).count(), trace)
-    } else {
-        let hits = trace_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
-        let trace = tt.elapsed();
-        write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
-        (hits.prim.iter().filter(|&&p| p >= 0).count(), trace)
-    };
-    let (hit_count, trace) = (hit_count.0, hit_count.1.as_secs_f64());
-    let stats = if a.stats {
-        Some(trace_stats(&tris, &rays, mode, a.occluded)?)
-    } else {
-        None
-    };
-    let query = if a.occluded { "occluded" } else { "nearest" };
-    if a.json {
-        let mut j = serde_json::json!({
-            "backend": accel.name(),
-            "query": query,
-            "rays": rays.len(),
-            "hits": hit_count,
-            "triangles": tris.len(),
-            "build_seconds": build,
-            "trace_seconds": trace,
-            "mrays_per_s": rays.len() as f64 / trace.max(1e-12) / 1e6,
-        });
-        if let Some(s) = &stats {
-            j["stats"] = serde_json::to_value(s).expect("plain numbers");
-        }
-        println!("{j}");
-    } else if !a.quiet {
-        eprintln!(
-            "{}: {} rays, {} {}, {} triangles [{}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
-            a.output.display(),
-            rays.len(),
-            hit_count,
-            if a.occluded { "occluded" } else { "hits" },
-            tris.len(),
-            accel.name(),
-            build,
-            trace,
-            rays.len() as f64 / trace.max(1e-12) / 1e6
-        );
-        if let Some(s) = &stats {
-            eprintln!("{}", s.line());
-        }
     }
     Ok(())
 }

@@ -3,6 +3,7 @@
 
 pub mod bpt;
 pub mod error;
+mod keys;
 mod toml_scene;
 
 use crate::geometry::TriMesh;

@@ -245,7 +245,7 @@ enum Scale {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
-enum Kind {
+pub(super) enum Kind {
     Bezier,
     Mesh,
     Sphere,
@@ -255,7 +255,7 @@ enum Kind {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawObject {
+pub(super) struct RawObject {
     #[serde(rename = "type")]
     kind: Kind,
     name: Option<String>,
@@ -441,7 +441,7 @@ fn transform(o: &RawObject) -> Affine3A {
 
 impl RawObject {
     /// The type-specific keys this object sets, by name.
-    fn type_keys(&self) -> Vec<&'static str> {
+    pub(super) fn type_keys(&self) -> Vec<&'static str> {
         let set = [
             ("file", self.file.is_some()),
             ("patches", self.patches.is_some()),
@@ -457,63 +457,9 @@ impl RawObject {
         ];
         set.iter().filter(|(_, s)| *s).map(|(k, _)| *k).collect()
     }
-}
-
-/// The type-specific keys each object type takes (every type also takes `name`,
-/// `material`, `translate`, `rotate`, `scale` and `normals`).
-fn keys_of(kind: Kind) -> &'static [&'static str] {
-    match kind {
-        Kind::Bezier => &["file", "patches", "steps", "flatness", "max_steps"],
-        Kind::Mesh => &["file"],
-        Kind::Sphere => &["center", "radius", "rings", "segments"],
-        Kind::Plane => &["size", "steps"],
-        Kind::Quad => &["points", "steps"],
+    pub(super) fn kind(&self) -> Kind {
+        self.kind
     }
-}
-
-/// "Unknown keys are errors" per object type, and keys that would be silently ignored
-/// together: `steps` with `flatness` (one tessellation or the other), `max_steps` without
-/// `flatness` (it caps adaptive grids only).
-fn check_keys(o: &RawObject) -> Result<(), String> {
-    let allowed = keys_of(o.kind);
-    let kind = format!("{:?}", o.kind).to_lowercase();
-    for k in o.type_keys() {
-        if !allowed.contains(&k) {
-            return Err(format!(
-                "a {kind} object has no key `{k}` (its own keys: {}; and name, material, translate, rotate, scale, normals)",
-                allowed.join(", ")
-            ));
-        }
-    }
-    if o.kind == Kind::Bezier {
-        if o.steps.is_some() && o.flatness.is_some() {
-            return Err("`steps` (a uniform grid) and `flatness` (an adaptive one) exclude each other: give one".into());
-        }
-        if o.max_steps.is_some() && o.flatness.is_none() {
-            return Err(
-                "`max_steps` caps adaptive grids only: give `flatness` too, or drop it".into(),
-            );
-        }
-    }
-    Ok(())
-}
-
-/// The position of `key = ` in the object's text from `at`, for error messages; `at` when
-/// it cannot be found.
-fn key_position(text: &str, at: usize, key: &str) -> usize {
-    let rest = &text[at.min(text.len())..];
-    let end = rest.find("[[").filter(|&e| e > 0).unwrap_or(rest.len());
-    rest[..end]
-        .match_indices(key)
-        .find(|(i, _)| {
-            let before = rest[..*i].chars().next_back();
-            let after = rest[i + key.len()..].trim_start().starts_with('=');
-            matches!(
-                before,
-                None | Some('\n') | Some(' ') | Some('\t') | Some('{') | Some(',')
-            ) && after
-        })
-        .map_or(at, |(i, _)| at + i)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -528,10 +474,15 @@ fn object_mesh(
     so_far: u64,
 ) -> Result<TriMesh, SceneError> {
     let err = |msg: String| SceneError::at(path, text, at, msg);
-    if let Err(msg) = check_keys(o) {
+    if let Err(msg) = super::keys::check_keys(o) {
         // Point at the offending key where it can be found.
         let key = msg.split('`').nth(1).unwrap_or("");
-        return Err(SceneError::at(path, text, key_position(text, at, key), msg));
+        return Err(SceneError::at(
+            path,
+            text,
+            super::keys::key_position(text, at, key),
+            msg,
+        ));
     }
     if let Some(s) = &o.scale {
         let bad = match s.get_ref() {
@@ -642,11 +593,7 @@ fn object_mesh(
     Ok(mesh)
 }
 
+/// `f` relative to the scene file's folder `dir` (an absolute `f` as it is).
 fn resolve(dir: &Path, f: &str) -> PathBuf {
-    let p = Path::new(f);
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        dir.join(p)
-    }
+    dir.join(f) // Path::join keeps an absolute `f` whole
 }

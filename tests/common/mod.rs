@@ -7,6 +7,25 @@ use packtrace::math::rng::SplitMix;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// Cases per property test: `PROPTEST_CASES`, or 256 (the normal suite).
+pub fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256)
+}
+
+/// The property tests' seed: `PROPTEST_SEED=random`, `PROPTEST_SEED=N`, or `default`, so
+/// that CI is reproducible.
+pub fn seed(default: u64) -> proptest::test_runner::RngSeed {
+    use proptest::test_runner::RngSeed;
+    match std::env::var("PROPTEST_SEED").ok().as_deref() {
+        Some("random") => RngSeed::Random,
+        Some(n) => RngSeed::Fixed(n.parse().expect("PROPTEST_SEED: a number or 'random'")),
+        None => RngSeed::Fixed(default),
+    }
+}
+
 pub fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_packtrace"))
 }
