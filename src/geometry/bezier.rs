@@ -23,6 +23,13 @@ pub fn bernstein_deriv(t: f32) -> [f32; 4] {
     ]
 }
 
+/// The quadratic Bernstein basis `[B0, B1, B2]` at `t` (of the derivative's control points).
+#[inline]
+pub fn bernstein2(t: f32) -> [f32; 3] {
+    let s = 1.0 - t;
+    [s * s, 2.0 * t * s, t * t]
+}
+
 /// A cubic Bézier curve `C(t) = Σ c_i B_i(t)`.
 #[inline]
 pub fn curve(c: &[Vec3; 4], t: f32) -> Vec3 {
@@ -61,12 +68,27 @@ impl Patch {
         self.combine(bernstein(u), bernstein(v))
     }
 
-    /// `(∂Q/∂u, ∂Q/∂v)` at `(u, v)`.
+    /// `(∂Q/∂u, ∂Q/∂v)` at `(u, v)`, in the difference form of the derivative:
+    /// `∂Q/∂u = 3 Σᵢ Σⱼ (P_{i+1,j} − P_ij) B²ᵢ(u) B³ⱼ(v)`, and likewise along `v`. Along a
+    /// collapsed patch edge (all its control points one point P) the differences are exactly
+    /// zero, so the derivative across it is exactly zero; the basis-derivative form
+    /// `Σ B'ⱼ(v) P` sums to a residual of a few ulps times P instead, a bogus tangent along
+    /// P that made the pole normals of the teapot's lid knob point sideways (a pinwheel).
     pub fn derivs(&self, u: f32, v: f32) -> (Vec3, Vec3) {
-        (
-            self.combine(bernstein_deriv(u), bernstein(v)),
-            self.combine(bernstein(u), bernstein_deriv(v)),
-        )
+        let (bu3, bv3) = (bernstein(u), bernstein(v));
+        let (bu2, bv2) = (bernstein2(u), bernstein2(v));
+        let (mut du, mut dv) = (Vec3::ZERO, Vec3::ZERO);
+        for i in 0..4 {
+            for j in 0..4 {
+                if i < 3 {
+                    du += (self.cp(i + 1, j) - self.cp(i, j)) * (bu2[i] * bv3[j]);
+                }
+                if j < 3 {
+                    dv += (self.cp(i, j + 1) - self.cp(i, j)) * (bu3[i] * bv2[j]);
+                }
+            }
+        }
+        (du * 3.0, dv * 3.0)
     }
 
     /// Unit normal `∂Q/∂u × ∂Q/∂v`. Where that vanishes (a collapsed patch edge, as at the
@@ -175,6 +197,30 @@ mod tests {
 
     /// A patch whose `u = 0` row collapses to one point (like the teapot's lid top): the
     /// normal there is finite, unit, and the limit of the normals nearby.
+    /// Across a collapsed edge (all four control points one point, far from the origin so
+    /// that rounding would show) the derivative is exactly zero, and the normal there is
+    /// the patch's, not a residual's: with the first row of control points level with the
+    /// pole (a smooth pole, as the knob's top), it is the axis.
+    #[test]
+    fn derivative_across_a_collapsed_edge_is_exactly_zero() {
+        let pole = Vec3::new(0.1, 3.15, -7.3);
+        let mut p = [Vec3::ZERO; 16];
+        for i in 0..4 {
+            for j in 0..4 {
+                let a = j as f32 * 0.5;
+                let r = i as f32 * 0.4;
+                p[4 * i + j] = pole + Vec3::new(r * a.cos(), -0.1 * (i * i.saturating_sub(1)) as f32, r * a.sin());
+            }
+        }
+        let patch = Patch { p };
+        for v in [0.0, 0.13, 0.3, 0.71, 1.0] {
+            let (_, dv) = patch.derivs(0.0, v);
+            assert_eq!(dv, Vec3::ZERO, "v = {v}");
+            let n = patch.normal(0.0, v);
+            assert!(n.y.abs() > 0.999, "the pole's normal is the axis: {n} at v = {v}");
+        }
+    }
+
     #[test]
     fn degenerate_edge_normal_is_the_limit_normal() {
         let mut p = [Vec3::ZERO; 16];
