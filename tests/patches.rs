@@ -21,9 +21,21 @@ fn pole_normals(steps: u32) -> (f32, f32) {
         .positions
         .iter()
         .copied()
-        .fold(Vec3::splat(f32::NEG_INFINITY), |a, b| if b.y > a.y { b } else { a });
-    let at: Vec<usize> = (0..m.positions.len()).filter(|&i| m.positions[i] == top).collect();
-    assert!(at.len() >= 4, "four patches meet at the knob's top: {} vertices", at.len());
+        .fold(Vec3::splat(f32::NEG_INFINITY), |a, b| {
+            if b.y > a.y {
+                b
+            } else {
+                a
+            }
+        });
+    let at: Vec<usize> = (0..m.positions.len())
+        .filter(|&i| m.positions[i] == top)
+        .collect();
+    assert!(
+        at.len() >= 4,
+        "four patches meet at the knob's top: {} vertices",
+        at.len()
+    );
     let angle = |a: Vec3, b: Vec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
     let mut spread = 0.0f32;
     for &i in &at {
@@ -51,7 +63,13 @@ fn pole_normals(steps: u32) -> (f32, f32) {
 fn the_knob_pole_has_one_upright_normal_and_smooth_neighbours() {
     for (steps, max_neighbour) in [(6, 20.0), (12, 8.0), (64, 1.5)] {
         let (spread, neighbour) = pole_normals(steps);
-        assert!(spread < 0.1, "steps {steps}: normals at the pole spread {spread}°");
-        assert!(neighbour < max_neighbour, "steps {steps}: a neighbour leans {neighbour}°");
+        assert!(
+            spread < 0.1,
+            "steps {steps}: normals at the pole spread {spread}°"
+        );
+        assert!(
+            neighbour < max_neighbour,
+            "steps {steps}: a neighbour leans {neighbour}°"
+        );
     }
 }

@@ -209,7 +209,12 @@ mod tests {
             for j in 0..4 {
                 let a = j as f32 * 0.5;
                 let r = i as f32 * 0.4;
-                p[4 * i + j] = pole + Vec3::new(r * a.cos(), -0.1 * (i * i.saturating_sub(1)) as f32, r * a.sin());
+                p[4 * i + j] = pole
+                    + Vec3::new(
+                        r * a.cos(),
+                        -0.1 * (i * i.saturating_sub(1)) as f32,
+                        r * a.sin(),
+                    );
             }
         }
         let patch = Patch { p };
@@ -217,7 +222,10 @@ mod tests {
             let (_, dv) = patch.derivs(0.0, v);
             assert_eq!(dv, Vec3::ZERO, "v = {v}");
             let n = patch.normal(0.0, v);
-            assert!(n.y.abs() > 0.999, "the pole's normal is the axis: {n} at v = {v}");
+            assert!(
+                n.y.abs() > 0.999,
+                "the pole's normal is the axis: {n} at v = {v}"
+            );
         }
     }
 
