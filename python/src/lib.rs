@@ -4,9 +4,8 @@
 
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use packtrace::accel::build::bvh::BuildQuality;
-use packtrace::accel::{
-    Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode,
-};
+use packtrace::accel::{Intersector, NativeIntersector, Ray, RayBatch, TraceMode};
+use packtrace::cli::{occlude_parallel, trace_parallel};
 use packtrace::geometry::TriMesh;
 use packtrace::render::{render, RenderOptions};
 use pyo3::exceptions::PyValueError;
@@ -52,22 +51,6 @@ impl Scene {
             .map_err(value_err)?;
         Ok(Self { scene, accel })
     }
-}
-
-/// Traces in 4 k-ray chunks on all cores, each chunk's coherence decided from its rays.
-fn chunked<T: Send>(rays: &RayBatch, f: impl Fn(&RayBatch, Coherence) -> T + Sync) -> Vec<T> {
-    use rayon::prelude::*;
-    let chunks: Vec<(usize, usize)> = (0..rays.len())
-        .step_by(4096)
-        .map(|s| (s, (s + 4096).min(rays.len())))
-        .collect();
-    chunks
-        .par_iter()
-        .map(|&(s, e)| {
-            let part = rays.range(s, e);
-            f(&part, Coherence::detect(&part))
-        })
-        .collect()
 }
 
 #[pymethods]
@@ -135,20 +118,9 @@ impl Scene {
         Bound<'py, PyArray1<i32>>,
     )> {
         let b = ray_batch(&rays)?;
-        let parts = py.allow_threads(|| {
-            chunked(&b, |part, coh| {
-                let mut h = HitBatch::default();
-                self.accel.intersect(part, &mut h, TraceMode::Packets, coh);
-                h
-            })
-        });
-        let mut h = HitBatch::default();
-        for p in parts {
-            h.t.extend(p.t);
-            h.u.extend(p.u);
-            h.v.extend(p.v);
-            h.prim.extend(p.prim);
-        }
+        // The very driver of `packtrace trace`: 4 k-ray chunks on all cores, each chunk's
+        // coherence hint from its own rays, so the hits are the command's bit for bit.
+        let h = py.allow_threads(|| trace_parallel(&self.accel, &b, TraceMode::Packets, 0, false));
         Ok((
             PyArray1::from_vec_bound(py, h.t),
             PyArray1::from_vec_bound(py, h.u),
@@ -164,14 +136,9 @@ impl Scene {
         rays: PyReadonlyArray2<'py, f32>,
     ) -> PyResult<Bound<'py, PyArray1<u8>>> {
         let b = ray_batch(&rays)?;
-        let parts = py.allow_threads(|| {
-            chunked(&b, |part, coh| {
-                let mut o = Vec::new();
-                self.accel.occluded(part, &mut o, TraceMode::Packets, coh);
-                o
-            })
-        });
-        let occ: Vec<u8> = parts.concat().into_iter().map(u8::from).collect();
+        let occ =
+            py.allow_threads(|| occlude_parallel(&self.accel, &b, TraceMode::Packets, 0, false));
+        let occ: Vec<u8> = occ.into_iter().map(u8::from).collect();
         Ok(PyArray1::from_vec_bound(py, occ))
     }
 
