@@ -232,7 +232,39 @@ pub fn load_scene(path: &Path, load: &LoadArgs) -> Result<Scene> {
     scene::load(path, &load.limits()).map_err(CliError::input)
 }
 
+/// A built backend: the native one kept as itself, so `--stats` counts through the very
+/// BVH that was traced instead of building a second one.
+pub enum Built {
+    Native(NativeIntersector),
+    Other(Box<dyn Intersector>),
+}
+
+impl Built {
+    pub fn get(&self) -> &dyn Intersector {
+        match self {
+            Built::Native(n) => n,
+            Built::Other(b) => b.as_ref(),
+        }
+    }
+    pub fn native(&self) -> Option<&NativeIntersector> {
+        match self {
+            Built::Native(n) => Some(n),
+            Built::Other(_) => None,
+        }
+    }
+}
+
 /// Builds the chosen backend over the scene's triangles.
+pub fn build(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Built> {
+    match backend {
+        Backend::Native => Ok(Built::Native(
+            NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?,
+        )),
+        _ => build_backend(backend, tris).map(Built::Other),
+    }
+}
+
+/// Builds the chosen backend over the scene's triangles, behind the trait.
 pub fn build_backend(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Box<dyn Intersector>> {
     match backend {
         Backend::Native => Ok(Box::new(NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?)),
@@ -306,14 +338,13 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     }
     let tris = scene.triangles();
     let tb = Instant::now();
-    let accel = build_backend(a.backend, &tris)?;
+    let built = build(a.backend, &tris)?;
+    let accel = built.get();
     let build = tb.elapsed().as_secs_f64();
-    let (film, st) = render(&scene, accel.as_ref(), &o);
+    let (film, st) = render(&scene, accel, &o);
     film.save(&a.output).map_err(CliError::runtime)?;
-    let stats = if a.stats {
-        let native =
-            NativeIntersector::new(&tris, BuildQuality::default()).map_err(CliError::input)?;
-        let counting = crate::accel::backends::native::Counting::new(&native);
+    let stats = if let (true, Some(native)) = (a.stats, built.native()) {
+        let counting = crate::accel::backends::native::Counting::new(native);
         let quiet = RenderOptions {
             progress: false,
             ..o.clone()

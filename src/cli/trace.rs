@@ -1,10 +1,7 @@
 //! `packtrace trace`: a ray file through either backend, nearest hits or occlusion, in
 //! chunks on all cores, each chunk's coherence hint decided from its own rays.
 
-use super::{
-    build_backend, check_output_dir, load_scene, write_output, Backend, CliError, LoadArgs, Result,
-};
-use crate::accel::build::bvh::BuildQuality;
+use super::{check_output_dir, load_scene, write_output, Backend, CliError, LoadArgs, Result};
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::io::npy;
 use clap::{Args, ValueEnum};
@@ -218,18 +215,17 @@ impl TraceStats {
 /// The counting pass of `--stats`: the native kernels' counting instantiation over the
 /// same rays, in 4 k-ray chunks with their own coherence hints, as the timed pass.
 fn trace_stats(
-    tris: &[[glam::Vec3; 3]],
+    native: &NativeIntersector,
     rays: &RayBatch,
     mode: TraceMode,
     occluded: bool,
-) -> Result<TraceStats> {
-    let native = NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?;
+) -> TraceStats {
     let mut c = crate::accel::stats::Counters::default();
     for s in (0..rays.len()).step_by(4096) {
         let part = rays.range(s, (s + 4096).min(rays.len()));
         c.add(&native.count(&part, mode, Coherence::detect(&part), occluded));
     }
-    Ok(TraceStats::of(c, rays.len()))
+    TraceStats::of(c, rays.len())
 }
 
 pub fn cmd_trace(a: TraceArgs) -> Result<()> {
@@ -248,7 +244,8 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
     let rays = read_rays_file(&a.rays)?;
     let tris = scene.triangles();
     let tb = Instant::now();
-    let accel = build_backend(a.backend, &tris)?;
+    let built = super::build(a.backend, &tris)?;
+    let accel = built.get();
     let build = tb.elapsed().as_secs_f64();
     let mode = if a.single {
         TraceMode::Single
@@ -258,22 +255,22 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
     let tt = Instant::now();
     let sorted = matches!(a.order, Order::Sorted);
     let hit_count = if a.occluded {
-        let occ = occlude_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
+        let occ = occlude_parallel(accel, &rays, mode, a.threads, sorted);
         let trace = tt.elapsed();
         write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
         (occ.iter().filter(|&&o| o).count(), trace)
     } else {
-        let hits = trace_parallel(accel.as_ref(), &rays, mode, a.threads, sorted);
+        let hits = trace_parallel(accel, &rays, mode, a.threads, sorted);
         let trace = tt.elapsed();
         write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
         (hits.prim.iter().filter(|&&p| p >= 0).count(), trace)
     };
     let (hit_count, trace) = (hit_count.0, hit_count.1.as_secs_f64());
-    let stats = if a.stats {
-        Some(trace_stats(&tris, &rays, mode, a.occluded)?)
-    } else {
-        None
-    };
+    // --stats is refused up front for other backends, so the native BVH is at hand.
+    let stats = built
+        .native()
+        .filter(|_| a.stats)
+        .map(|n| trace_stats(n, &rays, mode, a.occluded));
     let query = if a.occluded { "occluded" } else { "nearest" };
     if a.json {
         let mut j = serde_json::json!({
