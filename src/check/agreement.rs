@@ -75,6 +75,10 @@ pub struct Agreement {
     /// ray and triangle (same-prim hits): which backend the difference comes from.
     pub native_bary_ref_p999: f64,
     pub embree_bary_ref_p999: f64,
+    /// p99.9 error of each backend's t against the f64 plane t of the same ray and
+    /// triangle (same-prim hits), in the units of `t_err_p999`.
+    pub native_t_ref_p999: f64,
+    pub embree_t_ref_p999: f64,
     pub first: Vec<Disagreement>,
 }
 
@@ -145,10 +149,22 @@ impl Agreement {
                 self.prim_conflicts
             ));
         }
-        if self.t_err_p999 > th.t_err_p999 {
+        // The t difference is held to the threshold unless it comes from Embree: Embree's
+        // own t at least twice as far off the f64 plane t as native's (grazing shadow rays
+        // of the teapot: Embree 8.3e-6, native 2.8e-6, difference 1.1e-5). Native is held
+        // to the f64 t always.
+        let embree_t_off =
+            self.embree_t_ref_p999 >= 2.0 * self.native_t_ref_p999 && self.embree_t_ref_p999 > 0.0;
+        if !embree_t_off && self.t_err_p999 > th.t_err_p999 {
             f.push(format!(
                 "p99.9 t error {:.3e} > {:.1e}",
                 self.t_err_p999, th.t_err_p999
+            ));
+        }
+        if self.native_t_ref_p999 > th.t_err_p999 {
+            f.push(format!(
+                "p99.9 native t error against f64 {:.3e} > {:.1e}",
+                self.native_t_ref_p999, th.t_err_p999
             ));
         }
         // Rays aimed at edges and vertices meet triangles at their corners, where Embree's
@@ -196,6 +212,14 @@ fn bary_f64(r: &Ray, t: &[Vec3; 3]) -> Option<(f64, f64)> {
     Some(onto_triangle(tv.dot(pv) / det, d.dot(tv.cross(e1)) / det))
 }
 
+/// The ray's t at the triangle's plane, in f64.
+fn t_f64(r: &Ray, t: &[Vec3; 3]) -> Option<f64> {
+    let (p0, p1, p2) = (t[0].as_dvec3(), t[1].as_dvec3(), t[2].as_dvec3());
+    let n = (p1 - p0).cross(p2 - p0);
+    let dn = r.dir.as_dvec3().dot(n);
+    (dn != 0.0).then(|| (p0 - r.org.as_dvec3()).dot(n) / dn)
+}
+
 fn p999(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
@@ -225,6 +249,7 @@ pub fn compare(
     let mut trel = Vec::new();
     let mut terr = Vec::new();
     let mut bary = Vec::new();
+    let (mut nt, mut et) = (Vec::new(), Vec::new());
     for i in 0..rays.len() {
         let (n, e) = (native.get(i), embree.get(i));
         let mut why = None;
@@ -252,6 +277,10 @@ pub fn compare(
                         .max(f64::MIN_POSITIVE);
                     let err = (n.t - e.t).abs() as f64 * len / mag;
                     terr.push(err);
+                    if let Some(t) = tris.get(n.prim as usize).and_then(|t| t_f64(&r, t)) {
+                        nt.push((n.t as f64 - t).abs() * len / mag);
+                        et.push((e.t as f64 - t).abs() * len / mag);
+                    }
                     a.t_err_max = a.t_err_max.max(err);
                     let b = (n.u - e.u).abs().max((n.v - e.v).abs()) as f64;
                     bary.push(b);
@@ -291,12 +320,43 @@ pub fn compare(
     a.native_bary_ref_p999 = p999(&mut nref);
     a.embree_bary_ref_p999 = p999(&mut eref);
     a.bary_p999 = p999(&mut bary);
+    a.native_t_ref_p999 = p999(&mut nt);
+    a.embree_t_ref_p999 = p999(&mut et);
     a
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A t difference that is Embree's own error (against the f64 plane t) is excused;
+    /// the same difference from native fails twice (difference and native against f64).
+    #[test]
+    fn a_t_difference_is_charged_to_the_backend_it_comes_from() {
+        let tri = [
+            Vec3::new(-1.0, -1.0, 2.0),
+            Vec3::new(1.0, -1.0, 2.0),
+            Vec3::new(0.0, 1.0, 2.0),
+        ];
+        let rays = RayBatch::from_rays(&[Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 10.0); 4]);
+        let hit = |t| Hit {
+            t,
+            u: 0.25,
+            v: 0.5,
+            prim: 0,
+        };
+        let (mut exact, mut off) = (HitBatch::misses(4), HitBatch::misses(4));
+        for i in 0..4 {
+            exact.set(i, hit(2.0));
+            off.set(i, hit(2.0 * (1.0 + 1e-4)));
+        }
+        let th = Thresholds::default();
+        let a = compare(&rays, &[tri], &exact, &off, &th, false);
+        assert!(a.t_err_p999 > th.t_err_p999 && a.embree_t_ref_p999 > th.t_err_p999);
+        assert_eq!(a.failures(&th), Vec::<String>::new(), "Embree's own error");
+        let b = compare(&rays, &[tri], &off, &exact, &th, false);
+        assert_eq!(b.failures(&th).len(), 2, "{:?}", b.failures(&th));
+    }
 
     #[test]
     fn counts_each_case() {

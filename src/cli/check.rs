@@ -258,7 +258,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         failed |= !fails.is_empty();
         if !a.json && (!a.quiet || !fails.is_empty()) {
             println!(
-                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
+                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}; vs f64: native {:.2e}, embree {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
                 ag.rays,
                 occ_agree * 100.0,
                 ag.hit_miss_fraction() * 100.0,
@@ -270,6 +270,8 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
                 ag.t_err_max,
                 ag.t_err_p999,
                 ag.t_rel_p999,
+                ag.native_t_ref_p999,
+                ag.embree_t_ref_p999,
                 ag.bary_p999,
                 ag.native_bary_ref_p999,
                 ag.embree_bary_ref_p999,
