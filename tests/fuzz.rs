@@ -20,7 +20,7 @@ fn limits() -> Limits {
     // A small budget: a generated scene may ask for huge tessellations.
     Limits {
         max_triangles: 200_000,
-        steps_override: None,
+        ..Limits::default()
     }
 }
 

@@ -36,8 +36,12 @@ fn assert_no_leak(name: &str, scene: &packtrace::scene::Scene, n: usize) {
     for mode in [TraceMode::Packets, TraceMode::Single] {
         let mut h = HitBatch::default();
         acc.intersect(&rays, &mut h, mode, Coherence::Incoherent);
+        // A ray that slips through hits the far side of the surface (t ≥ 1.01 on these
+        // objects) or nothing. A ray grazing the fan at its target vertex hits it within
+        // f32 conditioning of t, which at grazing incidence exceeds 1e-5: teapot steps 12,
+        // a vertex target hit at t = 1.0000103 on the one fan triangle f32 finds inside.
         let leaks: Vec<usize> = (0..rays.len())
-            .filter(|&i| h.t[i].is_nan() || h.t[i] > 1.0 + 1e-5)
+            .filter(|&i| h.t[i].is_nan() || h.t[i] > 1.0 + 1e-4)
             .collect();
         assert!(
             leaks.is_empty(),

@@ -99,6 +99,7 @@ impl LoadArgs {
         Limits {
             max_triangles: self.max_triangles,
             steps_override: self.steps,
+            refine_all: false,
         }
     }
 }
@@ -131,6 +132,11 @@ pub struct RenderArgs {
     /// Trace rays singly instead of as packets (for comparison).
     #[arg(long)]
     pub single: bool,
+    /// Move every hit on a Bézier object onto its bicubic surface by Newton steps, and shade
+    /// it with the exact normal ∂Q/∂u × ∂Q/∂v (as `refine = true` on each Bézier object).
+    /// Silhouettes stay those of the tessellation.
+    #[arg(long)]
+    pub refine: bool,
     /// No progress bar and no summary line.
     #[arg(short, long)]
     pub quiet: bool,
@@ -229,7 +235,16 @@ pub fn run(cli: Cli) -> Result<()> {
 
 /// Loads a scene or mesh; errors are bad input.
 pub fn load_scene(path: &Path, load: &LoadArgs) -> Result<Scene> {
-    scene::load(path, &load.limits()).map_err(CliError::input)
+    load_scene_refined(path, load, false)
+}
+
+/// [`load_scene`], with `--refine` turning refinement on for every Bézier object.
+pub fn load_scene_refined(path: &Path, load: &LoadArgs, refine: bool) -> Result<Scene> {
+    let limits = Limits {
+        refine_all: refine,
+        ..load.limits()
+    };
+    scene::load(path, &limits).map_err(CliError::input)
 }
 
 /// A built backend: the native one kept as itself, so `--stats` counts through the very
@@ -314,7 +329,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     }
     check_output_dir(&a.output)?;
     let t0 = Instant::now();
-    let scene = load_scene(&a.scene, &a.load)?;
+    let scene = load_scene_refined(&a.scene, &a.load, a.refine)?;
     let mut o = RenderOptions::from_scene(&scene);
     o.width = a.width.unwrap_or(o.width);
     o.height = a.height.unwrap_or(o.height);

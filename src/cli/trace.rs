@@ -1,7 +1,9 @@
 //! `packtrace trace`: a ray file through either backend, nearest hits or occlusion, in
 //! chunks on all cores, each chunk's coherence hint decided from its own rays.
 
-use super::{check_output_dir, load_scene, write_output, Backend, CliError, LoadArgs, Result};
+use super::{
+    check_output_dir, load_scene_refined, write_output, Backend, CliError, LoadArgs, Result,
+};
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::io::npy;
 use clap::{Args, ValueEnum};
@@ -46,6 +48,11 @@ pub struct TraceArgs {
     /// something lies in [tnear, tfar] (Embree: rtcOccluded1/16).
     #[arg(long)]
     pub occluded: bool,
+    /// Move every hit on a Bézier object onto its bicubic surface by Newton steps and write
+    /// that t (as `refine = true` on each Bézier object); u, v and prim stay the triangle's,
+    /// so `check` still compares like with like. Not with --occluded.
+    #[arg(long)]
+    pub refine: bool,
     /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
     /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s, and with
     /// --stats the counters.
@@ -239,8 +246,13 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
             "--stats counts the native kernels' steps: use it with --backend native",
         ));
     }
+    if a.refine && a.occluded {
+        return Err(CliError::input(
+            "--refine moves nearest hits onto the surface, and --occluded reports no hit to move: drop one",
+        ));
+    }
     check_output_dir(&a.output)?;
-    let scene = load_scene(&a.input, &a.load)?;
+    let scene = load_scene_refined(&a.input, &a.load, a.refine)?;
     let rays = read_rays_file(&a.rays)?;
     let tris = scene.triangles();
     let tb = Instant::now();
@@ -254,14 +266,18 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
     };
     let tt = Instant::now();
     let sorted = matches!(a.order, Order::Sorted);
+    let (mut refined, mut refine_seconds) = (0usize, 0.0f64);
     let hit_count = if a.occluded {
         let occ = occlude_parallel(accel, &rays, mode, a.threads, sorted);
         let trace = tt.elapsed();
         write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
         (occ.iter().filter(|&&o| o).count(), trace)
     } else {
-        let hits = trace_parallel(accel, &rays, mode, a.threads, sorted);
+        let mut hits = trace_parallel(accel, &rays, mode, a.threads, sorted);
         let trace = tt.elapsed();
+        let tr = Instant::now();
+        refined = scene.refine_hits(&rays, &mut hits);
+        refine_seconds = tr.elapsed().as_secs_f64();
         write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
         (hits.prim.iter().filter(|&&p| p >= 0).count(), trace)
     };
@@ -286,6 +302,10 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
         if let Some(s) = &stats {
             j["stats"] = serde_json::to_value(s).expect("plain numbers");
         }
+        if !scene.patches.is_empty() {
+            j["refined"] = refined.into();
+            j["refine_seconds"] = refine_seconds.into();
+        }
         println!("{j}");
     } else if !a.quiet {
         eprintln!(
@@ -300,6 +320,12 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
             trace,
             rays.len() as f64 / trace.max(1e-12) / 1e6
         );
+        if !scene.patches.is_empty() {
+            eprintln!(
+                "refine: {refined} of {hit_count} hits moved onto the bicubic surface in {refine_seconds:.3} s ({:.0} ns per hit)",
+                refine_seconds * 1e9 / hit_count.max(1) as f64
+            );
+        }
         if let Some(s) = &stats {
             eprintln!("{}", s.line());
         }

@@ -7,12 +7,16 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 
 /// Triangles over shared vertices. Invariant: every index is `< positions.len()` and
-/// `normals.len() == positions.len()`; normals are unit length.
+/// `normals.len() == positions.len()`; normals are unit length; `uv` is empty or as long
+/// as `positions`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TriMesh {
     pub positions: Vec<Vec3>,
     pub normals: Vec<Vec3>,
     pub tris: Vec<[u32; 3]>,
+    /// Each vertex's `(u, v)` on the patch it was tessellated from (empty for meshes that
+    /// come from no patch; zeros for such vertices in a mesh appended to one that has them).
+    pub uv: Vec<[f32; 2]>,
 }
 
 /// How shading normals are made.
@@ -42,6 +46,12 @@ impl TriMesh {
     /// Appends `other`, offsetting its indices.
     pub fn append(&mut self, other: &TriMesh) {
         let base = self.positions.len() as u32;
+        if !self.uv.is_empty() || !other.uv.is_empty() {
+            self.uv.resize(self.positions.len(), [0.0; 2]);
+            self.uv.extend_from_slice(&other.uv);
+            self.uv
+                .resize(self.positions.len() + other.positions.len(), [0.0; 2]);
+        }
         self.positions.extend_from_slice(&other.positions);
         self.normals.extend_from_slice(&other.normals);
         self.tris
@@ -123,6 +133,9 @@ impl TriMesh {
             let base = out.positions.len() as u32;
             out.positions.extend_from_slice(&p);
             out.normals.extend_from_slice(&[n; 3]);
+            if !self.uv.is_empty() {
+                out.uv.extend(self.tris[i].map(|v| self.uv[v as usize]));
+            }
             out.tris.push([base, base + 1, base + 2]);
         }
         *self = out;
@@ -256,6 +269,7 @@ mod tests {
             ],
             normals: vec![Vec3::Z; 3],
             tris: vec![[0, 1, 2], [2, 1, 0]],
+            uv: Vec::new(),
         };
         let back = parse_obj(&write_obj(&m)).unwrap();
         assert_eq!(back.tris, m.tris);

@@ -3,6 +3,8 @@
 
 pub mod bezier;
 pub mod mesh;
+pub mod orient;
+pub mod refine;
 pub mod shapes;
 pub mod tessellate;
 

@@ -162,6 +162,7 @@ pub fn tessellate_patch(p: &Patch, t: &Tessellation) -> TriMesh {
             };
             m.positions.push(pos);
             m.normals.push(p.normal(u, v));
+            m.uv.push([u, v]);
         }
     }
     let id = |a: u32, b: u32| a * (nv + 1) + b;
@@ -175,13 +176,17 @@ pub fn tessellate_patch(p: &Patch, t: &Tessellation) -> TriMesh {
     m
 }
 
-/// Tessellates every patch into one mesh (patch order, then grid order).
-pub fn tessellate(patches: &[Patch], t: &Tessellation) -> TriMesh {
+/// Tessellates every patch into one mesh (patch order, then grid order), with each
+/// triangle's patch index (into `patches`) beside it.
+pub fn tessellate(patches: &[Patch], t: &Tessellation) -> (TriMesh, Vec<u32>) {
     let mut m = TriMesh::default();
-    for p in patches {
-        m.append(&tessellate_patch(p, t));
+    let mut tri_patch = Vec::new();
+    for (k, p) in patches.iter().enumerate() {
+        let part = tessellate_patch(p, t);
+        tri_patch.extend(std::iter::repeat_n(k as u32, part.tris.len()));
+        m.append(&part);
     }
-    m
+    (m, tri_patch)
 }
 
 #[cfg(test)]
@@ -237,7 +242,7 @@ mod tests {
 
     #[test]
     fn uniform_seam_is_watertight() {
-        let m = tessellate(&pair(), &Tessellation::Uniform { steps: 7 });
+        let (m, _) = tessellate(&pair(), &Tessellation::Uniform { steps: 7 });
         assert_crack_free(&m);
     }
 
@@ -253,10 +258,10 @@ mod tests {
             t.grid(&pr[1]).0,
             "the test needs different grids"
         );
-        let m = tessellate(&pr, &t);
+        let (m, _) = tessellate(&pr, &t);
         assert_crack_free(&m);
         // A looser tolerance cuts fewer triangles.
-        let coarse = tessellate(
+        let (coarse, _) = tessellate(
             &pr,
             &Tessellation::Adaptive {
                 flatness: 0.2,
@@ -268,7 +273,7 @@ mod tests {
 
     #[test]
     fn normals_are_unit_and_agree_with_winding() {
-        let m = tessellate(&pair(), &Tessellation::Uniform { steps: 6 });
+        let (m, _) = tessellate(&pair(), &Tessellation::Uniform { steps: 6 });
         for i in 0..m.tris.len() {
             let p = m.triangle(i);
             let ng = (p[1] - p[0]).cross(p[2] - p[0]);

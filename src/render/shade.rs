@@ -44,12 +44,19 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
         .max(Vec3::splat(floor));
     let obj = &scene.objects[scene.tri_object[prim] as usize];
     let raw_ng = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
+    // Refined hits (`refine`) shade with the exact normal at the point on the bicubic
+    // surface, and texture there; rays still leave from the triangle's point, the surface
+    // they are traced against.
+    let exact = scene.refine_hit(ray, hit);
     let ns_raw = if obj.flat {
         raw_ng
+    } else if let Some(e) = exact {
+        e.n
     } else {
         let [n0, n1, n2] = tri.map(|i| scene.mesh.normals[i as usize]);
         (n0 * w + n1 * hit.u + n2 * hit.v).normalize_or(raw_ng)
     };
+    let p_shade = exact.map_or(p, |e| e.p);
     let entering = raw_ng.dot(ray.dir) < 0.0;
     let ng = if entering { raw_ng } else { -raw_ng };
     // Shading normal on the same side as the geometric one.
@@ -60,7 +67,7 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
     };
     let m = &scene.materials[obj.material];
     let color = match &m.texture {
-        Some(t) => super::texture::eval(t, obj.world_to_object.transform_point3(p)),
+        Some(t) => super::texture::eval(t, obj.world_to_object.transform_point3(p_shade)),
         None => m.color,
     };
     Surface {

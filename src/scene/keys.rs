@@ -7,7 +7,14 @@ use super::toml_scene::{Kind, RawObject};
 /// `material`, `translate`, `rotate`, `scale` and `normals`).
 fn keys_of(kind: Kind) -> &'static [&'static str] {
     match kind {
-        Kind::Bezier => &["file", "patches", "steps", "flatness", "max_steps"],
+        Kind::Bezier => &[
+            "file",
+            "patches",
+            "steps",
+            "flatness",
+            "max_steps",
+            "refine",
+        ],
         Kind::Mesh => &["file"],
         Kind::Sphere => &["center", "radius", "rings", "segments"],
         Kind::Plane => &["size", "steps"],

@@ -6,6 +6,12 @@ pub mod error;
 mod keys;
 mod toml_scene;
 
+use crate::accel::backends::native::NativeIntersector;
+use crate::accel::build::bvh::BuildQuality;
+use crate::accel::{Hit, HitBatch, Intersector, Ray, RayBatch};
+use crate::geometry::orient::{orient_outward, Orientation};
+use crate::geometry::refine::{refine, SurfaceHit};
+use crate::geometry::Patch;
 use crate::geometry::TriMesh;
 use glam::{Affine3A, Vec3};
 use std::path::Path;
@@ -124,9 +130,82 @@ pub struct Scene {
     pub mesh: TriMesh,
     /// `tri_object[prim]` = index into `objects`.
     pub tri_object: Vec<u32>,
+    /// The world-space patches of the objects whose hits are refined onto the bicubic
+    /// surface (`refine = true` or `--refine`); empty when none are.
+    pub patches: Vec<Patch>,
+    /// `tri_patch[prim]` = index into `patches`, or [`NO_PATCH`]; empty when `patches` is.
+    /// The corner patch parameters are `mesh.uv` of the triangle's vertices.
+    pub tri_patch: Vec<u32>,
 }
 
+/// A triangle that is not refined.
+pub const NO_PATCH: u32 = u32::MAX;
+
 impl Scene {
+    /// Appends the patch references of the next object's triangles (`tri_patch` indexes
+    /// `patches`; [`NO_PATCH`] for unrefined triangles).
+    pub(crate) fn add_patches(&mut self, patches: &[Patch], tri_patch: &[u32]) {
+        let base = self.patches.len() as u32;
+        self.patches.extend_from_slice(patches);
+        self.tri_patch.extend(tri_patch.iter().map(|&k| {
+            if k == NO_PATCH {
+                NO_PATCH
+            } else {
+                base + k
+            }
+        }));
+    }
+
+    /// The hit moved onto the bicubic surface of its patch ([`refine`]), when its triangle
+    /// is refined and Newton converges; `None` keeps the triangle hit.
+    pub fn refine_hit(&self, ray: &Ray, hit: &Hit) -> Option<SurfaceHit> {
+        let prim = usize::try_from(hit.prim).ok()?;
+        let k = *self.tri_patch.get(prim)?;
+        if k == NO_PATCH {
+            return None;
+        }
+        let tri = self.mesh.tris[prim];
+        let [a, b, c] = tri.map(|i| self.mesh.uv[i as usize]);
+        let w = 1.0 - hit.u - hit.v;
+        let uv0 = [
+            w * a[0] + hit.u * b[0] + hit.v * c[0],
+            w * a[1] + hit.u * b[1] + hit.v * c[1],
+        ];
+        let [p0, p1, p2] = tri.map(|i| self.mesh.positions[i as usize]);
+        // The tessellation lies within a triangle's size of the surface.
+        let reach = 2.0
+            * (p1 - p0)
+                .length()
+                .max((p2 - p1).length())
+                .max((p0 - p2).length());
+        refine(
+            &self.patches[k as usize],
+            uv0,
+            ray.org,
+            ray.dir,
+            hit.t,
+            (ray.tnear, ray.tfar),
+            reach,
+        )
+    }
+
+    /// Replaces the `t` of every refined hit of a batch by its refined `t` (`trace
+    /// --refine`); `u, v, prim` stay the triangle's. Returns how many were refined.
+    pub fn refine_hits(&self, rays: &RayBatch, hits: &mut HitBatch) -> usize {
+        if self.patches.is_empty() {
+            return 0;
+        }
+        let mut n = 0;
+        for i in 0..hits.t.len() {
+            let h = hits.get(i);
+            if let Some(s) = self.refine_hit(&rays.get(i), &h) {
+                hits.t[i] = s.t;
+                n += 1;
+            }
+        }
+        n
+    }
+
     /// The triangles in prim order, as the intersectors take them.
     pub fn triangles(&self) -> Vec<[Vec3; 3]> {
         (0..self.mesh.tris.len())
@@ -173,6 +252,8 @@ impl Scene {
             }],
             mesh,
             tri_object: vec![0; n],
+            patches: Vec::new(),
+            tri_patch: Vec::new(),
         };
         let (lo, hi) = s.bounds();
         if lo.is_finite() && hi.is_finite() {
@@ -187,6 +268,23 @@ impl Scene {
         }
         s
     }
+}
+
+/// Winds an object's mesh consistently and outward ([`orient_outward`]), voting with rays
+/// traced by the native backend over the mesh alone.
+pub fn orient(mesh: &mut TriMesh) -> Orientation {
+    orient_outward(mesh, |m, rays| {
+        let tris: Vec<[Vec3; 3]> = (0..m.tris.len()).map(|i| m.triangle(i)).collect();
+        let Ok(accel) = NativeIntersector::new(&tris, BuildQuality::Fast) else {
+            return Vec::new();
+        };
+        rays.iter()
+            .map(|r| {
+                let h = accel.intersect1(&Ray::new(r.org, r.dir, 0.0, f32::INFINITY));
+                h.is_hit().then_some(h.prim as u32)
+            })
+            .collect()
+    })
 }
 
 /// Loads a `.toml` scene, or an `.obj` mesh as a bare scene.

@@ -5,6 +5,7 @@ use super::bpt::parse_bpt;
 use super::error::SceneError;
 use super::{
     load_obj, read_text, Camera, Light, Material, Object, Scene, Settings, Texture, TextureKind,
+    NO_PATCH,
 };
 use crate::geometry::mesh::NormalMode;
 use crate::geometry::tessellate::{tessellate, Tessellation};
@@ -24,6 +25,9 @@ pub struct Limits {
     /// Tessellate every Bézier object on a uniform grid of this many steps instead of its
     /// own setting (benchmarks at a chosen triangle count).
     pub steps_override: Option<u32>,
+    /// Refine the hits of every Bézier object onto its bicubic surface (`--refine`), as if
+    /// each said `refine = true`.
+    pub refine_all: bool,
 }
 
 impl Default for Limits {
@@ -31,6 +35,7 @@ impl Default for Limits {
         Self {
             max_triangles: 20_000_000,
             steps_override: None,
+            refine_all: false,
         }
     }
 }
@@ -271,6 +276,8 @@ pub(super) struct RawObject {
     steps: Option<N<1, MAX_STEPS>>,
     flatness: Option<Pos>,
     max_steps: Option<N<1, MAX_STEPS>>,
+    /// Move hits onto the bicubic surface by Newton steps (bezier only).
+    refine: Option<bool>,
     // sphere
     center: Option<V3>,
     radius: Option<Pos>,
@@ -368,6 +375,8 @@ fn build(
         objects: Vec::new(),
         mesh: TriMesh::default(),
         tri_object: Vec::new(),
+        patches: Vec::new(),
+        tri_patch: Vec::new(),
     };
     for (k, o) in raw.objects.into_iter().enumerate() {
         let at = o.span().start;
@@ -395,7 +404,8 @@ fn build(
             .clone()
             .unwrap_or_else(|| format!("object {} ({:?})", k + 1, o.kind).to_lowercase());
         let mode = o.normals.unwrap_or_default();
-        let mut mesh = object_mesh(
+        let refine = o.refine.unwrap_or(false) || limits.refine_all;
+        let (mut mesh, patches) = object_mesh(
             &o,
             &xf,
             path,
@@ -405,7 +415,14 @@ fn build(
             at,
             scene.mesh.tris.len() as u64,
         )?;
+        if matches!(o.kind, Kind::Bezier | Kind::Mesh | Kind::Sphere) {
+            super::orient(&mut mesh);
+        }
         mesh.apply_normal_mode(mode);
+        match patches {
+            Some((patches, tri_patch)) if refine => scene.add_patches(&patches, &tri_patch),
+            _ => scene.add_patches(&[], &vec![NO_PATCH; mesh.tris.len()]),
+        }
         let obj = scene.objects.len() as u32;
         scene
             .tri_object
@@ -417,6 +434,10 @@ fn build(
             world_to_object: xf.inverse(),
             flat: mode == NormalMode::Flat,
         });
+    }
+    if scene.patches.is_empty() {
+        scene.tri_patch = Vec::new();
+        scene.mesh.uv = Vec::new();
     }
     Ok(scene)
 }
@@ -448,6 +469,7 @@ impl RawObject {
             ("steps", self.steps.is_some()),
             ("flatness", self.flatness.is_some()),
             ("max_steps", self.max_steps.is_some()),
+            ("refine", self.refine.is_some()),
             ("center", self.center.is_some()),
             ("radius", self.radius.is_some()),
             ("rings", self.rings.is_some()),
@@ -462,6 +484,9 @@ impl RawObject {
     }
 }
 
+/// A Bézier object's world-space patches and each of its triangles' patch index.
+type PatchRefs = (Vec<Patch>, Vec<u32>);
+
 #[allow(clippy::too_many_arguments)]
 fn object_mesh(
     o: &RawObject,
@@ -472,7 +497,7 @@ fn object_mesh(
     limits: &Limits,
     at: usize,
     so_far: u64,
-) -> Result<TriMesh, SceneError> {
+) -> Result<(TriMesh, Option<PatchRefs>), SceneError> {
     let err = |msg: String| SceneError::at(path, text, at, msg);
     if let Err(msg) = super::keys::check_keys(o) {
         // Point at the offending key where it can be found.
@@ -551,7 +576,8 @@ fn object_mesh(
                 },
             };
             budget(tess.triangle_bound(&world))?;
-            return Ok(tessellate(&world, &tess));
+            let (mesh, tri_patch) = tessellate(&world, &tess);
+            return Ok((mesh, Some((world, tri_patch))));
         }
         Kind::Mesh => {
             let f = o
@@ -590,7 +616,7 @@ fn object_mesh(
         }
     };
     mesh.transform(xf);
-    Ok(mesh)
+    Ok((mesh, None))
 }
 
 /// `f` relative to the scene file's folder `dir` (an absolute `f` as it is).
