@@ -895,3 +895,129 @@ fn check_referees_dumps_and_takes_thresholds() {
         }
     }
 }
+
+/// `trace --refine` writes the refined t of the teapot's hits and leaves u, v and prim,
+/// and every floor hit, as they were; the JSON says how many it moved. `--refine` with
+/// `--occluded` is refused; `refine` on a non-Bézier object is an error at its key.
+#[test]
+fn trace_refine_moves_t_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes_dir().join("teapot.toml");
+    let rays = dir.path().join("rays.npy");
+    let o = run(&[
+        "rays",
+        "primary",
+        scene.to_str().unwrap(),
+        "-o",
+        rays.to_str().unwrap(),
+        "--width",
+        "80",
+        "--height",
+        "60",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut outs = Vec::new();
+    for refine in [false, true] {
+        let hits = dir.path().join(format!("hits-{refine}.npy"));
+        let mut args = vec![
+            "trace",
+            scene.to_str().unwrap(),
+            "--rays",
+            rays.to_str().unwrap(),
+            "-o",
+            hits.to_str().unwrap(),
+            "--json",
+        ];
+        if refine {
+            args.push("--refine");
+        }
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        if refine {
+            assert!(j["refined"].as_u64().unwrap() > 500, "{j}");
+            assert!(j["refine_seconds"].as_f64().unwrap() > 0.0);
+        } else {
+            assert!(j.get("refined").is_none(), "{j}");
+        }
+        outs.push(packtrace::io::npy::read_hits(&std::fs::read(&hits).unwrap()).unwrap());
+    }
+    let (plain, refined) = (&outs[0], &outs[1]);
+    assert_eq!(plain.prim, refined.prim);
+    assert_eq!(plain.u, refined.u);
+    assert_eq!(plain.v, refined.v);
+    let moved = (0..plain.t.len())
+        .filter(|&i| plain.t[i] != refined.t[i])
+        .inspect(|&i| {
+            let rel = (plain.t[i] - refined.t[i]).abs() / plain.t[i];
+            assert!(rel < 1e-2, "ray {i}: t {} -> {}", plain.t[i], refined.t[i]);
+        })
+        .count();
+    assert!(moved > 500, "{moved} hits moved");
+
+    let o = run(&[
+        "trace",
+        scene.to_str().unwrap(),
+        "--rays",
+        rays.to_str().unwrap(),
+        "-o",
+        dir.path().join("occ.npy").to_str().unwrap(),
+        "--occluded",
+        "--refine",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--occluded"), "{}", stderr(&o));
+    assert_bad(
+        "refine_sphere.toml",
+        &GOOD.replace(
+            "type = \"bezier\"\nfile = \"teapot.bpt\"\nsteps = 4\n",
+            "type = \"sphere\"\nrefine = true\n",
+        ),
+        "refine_sphere.toml:11:1",
+        "no key `refine`",
+    );
+}
+
+/// `render --refine` shades with the exact normal: the image differs from the plain one
+/// on the teapot, slightly, and not on the background.
+#[test]
+fn render_refine_changes_only_the_shading_of_patches() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes_dir().join("teapot.toml");
+    let mut imgs = Vec::new();
+    for refine in [false, true] {
+        let out = dir.path().join(format!("r-{refine}.png"));
+        let mut args = vec![
+            "render",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--width",
+            "96",
+            "--height",
+            "72",
+            "--spp",
+            "1",
+            "--steps",
+            "6",
+            "-q",
+        ];
+        if refine {
+            args.push("--refine");
+        }
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        imgs.push(image::open(&out).unwrap().to_rgb8());
+    }
+    let differ = imgs[0]
+        .pixels()
+        .zip(imgs[1].pixels())
+        .filter(|(a, b)| a != b)
+        .count();
+    let total = (96 * 72) as usize;
+    assert!(
+        differ > 50 && differ < total / 2,
+        "{differ} of {total} pixels differ"
+    );
+    assert_eq!(imgs[0].get_pixel(0, 0), imgs[1].get_pixel(0, 0));
+}

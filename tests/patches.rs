@@ -184,12 +184,27 @@ fn the_teapot_is_wound_outward_from_every_side() {
     }
 }
 
-/// Every closed object of the shipped scenes (spheres, the teapot's parts) is wound
-/// outward: seen from all around, ≥ 99 % of its hits are front faces. One-sided planes
-/// and quads are exempt.
+/// Whether every edge of `tris` (vertices welded by exact position) is used by exactly
+/// two triangles: a closed surface.
+fn closed(tris: &[[Vec3; 3]]) -> bool {
+    let key = |p: Vec3| p.to_array().map(f32::to_bits);
+    let mut uses = std::collections::HashMap::new();
+    for t in tris {
+        for k in 0..3 {
+            let (a, b) = (key(t[k]), key(t[(k + 1) % 3]));
+            *uses.entry(if a < b { (a, b) } else { (b, a) }).or_insert(0) += 1;
+        }
+    }
+    uses.values().all(|&n| n == 2)
+}
+
+/// Every closed object of the shipped scenes (the spheres) is wound outward: from all
+/// around, ≥ 99 % of its hits are front faces in every view. Open ones (the teapot, in
+/// every scene that has it) reach ≥ 98.5 % over all views. One-sided planes and quads are
+/// exempt.
 #[test]
-fn closed_objects_of_the_shipped_scenes_face_outward() {
-    let mut checked = 0;
+fn objects_of_the_shipped_scenes_face_outward() {
+    let (mut closed_checked, mut open_checked) = (0, 0);
     for path in common::shipped_scenes() {
         let s = load(&path, &Limits::default()).unwrap();
         for o in &s.objects {
@@ -203,23 +218,40 @@ fn closed_objects_of_the_shipped_scenes_face_outward() {
             if flat {
                 continue;
             }
+            let is_closed = closed(&tris);
             let (c, views) = views(&tris);
-            let min = if o.name == "teapot" { 0.93 } else { 0.99 };
+            let (mut all, mut all_front) = (0, 0);
             for (name, eye) in views {
                 let (h, f) = front_faces(&tris, eye, c, 64);
                 let share = f as f64 / h.max(1) as f64;
                 assert!(
-                    share >= min,
-                    "{}: object {}, view {name}: {:.2} % front",
+                    !is_closed || share >= 0.99,
+                    "{}: closed object {}, view {name}: {:.2} % front",
                     path.display(),
                     o.name,
                     100.0 * share
                 );
+                (all, all_front) = (all + h, all_front + f);
             }
-            checked += 1;
+            let share = all_front as f64 / all as f64;
+            assert!(
+                share >= 0.985,
+                "{}: object {}: {:.2} % front over all views",
+                path.display(),
+                o.name,
+                100.0 * share
+            );
+            if is_closed {
+                closed_checked += 1;
+            } else {
+                open_checked += 1;
+            }
         }
     }
-    assert!(checked >= 3, "only {checked} closed objects checked");
+    assert!(
+        closed_checked >= 2 && open_checked >= 3,
+        "{closed_checked} closed and {open_checked} open objects checked"
+    );
 }
 
 mod refine {
@@ -353,14 +385,76 @@ mod refine {
         assert!(checked > 3000, "{checked} refined");
     }
 
-    /// Unrefined scenes carry no patch data (refinement costs nothing when off).
+    /// Refinement is opt-in: without it no hit moves, and patch data is kept only for
+    /// what uses it (analytic normals of patches, or refinement).
     #[test]
     fn refinement_is_opt_in() {
         let s = teapot(12, false);
-        assert!(s.patches.is_empty() && s.tri_patch.is_empty() && s.mesh.uv.is_empty());
+        assert!(s.objects.iter().all(|o| !o.refine));
+        let [_, (_, rays)] = views();
+        let h = trace(&s, &rays);
+        assert!((0..rays.len()).all(|i| s.refine_hit(&rays.get(i), &h.get(i)).is_none()));
         let r = teapot(12, true);
         assert_eq!(r.patches.len(), 32);
         assert_eq!(r.tri_patch.len(), r.mesh.tris.len());
         assert_eq!(r.mesh.uv.len(), r.mesh.positions.len());
+        let text = std::fs::read_to_string(common::scenes_dir().join("teapot.toml")).unwrap();
+        let averaged = packtrace::scene::parse_toml(
+            &text.replace("steps = 12", "steps = 12\nnormals = \"averaged\""),
+            &common::scenes_dir().join("teapot.toml"),
+            &Limits::default(),
+        )
+        .unwrap();
+        assert!(averaged.patches.is_empty() && averaged.tri_patch.is_empty());
+        assert!(averaged.mesh.uv.is_empty());
     }
+}
+
+/// The knob close-up of the issue that found the pinwheel: at steps 12 the default
+/// (analytic) normals match a steps-128 reference with averaged normals at least as
+/// closely as averaged normals do. Share of pixels off by more than 0.1 (of 255 · 0.1 in
+/// sRGB 8-bit) at 240 × 180, 4 spp: analytic 0.33 %, averaged 0.44 %; the pinwheel once
+/// made it 17 %.
+#[test]
+fn the_knob_close_up_at_steps_12_matches_the_fine_reference() {
+    use packtrace::accel::backends::native::NativeIntersector;
+    use packtrace::accel::build::bvh::BuildQuality;
+    use packtrace::render::wavefront::{render, RenderOptions};
+    let text = std::fs::read_to_string(common::scenes_dir().join("teapot.toml")).unwrap();
+    let image = |steps: u32, normals: &str| {
+        let t = text.replace(
+            "steps = 12",
+            &format!("steps = {steps}\nnormals = \"{normals}\""),
+        );
+        let mut s = packtrace::scene::parse_toml(
+            &t,
+            &common::scenes_dir().join("teapot.toml"),
+            &Limits::default(),
+        )
+        .unwrap();
+        s.camera.position = Vec3::new(0.0, 4.3, 1.9);
+        s.camera.look_at = Vec3::new(0.0, 3.0, 0.0);
+        s.camera.fov = 22.0;
+        let a = NativeIntersector::new(&s.triangles(), BuildQuality::Fast).unwrap();
+        let mut o = RenderOptions::from_scene(&s);
+        (o.width, o.height, o.spp) = (240, 180, 4);
+        render(&s, &a, &o).0.to_srgb8()
+    };
+    let reference = image(128, "averaged");
+    let off = |img: &[u8]| {
+        let n = img
+            .chunks(3)
+            .zip(reference.chunks(3))
+            .filter(|(a, b)| a.iter().zip(*b).any(|(x, y)| x.abs_diff(*y) > 25))
+            .count();
+        n as f64 / (img.len() / 3) as f64
+    };
+    let (analytic, averaged) = (off(&image(12, "analytic")), off(&image(12, "averaged")));
+    eprintln!(
+        "knob close-up, steps 12: {:.2} % analytic, {:.2} % averaged",
+        100.0 * analytic,
+        100.0 * averaged
+    );
+    assert!(analytic <= averaged, "{analytic} > {averaged}");
+    assert!(analytic < 0.01, "{analytic}");
 }

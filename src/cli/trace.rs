@@ -54,8 +54,8 @@ pub struct TraceArgs {
     #[arg(long)]
     pub refine: bool,
     /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
-    /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s, and with
-    /// --stats the counters.
+    /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s, with
+    /// --stats the counters, and with refinement refined (hits moved) and refine_seconds.
     #[arg(long)]
     pub json: bool,
     /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active
@@ -302,7 +302,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
         if let Some(s) = &stats {
             j["stats"] = serde_json::to_value(s).expect("plain numbers");
         }
-        if !scene.patches.is_empty() {
+        if scene.refines() {
             j["refined"] = refined.into();
             j["refine_seconds"] = refine_seconds.into();
         }
@@ -320,7 +320,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
             trace,
             rays.len() as f64 / trace.max(1e-12) / 1e6
         );
-        if !scene.patches.is_empty() {
+        if scene.refines() {
             eprintln!(
                 "refine: {refined} of {hit_count} hits moved onto the bicubic surface in {refine_seconds:.3} s ({:.0} ns per hit)",
                 refine_seconds * 1e9 / hit_count.max(1) as f64

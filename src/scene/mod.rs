@@ -117,6 +117,8 @@ pub struct Object {
     pub world_to_object: Affine3A,
     /// Shading uses the triangle's own normal.
     pub flat: bool,
+    /// Hits are moved onto the bicubic surface (`refine = true` or `--refine`).
+    pub refine: bool,
 }
 
 /// A loaded scene: settings plus one mesh of all triangles, each tagged with its object.
@@ -130,8 +132,9 @@ pub struct Scene {
     pub mesh: TriMesh,
     /// `tri_object[prim]` = index into `objects`.
     pub tri_object: Vec<u32>,
-    /// The world-space patches of the objects whose hits are refined onto the bicubic
-    /// surface (`refine = true` or `--refine`); empty when none are.
+    /// The world-space patches of the Bézier objects shaded with analytic normals (the
+    /// patch's normal at the hit's patch parameters) or refined onto the bicubic surface
+    /// (`refine = true` or `--refine`); empty when there are none.
     pub patches: Vec<Patch>,
     /// `tri_patch[prim]` = index into `patches`, or [`NO_PATCH`]; empty when `patches` is.
     /// The corner patch parameters are `mesh.uv` of the triangle's vertices.
@@ -156,22 +159,32 @@ impl Scene {
         }));
     }
 
-    /// The hit moved onto the bicubic surface of its patch ([`refine`]), when its triangle
-    /// is refined and Newton converges; `None` keeps the triangle hit.
-    pub fn refine_hit(&self, ray: &Ray, hit: &Hit) -> Option<SurfaceHit> {
+    /// The patch of a hit's triangle and the hit's patch parameters, interpolated from the
+    /// triangle's corners; `None` for triangles without patch data.
+    pub fn patch_at(&self, hit: &Hit) -> Option<(&Patch, [f32; 2])> {
         let prim = usize::try_from(hit.prim).ok()?;
         let k = *self.tri_patch.get(prim)?;
         if k == NO_PATCH {
             return None;
         }
-        let tri = self.mesh.tris[prim];
-        let [a, b, c] = tri.map(|i| self.mesh.uv[i as usize]);
+        let [a, b, c] = self.mesh.tris[prim].map(|i| self.mesh.uv[i as usize]);
         let w = 1.0 - hit.u - hit.v;
-        let uv0 = [
+        let uv = [
             w * a[0] + hit.u * b[0] + hit.v * c[0],
             w * a[1] + hit.u * b[1] + hit.v * c[1],
         ];
-        let [p0, p1, p2] = tri.map(|i| self.mesh.positions[i as usize]);
+        Some((&self.patches[k as usize], uv))
+    }
+
+    /// The hit moved onto the bicubic surface of its patch ([`refine`]), when its object
+    /// is refined and Newton converges; `None` keeps the triangle hit.
+    pub fn refine_hit(&self, ray: &Ray, hit: &Hit) -> Option<SurfaceHit> {
+        let (patch, uv0) = self.patch_at(hit)?;
+        let prim = hit.prim as usize;
+        if !self.objects[self.tri_object[prim] as usize].refine {
+            return None;
+        }
+        let [p0, p1, p2] = self.mesh.tris[prim].map(|i| self.mesh.positions[i as usize]);
         // The tessellation lies within a triangle's size of the surface.
         let reach = 2.0
             * (p1 - p0)
@@ -179,7 +192,7 @@ impl Scene {
                 .max((p2 - p1).length())
                 .max((p0 - p2).length());
         refine(
-            &self.patches[k as usize],
+            patch,
             uv0,
             ray.org,
             ray.dir,
@@ -189,10 +202,15 @@ impl Scene {
         )
     }
 
+    /// Whether any object refines its hits.
+    pub fn refines(&self) -> bool {
+        self.objects.iter().any(|o| o.refine)
+    }
+
     /// Replaces the `t` of every refined hit of a batch by its refined `t` (`trace
     /// --refine`); `u, v, prim` stay the triangle's. Returns how many were refined.
     pub fn refine_hits(&self, rays: &RayBatch, hits: &mut HitBatch) -> usize {
-        if self.patches.is_empty() {
+        if !self.refines() {
             return 0;
         }
         let mut n = 0;
@@ -249,6 +267,7 @@ impl Scene {
                 material: 0,
                 world_to_object: Affine3A::IDENTITY,
                 flat: false,
+                refine: false,
             }],
             mesh,
             tri_object: vec![0; n],

@@ -419,8 +419,10 @@ fn build(
             super::orient(&mut mesh);
         }
         mesh.apply_normal_mode(mode);
+        // Analytic normals of patches and refinement both look up the hit's patch.
+        let keep = refine || mode == NormalMode::Analytic;
         match patches {
-            Some((patches, tri_patch)) if refine => scene.add_patches(&patches, &tri_patch),
+            Some((patches, tri_patch)) if keep => scene.add_patches(&patches, &tri_patch),
             _ => scene.add_patches(&[], &vec![NO_PATCH; mesh.tris.len()]),
         }
         let obj = scene.objects.len() as u32;
@@ -433,6 +435,7 @@ fn build(
             material,
             world_to_object: xf.inverse(),
             flat: mode == NormalMode::Flat,
+            refine: refine && o.kind == Kind::Bezier,
         });
     }
     if scene.patches.is_empty() {
