@@ -125,7 +125,12 @@ impl Agreement {
         };
         if hm < th.hit_miss {
             f.push(format!(
-                "hit/miss agreement {:.4} % < {:.4} %",
+                "hit/miss agreement{} {:.4} % < {:.4} %",
+                if edge_rays {
+                    " (native-only hits excused)"
+                } else {
+                    ""
+                },
                 hm * 100.0,
                 th.hit_miss * 100.0
             ));

@@ -258,10 +258,18 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         failed |= !fails.is_empty();
         if !a.json && (!a.quiet || !fails.is_empty()) {
             println!(
-                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}; vs f64: native {:.2e}, embree {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
+                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %{}, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}; vs f64: native {:.2e}, embree {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
                 ag.rays,
                 occ_agree * 100.0,
                 ag.hit_miss_fraction() * 100.0,
+                if *edge {
+                    format!(
+                        " ({:.4} % with native-only hits excused)",
+                        ag.hit_miss_fraction_excusing_embree_misses() * 100.0
+                    )
+                } else {
+                    String::new()
+                },
                 ag.same_prim_fraction() * 100.0,
                 ag.prim_ties,
                 ag.embree_leaks,
