@@ -746,6 +746,14 @@ fn trace_occluded_writes_the_any_hit_answers() {
             let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
             assert_eq!(j["query"], "occluded");
             assert!(j["stats"]["nodes_per_ray"].as_f64().unwrap() > 0.0);
+            let packets = j["stats"]["packets"].as_u64().unwrap();
+            assert_eq!(
+                packets == 0,
+                single,
+                "packets counted only when traced: {j}"
+            );
+            let share = j["stats"]["switched_share"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&share), "{share}");
             let occ = packtrace::io::npy::read_occ(&std::fs::read(&out).unwrap()).unwrap();
             assert_eq!(occ.len(), hits.len());
             let blocked = occ.iter().filter(|&&b| b).count();
@@ -801,6 +809,14 @@ fn render_stats_count_every_traced_ray() {
         err.contains("nodes/ray") && err.contains("mean active lanes"),
         "{err}"
     );
+    // The secondary queues are incoherent: some of their packets hand a lone lane over.
+    let switched: f64 = err
+        .split(" % of them switched to single rays")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no switched share in {err}"));
+    assert!(switched > 0.0 && switched < 100.0, "{err}");
     let o = run(&[
         "render",
         scenes_dir().join("teapot.toml").to_str().unwrap(),

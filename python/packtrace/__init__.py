@@ -6,7 +6,8 @@
     occ = s.occluded(rays)      # (N,) uint8, 1 where something lies in [tnear, tfar]
     img = s.render(width=640, height=480, spp=4)   # (H, W, 3) float32, linear RGB
 
-The GIL is released while tracing and rendering; tracing runs on all cores.
+The GIL is released while tracing and rendering; tracing runs on all cores unless
+`threads=` says otherwise.
 """
 
 import numpy as np
@@ -48,16 +49,17 @@ class Scene:
     def triangles(self):
         return self._s.triangles
 
-    def trace(self, rays):
-        """Nearest hits of (N, 8) float32 rays, as a structured array of HIT_DTYPE."""
-        t, u, v, prim = self._s._trace(_rays(rays))
+    def trace(self, rays, threads=0):
+        """Nearest hits of (N, 8) float32 rays, as a structured array of HIT_DTYPE, on
+        `threads` threads (0: all cores)."""
+        t, u, v, prim = self._s._trace(_rays(rays), threads)
         out = np.empty(t.shape[0], dtype=HIT_DTYPE)
         out["t"], out["u"], out["v"], out["prim"] = t, u, v, prim
         return out
 
-    def occluded(self, rays):
-        """Any-hit of (N, 8) float32 rays: (N,) uint8."""
-        return self._s.occluded(_rays(rays))
+    def occluded(self, rays, threads=0):
+        """Any-hit of (N, 8) float32 rays: (N,) uint8, on `threads` threads (0: all cores)."""
+        return self._s.occluded(_rays(rays), threads)
 
     def render(self, width=None, height=None, spp=None, depth=None):
         """The image, (H, W, 3) float32 linear RGB; defaults from the scene file."""

@@ -2,6 +2,10 @@
 //! (`python/packtrace/__init__.py`) wraps this extension module: it turns the hit columns
 //! into the structured dtype of HITS.npy.
 
+// pyo3 0.22's `#[pymethods]` expansion converts every `PyResult` error into `PyErr`
+// again, which clippy flags on each method (pyo3 issue 4327, fixed in 0.23).
+#![allow(clippy::useless_conversion)]
+
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use packtrace::accel::build::bvh::BuildQuality;
 use packtrace::accel::{Intersector, NativeIntersector, Ray, RayBatch, TraceMode};
@@ -10,6 +14,14 @@ use packtrace::geometry::TriMesh;
 use packtrace::render::{render, RenderOptions};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+
+/// The columns (t, u, v, prim) of HITS.npy as NumPy arrays.
+type Columns<'py> = (
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<i32>>,
+);
 
 /// A loaded scene and its native BVH.
 #[pyclass(module = "packtrace._native")]
@@ -106,21 +118,24 @@ impl Scene {
         self.accel.triangle_count()
     }
 
-    /// Nearest hits: the columns (t, u, v, prim) of HITS.npy.
+    /// Nearest hits: the columns (t, u, v, prim) of HITS.npy, on `threads` threads (0:
+    /// all cores).
+    #[pyo3(signature = (rays, threads=0))]
     fn _trace<'py>(
         &self,
         py: Python<'py>,
         rays: PyReadonlyArray2<'py, f32>,
-    ) -> PyResult<(
-        Bound<'py, PyArray1<f32>>,
-        Bound<'py, PyArray1<f32>>,
-        Bound<'py, PyArray1<f32>>,
-        Bound<'py, PyArray1<i32>>,
-    )> {
+        threads: usize,
+    ) -> PyResult<Columns<'py>> {
         let b = ray_batch(&rays)?;
-        // The very driver of `packtrace trace`: 4 k-ray chunks on all cores, each chunk's
+        // The very driver of `packtrace trace`: 4 k-ray chunks on the threads, each chunk's
         // coherence hint from its own rays, so the hits are the command's bit for bit.
-        let h = py.allow_threads(|| trace_parallel(&self.accel, &b, TraceMode::Packets, 0, false));
+        // Objects with `refine = true` get their refined t, as in `packtrace trace`.
+        let h = py.allow_threads(|| {
+            let mut h = trace_parallel(&self.accel, &b, TraceMode::Packets, threads, false);
+            let _ = self.scene.refine_hits(&b, &mut h);
+            h
+        });
         Ok((
             PyArray1::from_vec_bound(py, h.t),
             PyArray1::from_vec_bound(py, h.u),
@@ -129,15 +144,19 @@ impl Scene {
         ))
     }
 
-    /// Occlusion: (N,) uint8, 1 where something lies in [tnear, tfar].
+    /// Occlusion: (N,) uint8, 1 where something lies in [tnear, tfar], on `threads`
+    /// threads (0: all cores).
+    #[pyo3(signature = (rays, threads=0))]
     fn occluded<'py>(
         &self,
         py: Python<'py>,
         rays: PyReadonlyArray2<'py, f32>,
+        threads: usize,
     ) -> PyResult<Bound<'py, PyArray1<u8>>> {
         let b = ray_batch(&rays)?;
-        let occ =
-            py.allow_threads(|| occlude_parallel(&self.accel, &b, TraceMode::Packets, 0, false));
+        let occ = py.allow_threads(|| {
+            occlude_parallel(&self.accel, &b, TraceMode::Packets, threads, false)
+        });
         let occ: Vec<u8> = occ.into_iter().map(u8::from).collect();
         Ok(PyArray1::from_vec_bound(py, occ))
     }
@@ -172,7 +191,7 @@ impl Scene {
         let (film, _) = py.allow_threads(|| render(&self.scene, &self.accel, &o));
         let flat: Vec<f32> = film.pixels.iter().flat_map(|p| p.to_array()).collect();
         let arr = PyArray1::from_vec_bound(py, flat);
-        Ok(arr.reshape([o.height as usize, o.width as usize, 3])?)
+        arr.reshape([o.height as usize, o.width as usize, 3])
     }
 }
 

@@ -109,3 +109,12 @@ def test_trace_from_threads_agrees():
         got = list(ex.map(lambda _: s.trace(rays), range(4)))
     for g in got:
         assert np.array_equal(g, want)
+
+
+def test_thread_counts_give_the_same_hits():
+    s = packtrace.Scene.load(TEAPOT)
+    rays = camera_rays()
+    want = s.trace(rays)
+    for threads in (1, 2):
+        assert np.array_equal(s.trace(rays, threads=threads), want)
+        assert np.array_equal(s.occluded(rays, threads=threads), s.occluded(rays))

@@ -6,6 +6,10 @@
 pub trait Stats: Default {
     fn node(&mut self, _active_lanes: u32) {}
     fn tris(&mut self, _n: u32, _active_lanes: u32) {}
+    /// A packet started its walk.
+    fn packet(&mut self) {}
+    /// A packet handed lanes over to the single-ray walk (once per packet at most).
+    fn switched(&mut self) {}
 }
 
 /// Counting switched off: every call inlines to nothing.
@@ -22,6 +26,10 @@ pub struct Counters {
     pub tris: u64,
     /// Sum of active lanes over node visits (divide by `nodes` for mean packet occupancy).
     pub active_lanes: u64,
+    /// Packets traced.
+    pub packets: u64,
+    /// Packets that handed lanes over to the single-ray walk.
+    pub switched: u64,
 }
 impl Stats for Counters {
     #[inline(always)]
@@ -33,6 +41,14 @@ impl Stats for Counters {
     fn tris(&mut self, n: u32, _active: u32) {
         self.tris += n as u64;
     }
+    #[inline(always)]
+    fn packet(&mut self) {
+        self.packets += 1;
+    }
+    #[inline(always)]
+    fn switched(&mut self) {
+        self.switched += 1;
+    }
 }
 
 impl Counters {
@@ -40,5 +56,7 @@ impl Counters {
         self.nodes += o.nodes;
         self.tris += o.tris;
         self.active_lanes += o.active_lanes;
+        self.packets += o.packets;
+        self.switched += o.switched;
     }
 }

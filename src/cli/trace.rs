@@ -195,6 +195,10 @@ pub struct TraceStats {
     pub tris_per_ray: f64,
     /// Mean active lanes per node visit (packets; 1 for single rays).
     pub mean_active_lanes: f64,
+    /// Packets traced (0 with --single).
+    pub packets: u64,
+    /// Share of those packets that handed a lane over to the single-ray walk.
+    pub switched_share: f64,
 }
 
 impl TraceStats {
@@ -209,12 +213,18 @@ impl TraceStats {
             } else {
                 0.0
             },
+            packets: c.packets,
+            switched_share: c.switched as f64 / c.packets.max(1) as f64,
         }
     }
     pub fn line(&self) -> String {
         format!(
-            "stats: {:.2} nodes/ray, {:.2} triangle tests/ray, {:.1} mean active lanes per node visit",
-            self.nodes_per_ray, self.tris_per_ray, self.mean_active_lanes
+            "stats: {:.2} nodes/ray, {:.2} triangle tests/ray, {:.1} mean active lanes per node visit, {} packets, {:.1} % of them switched to single rays",
+            self.nodes_per_ray,
+            self.tris_per_ray,
+            self.mean_active_lanes,
+            self.packets,
+            100.0 * self.switched_share
         )
     }
 }

@@ -127,6 +127,7 @@ impl NativeIntersector {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
+                    stats.packet();
                     let h = if let Some(f) = Frustum::for_packet(&p, coh) {
                         frustum::intersect(&self.bvh, &self.wide, &p, &f, stats)
                     } else {
@@ -255,6 +256,7 @@ impl NativeIntersector {
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
+                    stats.packet();
                     let b = if let Some(f) = Frustum::for_packet(&p, coh) {
                         frustum::occluded(&self.bvh, &self.wide, &p, &f, stats)
                     } else {

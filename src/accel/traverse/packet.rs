@@ -187,6 +187,7 @@ pub fn intersect_hybrid<S: Stats>(
     let mut h = PacketHits::misses(p);
     let mut tfar = p.tfar;
     let (wide_of, switch) = hand.map_or((&[][..], 0), |(h, s)| (h.wide_of, s));
+    let mut switched = false;
     walk(
         bvh,
         (wide_of, switch),
@@ -197,6 +198,7 @@ pub fn intersect_hybrid<S: Stats>(
             let (first, count) = match visit {
                 Visit::Leaf(first, count) => (first, count),
                 Visit::Hand(w) => {
+                    switched = true;
                     let wide = hand.expect("handover without a wide tree").0.wide;
                     let (mut ta, mut ua, mut va) =
                         (tfar.to_array(), h.u.to_array(), h.v.to_array());
@@ -219,6 +221,9 @@ pub fn intersect_hybrid<S: Stats>(
             *tfar = h.t;
         },
     );
+    if switched {
+        stats.switched();
+    }
     h.t = tfar;
     h
 }
