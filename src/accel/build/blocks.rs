@@ -73,6 +73,12 @@ impl TriangleSoa {
         self.len == 0
     }
 
+    /// The address of the block holding row `first` (for prefetching; never read through).
+    #[inline(always)]
+    pub fn block_ptr(&self, first: usize) -> *const u8 {
+        self.blocks.as_ptr().wrapping_add(first / BLOCK) as *const u8
+    }
+
     /// Column `3·vertex + axis` of the block holding row `first` (a leaf's first row).
     #[inline(always)]
     pub fn column(&self, first: usize, col: usize) -> &[f32; BLOCK] {

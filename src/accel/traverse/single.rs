@@ -194,24 +194,32 @@ pub fn nearest_from<S: Stats>(
     let mut tfar = ray.tfar;
     let mut row = -1i64;
     let sr = Sheared1::new(p.o, p.d);
-    walk(wide, root, &p, &mut tfar, stats, |first, count, tfar| {
-        for start in (first..first + count).step_by(8) {
-            let live = (1u32 << (first + count - start).min(8)) - 1;
-            let (mut m, t, u, v) = leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live);
-            while m != 0 {
-                let l = m.trailing_zeros() as usize;
-                m &= m - 1;
-                let tl = t.as_array()[l];
-                if tl < *tfar || row < 0 {
-                    *tfar = tl;
-                    best.u = u.as_array()[l];
-                    best.v = v.as_array()[l];
-                    row = (start + l) as i64;
+    walk(
+        wide,
+        &bvh.tris,
+        root,
+        &p,
+        &mut tfar,
+        stats,
+        |first, count, tfar| {
+            for start in (first..first + count).step_by(8) {
+                let live = (1u32 << (first + count - start).min(8)) - 1;
+                let (mut m, t, u, v) = leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live);
+                while m != 0 {
+                    let l = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    let tl = t.as_array()[l];
+                    if tl < *tfar || row < 0 {
+                        *tfar = tl;
+                        best.u = u.as_array()[l];
+                        best.v = v.as_array()[l];
+                        row = (start + l) as i64;
+                    }
                 }
             }
-        }
-        false
-    });
+            false
+        },
+    );
     if row >= 0 {
         best.t = tfar;
         best.prim = bvh.tris.prim[row as usize];
@@ -228,16 +236,24 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S
     let mut tfar = ray.tfar;
     let sr = Sheared1::new(p.o, p.d);
     let mut hit = false;
-    walk(wide, 0, &p, &mut tfar, stats, |first, count, tfar| {
-        for start in (first..first + count).step_by(8) {
-            let live = (1u32 << (first + count - start).min(8)) - 1;
-            if leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live).0 != 0 {
-                hit = true;
-                return true;
+    walk(
+        wide,
+        &bvh.tris,
+        0,
+        &p,
+        &mut tfar,
+        stats,
+        |first, count, tfar| {
+            for start in (first..first + count).step_by(8) {
+                let live = (1u32 << (first + count - start).min(8)) - 1;
+                if leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live).0 != 0 {
+                    hit = true;
+                    return true;
+                }
             }
-        }
-        false
-    });
+            false
+        },
+    );
     hit
 }
 
@@ -251,6 +267,7 @@ const STACK: usize = 1024;
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
+    tris: &TriangleSoa,
     root: u32,
     p: &Prepared,
     tfar: &mut f32,
@@ -278,6 +295,37 @@ fn walk<S: Stats>(
         stats.node(1);
         let (tmin, hits) = p.slab8(n, *tfar);
         let ts = tmin.to_array();
-        stack.push_nearest_on_top(&ts, hits & n.filled(), |s| (n.child[s], n.count[s], ts[s]));
+        let hits = hits & n.filled();
+        if hits & (hits - 1) != 0 {
+            prefetch_children(wide, tris, n, hits);
+        }
+        stack.push_nearest_on_top(&ts, hits, |s| (n.child[s], n.count[s], ts[s]));
     }
+}
+
+/// Asks for the memory of every child in `hits` (its wide node, or its leaf's triangle
+/// block) before the walk reaches it, so the loads of the children pushed behind the
+/// nearest overlap with its traversal.
+#[inline(always)]
+fn prefetch_children(wide: &[WideNode], tris: &TriangleSoa, n: &WideNode, mut hits: u32) {
+    #[cfg(target_arch = "x86_64")]
+    while hits != 0 {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let s = hits.trailing_zeros() as usize;
+        hits &= hits - 1;
+        let (ptr, len) = if n.count[s] > 0 {
+            let b = tris.block_ptr(n.child[s] as usize);
+            (b, std::mem::size_of::<crate::accel::build::blocks::Block>())
+        } else {
+            let w = &wide[n.child[s] as usize] as *const WideNode as *const u8;
+            (w, std::mem::size_of::<WideNode>())
+        };
+        for off in (0..len).step_by(64) {
+            // SAFETY: a prefetch never faults and reads nothing the program sees; the
+            // address is inside (or one line past) a live allocation.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.wrapping_add(off) as *const i8) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (wide, tris, n, hits);
 }
