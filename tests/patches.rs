@@ -5,17 +5,23 @@ mod common;
 use glam::Vec3;
 use packtrace::scene::{load, Limits};
 
-/// (largest angle between the normals of the vertices at the knob's top pole, largest
-/// angle between a pole vertex's normal and a neighbouring vertex's), degrees.
-fn pole_normals(steps: u32) -> (f32, f32) {
-    let s = load(
+/// `scenes/teapot.toml` at `steps`, refined or not.
+fn teapot(steps: u32, refine: bool) -> packtrace::scene::Scene {
+    load(
         &common::scenes_dir().join("teapot.toml"),
         &Limits {
             steps_override: Some(steps),
+            refine_all: refine,
             ..Limits::default()
         },
     )
-    .unwrap();
+    .unwrap()
+}
+
+/// (largest angle between the normals of the vertices at the knob's top pole, largest
+/// angle between a pole vertex's normal and a neighbouring vertex's), degrees.
+fn pole_normals(steps: u32) -> (f32, f32) {
+    let s = teapot(steps, false);
     let m = &s.mesh;
     let top = m
         .positions
@@ -151,14 +157,7 @@ fn views(tris: &[[Vec3; 3]]) -> (Vec3, Vec<(&'static str, Vec3)>) {
 #[test]
 fn the_teapot_is_wound_outward_from_every_side() {
     for steps in [6, 12] {
-        let s = load(
-            &common::scenes_dir().join("teapot.toml"),
-            &Limits {
-                steps_override: Some(steps),
-                ..Limits::default()
-            },
-        )
-        .unwrap();
+        let s = teapot(steps, false);
         let tris = object_tris(&s, "teapot");
         let (c, views) = views(&tris);
         let (mut all, mut all_front) = (0, 0);
@@ -261,18 +260,6 @@ mod refine {
     use packtrace::accel::{Coherence, HitBatch, Intersector, RayBatch, TraceMode};
     use packtrace::render::camera::PinholeCamera;
     use packtrace::scene::Scene;
-
-    fn teapot(steps: u32, refine: bool) -> Scene {
-        load(
-            &common::scenes_dir().join("teapot.toml"),
-            &Limits {
-                steps_override: Some(steps),
-                refine_all: refine,
-                ..Limits::default()
-            },
-        )
-        .unwrap()
-    }
 
     fn trace(s: &Scene, rays: &RayBatch) -> HitBatch {
         let a = NativeIntersector::new(&s.triangles(), BuildQuality::Fast).unwrap();
