@@ -15,6 +15,9 @@ use crate::math::lanes::LANES;
 use glam::Vec3;
 use wide::f64x8;
 
+// [`NativeIntersector::refine_packet`] refines packets in groups of eight lanes.
+const _: () = assert!(LANES.is_multiple_of(8));
+
 /// Hits refined per two-pass block (a multiple of eight; 17 columns of it fit in 4.4 KB).
 const REFINE_BLOCK: usize = 64;
 
@@ -137,6 +140,7 @@ impl NativeIntersector {
                         };
                         packet::intersect_hybrid(&self.bvh, Some((hand, packet::SWITCH)), &p, stats)
                     };
+                    let (u, v) = self.refine_packet(&p, &h);
                     for l in 0..n {
                         let row = h.row[l];
                         if row >= 0 {
@@ -145,18 +149,55 @@ impl NativeIntersector {
                                 i,
                                 Hit {
                                     t: h.t.as_array()[l],
-                                    u: h.u.as_array()[l],
-                                    v: h.v.as_array()[l],
+                                    u: u[l],
+                                    v: v[l],
                                     prim: self.bvh.tris.prim[row as usize],
                                 },
                             );
-                            pending.push((i as u32, row as u32));
                         }
                     }
                 }
             }
         }
         self.refine(rays, &pending, hits);
+    }
+
+    /// The f64 barycentrics of a packet's hits, eight lanes per [`refine_bary8`] call,
+    /// straight from the packet's lanes and the hit rows while both are at hand (lanes
+    /// without a hit get a zero triangle, whose determinant sends them to the fallback).
+    #[inline(always)]
+    fn refine_packet(&self, p: &Packet, h: &packet::PacketHits) -> ([f32; LANES], [f32; LANES]) {
+        let (mut u, mut v) = (h.u.to_array(), h.v.to_array());
+        let o = [p.o.x.to_array(), p.o.y.to_array(), p.o.z.to_array()];
+        let d = [p.d.x.to_array(), p.d.y.to_array(), p.d.z.to_array()];
+        for g in (0..LANES).step_by(8) {
+            if h.row[g..g + 8].iter().all(|&r| r < 0) {
+                continue;
+            }
+            let mut tri = [[[0.0f64; 8]; 3]; 3];
+            for l in 0..8 {
+                if let Ok(r) = usize::try_from(h.row[g + l]) {
+                    let t = self.bvh.tris.row(r);
+                    for (vx, pv) in tri.iter_mut().zip(t) {
+                        for a in 0..3 {
+                            vx[a][l] = pv[a] as f64;
+                        }
+                    }
+                }
+            }
+            let lanes = |c: &[f32; LANES]| f64x8::new(std::array::from_fn(|l| c[g + l] as f64));
+            let oo = [lanes(&o[0]), lanes(&o[1]), lanes(&o[2])];
+            let dd = [lanes(&d[0]), lanes(&d[1]), lanes(&d[2])];
+            let pp = tri.map(|vx| vx.map(f64x8::new));
+            let fallback = (
+                u[g..g + 8].try_into().expect("eight lanes"),
+                v[g..g + 8].try_into().expect("eight lanes"),
+            );
+            let (ru, rv) = refine_bary8(oo, dd, pp, fallback);
+            u[g..g + 8].copy_from_slice(&ru);
+            v[g..g + 8].copy_from_slice(&rv);
+        }
+        (u, v)
     }
 
     /// Stage after traversal: the f64 barycentrics of every hit in `pending` (ray, SoA row),
