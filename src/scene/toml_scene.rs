@@ -20,7 +20,8 @@ use toml::Spanned;
 /// Resource limits checked before any large allocation.
 #[derive(Clone, Debug)]
 pub struct Limits {
-    /// Most triangles a scene may tessellate to (about 100 bytes each with BVH and shading data).
+    /// Most triangles a scene may tessellate to (a trace holds about 390 bytes each at its
+    /// peak, BVH build included: README, "Limits and errors").
     pub max_triangles: u64,
     /// Tessellate every Bézier object on a uniform grid of this many steps instead of its
     /// own setting (benchmarks at a chosen triangle count).
@@ -529,10 +530,10 @@ fn object_mesh(
     let budget = |n: u64| {
         if so_far + n > limits.max_triangles {
             Err(err(format!(
-                "this object would bring the scene to {} triangles, over the budget of {} (about {} MiB); use coarser steps/flatness or raise --max-triangles",
+                "this object would bring the scene to {} triangles, over the budget of {} (a trace of them peaks at about {} MiB); use coarser steps/flatness or raise --max-triangles",
                 so_far + n,
                 limits.max_triangles,
-                (so_far + n) * 100 / (1 << 20)
+                (so_far + n) * 390 / (1 << 20)
             )))
         } else {
             Ok(())
