@@ -34,9 +34,13 @@ class Scene:
         self._s = native
 
     @classmethod
-    def load(cls, path):
-        """Loads a .toml scene or an .obj mesh; errors name the file, line and column."""
-        return cls(_native.Scene.load(str(path)))
+    def load(cls, path, steps=None, refine=False):
+        """Loads a .toml scene or an .obj mesh; errors name the file, line and column.
+
+        steps: tessellate every Bézier object on a uniform steps × steps grid per patch
+        (the command line's --steps); refine: move hits on Bézier objects onto the bicubic
+        surface (--refine: trace gives the refined t, render the exact normal)."""
+        return cls(_native.Scene.load(str(path), steps, refine))
 
     @classmethod
     def from_mesh(cls, vertices, faces):

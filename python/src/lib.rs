@@ -67,11 +67,20 @@ impl Scene {
 
 #[pymethods]
 impl Scene {
-    /// Loads a scene file (.toml) or a mesh (.obj) and builds its BVH.
+    /// Loads a scene file (.toml) or a mesh (.obj) and builds its BVH; `steps` and `refine`
+    /// are the command line's `--steps` and `--refine`.
     #[staticmethod]
-    fn load(path: &str) -> PyResult<Self> {
-        let s = packtrace::scene::load(std::path::Path::new(path), &Default::default())
-            .map_err(value_err)?;
+    #[pyo3(signature = (path, steps=None, refine=false))]
+    fn load(path: &str, steps: Option<u32>, refine: bool) -> PyResult<Self> {
+        if steps.is_some_and(|n| !(1..=1024).contains(&n)) {
+            return Err(value_err("steps must be in 1..=1024"));
+        }
+        let limits = packtrace::scene::Limits {
+            steps_override: steps,
+            refine_all: refine,
+            ..Default::default()
+        };
+        let s = packtrace::scene::load(std::path::Path::new(path), &limits).map_err(value_err)?;
         Self::from_scene(s)
     }
 

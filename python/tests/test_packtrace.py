@@ -118,3 +118,18 @@ def test_thread_counts_give_the_same_hits():
     for threads in (1, 2):
         assert np.array_equal(s.trace(rays, threads=threads), want)
         assert np.array_equal(s.occluded(rays, threads=threads), s.occluded(rays))
+
+
+def test_load_takes_steps_and_refine():
+    coarse = packtrace.Scene.load(TEAPOT, steps=4)
+    fine = packtrace.Scene.load(TEAPOT, steps=16)
+    assert coarse.triangles < packtrace.Scene.load(TEAPOT).triangles < fine.triangles
+    rays = camera_rays()
+    plain = coarse.trace(rays)
+    refined = packtrace.Scene.load(TEAPOT, steps=4, refine=True).trace(rays)
+    assert np.array_equal(plain["prim"], refined["prim"])
+    assert np.array_equal(plain["u"], refined["u"])
+    moved = plain["t"] != refined["t"]
+    assert moved.sum() > 100, moved.sum()
+    with pytest.raises(ValueError):
+        packtrace.Scene.load(TEAPOT, steps=0)
