@@ -105,41 +105,50 @@ pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
     npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))
 }
 
-/// Runs `work` over the batch in chunks on `threads` threads (0: all cores) and returns
-/// the chunks' answers in ray order. With `sorted`, each chunk is handed its
-/// [`queue_order`](crate::render::wavefront::queue_order) (the wavefront's: sorted unless
-/// coherent already); every chunk's coherence hint is decided from its own rays.
-fn trace_chunks<T: Send>(
-    rays: &RayBatch,
-    threads: usize,
-    sorted: bool,
-    work: impl Fn(&RayBatch, Option<&[u32]>, Coherence) -> T + Sync,
-) -> Vec<T> {
-    // Sorted queues are sorted one at a time, as the renderer does (a whole file at once
-    // misses the cache: ~100 ns/ray at 2 M rays against ~5 ns/ray in 64 k queues).
-    let chunk = if sorted { 1 << 16 } else { 4096 };
-    let chunks: Vec<(usize, usize)> = (0..rays.len())
-        .step_by(chunk)
-        .map(|s| (s, (s + chunk).min(rays.len())))
-        .collect();
-    let run = || {
-        chunks
-            .par_iter()
-            .map(|&(s, e)| {
-                let part = rays.range(s, e);
-                let order = sorted.then(|| crate::render::wavefront::queue_order(&part));
-                work(&part, order.flatten().as_deref(), Coherence::detect(&part))
-            })
-            .collect::<Vec<_>>()
-    };
-    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
-        Ok(p) => p.install(run),
-        Err(_) => run(),
+/// Rays per chunk of [`trace_parallel`] and [`occlude_parallel`]. Sorted queues are sorted one
+/// at a time, as the renderer does (a whole file at once misses the cache: ~100 ns/ray at
+/// 2 M rays against ~5 ns/ray in 64 k queues).
+fn chunk_size(sorted: bool) -> usize {
+    if sorted {
+        1 << 16
+    } else {
+        4096
     }
 }
 
-/// Nearest hits of a batch on `threads` threads, in chunks ([`trace_chunks`]); `hits[i]`
-/// is ray `i`'s hit.
+/// Runs `f` on a pool of `threads` threads (0: all cores), or here if none can start.
+fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(p) => p.install(f),
+        Err(_) => f(),
+    }
+}
+
+/// Chunk `k` of the batch (rays `k · chunk ..`, `len` of them): its rays, its
+/// [`queue_order`](crate::render::wavefront::queue_order) when `sorted` (the wavefront's:
+/// sorted unless coherent already), and its coherence hint, decided from its own rays.
+fn chunk_of(
+    rays: &RayBatch,
+    k: usize,
+    len: usize,
+    sorted: bool,
+) -> (RayBatch, Option<Vec<u32>>, Coherence) {
+    let s = k * chunk_size(sorted);
+    let part = rays.range(s, s + len);
+    let order = if sorted {
+        crate::render::wavefront::queue_order(&part)
+    } else {
+        None
+    };
+    let coh = Coherence::detect(&part);
+    (part, order, coh)
+}
+
+/// Nearest hits of a batch on `threads` threads, in chunks of [`chunk_size`]; `hits[i]` is
+/// ray `i`'s hit. The output is allocated once, at its full size, and each chunk's hits
+/// are copied into their place from a buffer each thread keeps: collecting the chunks' own
+/// batches and concatenating them touched twice the output's memory in fresh pages, which
+/// the kernel zeroes (10 M camera rays, 1 thread: 9.4-10.2 Mrays/s before, 22.2-23.6 after).
 pub fn trace_parallel(
     accel: &dyn Intersector,
     rays: &RayBatch,
@@ -147,25 +156,33 @@ pub fn trace_parallel(
     threads: usize,
     sorted: bool,
 ) -> HitBatch {
-    let parts = trace_chunks(rays, threads, sorted, |part, order, coh| {
-        let mut h = HitBatch::default();
-        match order {
-            Some(o) => accel.intersect_ordered(part, o, &mut h, mode, coh),
-            None => accel.intersect(part, &mut h, mode, coh),
-        }
-        h
-    });
+    let chunk = chunk_size(sorted);
     let mut out = HitBatch::default();
-    for p in parts {
-        out.t.extend(p.t);
-        out.u.extend(p.u);
-        out.v.extend(p.v);
-        out.prim.extend(p.prim);
-    }
+    out.reset(rays.len());
+    let HitBatch { t, u, v, prim } = &mut out;
+    on_threads(threads, || {
+        t.par_chunks_mut(chunk)
+            .zip(u.par_chunks_mut(chunk))
+            .zip(v.par_chunks_mut(chunk))
+            .zip(prim.par_chunks_mut(chunk))
+            .enumerate()
+            .for_each_init(HitBatch::default, |h, (k, (((t, u), v), prim))| {
+                let (part, order, coh) = chunk_of(rays, k, t.len(), sorted);
+                match order {
+                    Some(o) => accel.intersect_ordered(&part, &o, h, mode, coh),
+                    None => accel.intersect(&part, h, mode, coh),
+                }
+                t.copy_from_slice(&h.t);
+                u.copy_from_slice(&h.u);
+                v.copy_from_slice(&h.v);
+                prim.copy_from_slice(&h.prim);
+            })
+    });
     out
 }
 
-/// Occlusion of a batch on `threads` threads, in chunks ([`trace_chunks`]).
+/// Occlusion of a batch on `threads` threads, in chunks as [`trace_parallel`] cuts them,
+/// into one output allocated at its full size.
 pub fn occlude_parallel(
     accel: &dyn Intersector,
     rays: &RayBatch,
@@ -173,15 +190,20 @@ pub fn occlude_parallel(
     threads: usize,
     sorted: bool,
 ) -> Vec<bool> {
-    let parts = trace_chunks(rays, threads, sorted, |part, order, coh| {
-        let mut o = Vec::new();
-        match order {
-            Some(ord) => accel.occluded_ordered(part, ord, &mut o, mode, coh),
-            None => accel.occluded(part, &mut o, mode, coh),
-        }
-        o
+    let mut out = vec![false; rays.len()];
+    on_threads(threads, || {
+        out.par_chunks_mut(chunk_size(sorted))
+            .enumerate()
+            .for_each_init(Vec::new, |o, (k, dst)| {
+                let (part, order, coh) = chunk_of(rays, k, dst.len(), sorted);
+                match order {
+                    Some(ord) => accel.occluded_ordered(&part, &ord, o, mode, coh),
+                    None => accel.occluded(&part, o, mode, coh),
+                }
+                dst.copy_from_slice(o);
+            })
     });
-    parts.concat()
+    out
 }
 
 /// Per-ray traversal counters of a trace (`--stats`): pbrt's `--stats` for our kernels.
