@@ -52,6 +52,27 @@ impl Stats for Counters {
 }
 
 impl Counters {
+    /// Node visits per ray over `rays` rays.
+    pub fn nodes_per_ray(&self, rays: usize) -> f64 {
+        self.nodes as f64 / rays.max(1) as f64
+    }
+    /// Triangle tests per ray over `rays` rays.
+    pub fn tris_per_ray(&self, rays: usize) -> f64 {
+        self.tris as f64 / rays.max(1) as f64
+    }
+    /// Mean active lanes per node visit (0 without visits).
+    pub fn mean_active_lanes(&self) -> f64 {
+        if self.nodes > 0 {
+            self.active_lanes as f64 / self.nodes as f64
+        } else {
+            0.0
+        }
+    }
+    /// Share of the packets that handed a lane over to the single-ray walk.
+    pub fn switched_share(&self) -> f64 {
+        self.switched as f64 / self.packets.max(1) as f64
+    }
+
     pub fn add(&mut self, o: &Counters) {
         self.nodes += o.nodes;
         self.tris += o.tris;

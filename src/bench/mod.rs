@@ -136,15 +136,10 @@ pub struct PerRay {
 
 impl PerRay {
     fn of(c: Counters, rays: usize) -> PerRay {
-        let n = rays.max(1) as f64;
         PerRay {
-            nodes_per_ray: c.nodes as f64 / n,
-            tris_per_ray: c.tris as f64 / n,
-            mean_active_lanes: if c.nodes > 0 {
-                c.active_lanes as f64 / c.nodes as f64
-            } else {
-                0.0
-            },
+            nodes_per_ray: c.nodes_per_ray(rays),
+            tris_per_ray: c.tris_per_ray(rays),
+            mean_active_lanes: c.mean_active_lanes(),
         }
     }
 }

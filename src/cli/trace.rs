@@ -225,18 +225,13 @@ pub struct TraceStats {
 
 impl TraceStats {
     pub fn of(c: crate::accel::stats::Counters, rays: usize) -> Self {
-        let n = rays.max(1) as f64;
         TraceStats {
             rays,
-            nodes_per_ray: c.nodes as f64 / n,
-            tris_per_ray: c.tris as f64 / n,
-            mean_active_lanes: if c.nodes > 0 {
-                c.active_lanes as f64 / c.nodes as f64
-            } else {
-                0.0
-            },
+            nodes_per_ray: c.nodes_per_ray(rays),
+            tris_per_ray: c.tris_per_ray(rays),
+            mean_active_lanes: c.mean_active_lanes(),
             packets: c.packets,
-            switched_share: c.switched as f64 / c.packets.max(1) as f64,
+            switched_share: c.switched_share(),
         }
     }
     pub fn line(&self) -> String {
