@@ -34,14 +34,19 @@ pub struct NativeIntersector {
 
 impl NativeIntersector {
     pub fn new(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Self, BuildError> {
-        let bvh = Bvh::build(tris, quality)?;
+        Ok(Self::from_bvh(Bvh::build(tris, quality)?, tris.len()))
+    }
+
+    /// The intersector over a built BVH of `count` input triangles (with the wide tree
+    /// collapsed from it).
+    pub fn from_bvh(bvh: Bvh, count: usize) -> Self {
         let (wide, wide_of) = collapse_mapped(&bvh);
-        Ok(Self {
+        Self {
             bvh,
             wide,
             wide_of,
-            count: tris.len(),
-        })
+            count,
+        }
     }
 
     /// Nearest hits of a batch with any counter sink (see [`Counters`]).

@@ -1,7 +1,9 @@
 //! BVH construction with `obvhs` (PLOC + reinsertion) and conversion into our node layout.
 
 use glam::{Vec3, Vec3A};
-use obvhs::{bvh2::builder::build_bvh2_from_tris, triangle::Triangle, BvhBuildParams};
+use obvhs::aabb::Aabb;
+use obvhs::bvh2::{builder::build_bvh2_from_tris, reinsertion::ReinsertionOptimizer, Bvh2};
+use obvhs::{ploc::PlocBuilder, triangle::Triangle, BvhBuildParams};
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
@@ -114,6 +116,14 @@ impl BuildQuality {
             BuildQuality::High => BvhBuildParams::slow_build(),
         }
     }
+
+    /// The leaf-merge cost of [`collapse_leaves`], for the presets whose obvhs pipeline ends
+    /// with the leaf collapse (no reinsertion after it); `None`: obvhs builds it all.
+    fn collapse_cost(self) -> Option<f32> {
+        let p = self.params();
+        (!p.pre_split && p.post_collapse_reinsertion_batch_ratio_multiplier == 0.0)
+            .then_some(p.collapse_traversal_cost)
+    }
 }
 
 /// The acceleration structure: nodes, and the triangles in leaf order.
@@ -162,8 +172,17 @@ impl Bvh {
     /// test could otherwise "hit" through rounding (a ray along a collinear triangle's line
     /// once hit it at t = 2e-9).
     pub fn build(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Bvh, BuildError> {
+        Self::build_in_parts(tris, quality, MAX_PART)
+    }
+
+    /// [`Bvh::build`] with obvhs builds of at most `max_part` triangles ([`MAX_PART`]).
+    fn build_in_parts(
+        tris: &[[Vec3; 3]],
+        quality: BuildQuality,
+        max_part: usize,
+    ) -> Result<Bvh, BuildError> {
         let start = Instant::now();
-        let keep: Vec<u32> = (0..tris.len() as u32)
+        let mut keep: Vec<u32> = (0..tris.len() as u32)
             .into_par_iter()
             .filter(|&i| {
                 let t = &tris[i as usize];
@@ -183,59 +202,45 @@ impl Bvh {
                 build_time: start.elapsed(),
             });
         }
-        let input: Vec<Triangle> = keep
-            .par_iter()
-            .map(|&i| {
-                let t = &tris[i as usize];
-                Triangle {
-                    v0: Vec3A::from(t[0]),
-                    v1: Vec3A::from(t[1]),
-                    v2: Vec3A::from(t[2]),
-                }
-            })
-            .collect();
-        let mut core = Duration::ZERO;
-        let b = build_bvh2_from_tris(&input, quality.params(), &mut core);
-        let mut order: Vec<u32> = b
-            .primitive_indices
-            .iter()
-            .map(|&p| keep[p as usize])
-            .collect();
-        let mut nodes: Vec<Node> = b
-            .nodes
-            .iter()
-            .map(|n| Node {
-                min: n.aabb.min.to_array(),
-                max: n.aabb.max.to_array(),
-                first: n.first_index,
-                count: n.prim_count,
-            })
-            .collect();
+        let (nodes, mut order) = match quality.collapse_cost() {
+            Some(cost) => {
+                let (mut nodes, mut order) =
+                    (vec![Node::default()], Vec::with_capacity(keep.len()));
+                nodes[0] = part_tree(
+                    tris,
+                    &mut keep,
+                    (quality, cost, max_part),
+                    &mut nodes,
+                    &mut order,
+                );
+                (nodes, order)
+            }
+            None => {
+                let b = obvhs_tree(tris, &keep, quality);
+                let order = b
+                    .primitive_indices
+                    .iter()
+                    .map(|&p| keep[p as usize])
+                    .collect();
+                (b.nodes.iter().map(node_of).collect(), order)
+            }
+        };
         let mut depth = tree_depth(&nodes);
+        let (mut nodes, mut leaves) = depth_first_leaves(depth_first(&nodes));
         if depth > MAX_DEPTH {
             // PLOC chains coincident primitives; a median split bounds the depth by log2 n.
             order = keep.clone();
-            nodes = median_build(tris, &mut order);
-            depth = tree_depth(&nodes);
+            let median = median_build(tris, &mut order);
+            depth = tree_depth(&median);
             if depth > MAX_DEPTH {
                 return Err(BuildError::TooDeep(depth));
             }
+            (nodes, leaves) = depth_first_leaves(depth_first(&median));
         }
-        let mut nodes = depth_first(&nodes);
-        // One block per leaf, leaves renumbered to their block's first row, in depth-first
-        // order so that a subtree's leaves lie together in memory.
-        let mut leaves = Vec::new();
-        let (mut stack, lone_root) = (vec![0usize], nodes.len() == 1);
-        while let Some(i) = stack.pop() {
-            let n = &mut nodes[i];
-            if n.is_leaf() {
-                leaves.push(&order[n.first as usize..(n.first + n.count) as usize]);
-                n.first = ((leaves.len() - 1) * BLOCK) as u32;
-            } else if !lone_root {
-                stack.push(n.first as usize + 1);
-                stack.push(n.first as usize);
-            }
-        }
+        let leaves: Vec<&[u32]> = leaves
+            .iter()
+            .map(|&(first, count)| &order[first as usize..(first + count) as usize])
+            .collect();
         let soa = TriangleSoa::from_leaves(tris, &leaves);
         let nodes = Nodes::pair_aligned(nodes);
         Ok(Bvh {
@@ -269,6 +274,250 @@ impl Bvh {
             .sum::<f64>()
             / root
     }
+}
+
+/// The obvhs tree over the kept triangles: for the presets of [`BuildQuality::collapse_cost`],
+/// PLOC over the triangles' boxes and reinsertion, leaves of one triangle, left for
+/// [`collapse_leaves`]; otherwise obvhs' whole pipeline (pre-splits, collapse, reinsertion).
+/// Primitive indices count into `keep`.
+fn obvhs_tree(tris: &[[Vec3; 3]], keep: &[u32], quality: BuildQuality) -> Bvh2 {
+    let p = quality.params();
+    let corner = |i: u32| tris[i as usize].map(Vec3A::from);
+    if quality.collapse_cost().is_none() {
+        let input: Vec<Triangle> = keep
+            .par_iter()
+            .map(|&i| {
+                let [v0, v1, v2] = corner(i);
+                Triangle { v0, v1, v2 }
+            })
+            .collect();
+        let mut core = Duration::ZERO;
+        return build_bvh2_from_tris(&input, p, &mut core);
+    }
+    // Boxes, not triangles: PLOC reads nothing else, and they take 32 bytes, not 48.
+    let boxes: Vec<Aabb> = keep
+        .par_iter()
+        .map(|&i| Aabb::from_points(&corner(i)))
+        .collect();
+    let mut b = PlocBuilder::with_capacity(boxes.len()).build(
+        p.ploc_search_distance,
+        &boxes,
+        (0..boxes.len() as u32).collect(),
+        p.sort_precision,
+        p.search_depth_threshold,
+    );
+    drop(boxes);
+    ReinsertionOptimizer::default().run(&mut b, p.reinsertion_batch_ratio, None);
+    b
+}
+
+fn node_of(n: &obvhs::bvh2::node::Bvh2Node) -> Node {
+    Node {
+        min: n.aabb.min.to_array(),
+        max: n.aabb.max.to_array(),
+        first: n.first_index,
+        count: n.prim_count,
+    }
+}
+
+/// Most triangles one obvhs build takes at a time. PLOC holds about 180 bytes per
+/// triangle while it runs (boxes, two node lists, Morton codes, the tree), so a larger
+/// input is first cut into parts of at most this many at centroid medians, each part built
+/// and collapsed on its own, and the parts joined under median nodes: at 4.2 M triangles
+/// four parts of 1.05 M. Inputs up to this size (the 1 M-triangle build among them) are one
+/// part, the tree obvhs alone would give.
+pub const MAX_PART: usize = 1 << 21;
+
+/// The tree over `keep` (permuted in place) for a preset with a leaf collapse (`preset`:
+/// the quality, its [`BuildQuality::collapse_cost`] and the part size, [`MAX_PART`]):
+/// its root is returned, every other node appended to `out` (which holds the root slot
+/// 0 and whole sibling pairs) and its triangles to `order`, as [`collapse_leaves`] lays
+/// them out.
+fn part_tree(
+    tris: &[[Vec3; 3]],
+    keep: &mut [u32],
+    preset: (BuildQuality, f32, usize),
+    out: &mut Vec<Node>,
+    order: &mut Vec<u32>,
+) -> Node {
+    let (quality, cost, max_part) = preset;
+    if keep.len() <= max_part {
+        let (nodes, part) = collapse_leaves(&obvhs_tree(tris, keep, quality), keep, cost);
+        // The part's pairs from its index 1 go to out.len() on, its rows after order's.
+        let (node_base, row_base) = (out.len() as u32 - 1, order.len() as u32);
+        let shift = |mut n: Node| {
+            n.first += if n.is_leaf() { row_base } else { node_base };
+            n
+        };
+        order.extend_from_slice(&part);
+        out.extend(nodes[1..].iter().map(|&n| shift(n)));
+        return shift(nodes[0]);
+    }
+    let mid = split_part(tris, keep);
+    let (left, right) = keep.split_at_mut(mid);
+    let pair = out.len();
+    out.extend([Node::default(); 2]);
+    let l = part_tree(tris, left, preset, out, order);
+    let r = part_tree(tris, right, preset, out, order);
+    (out[pair], out[pair + 1]) = (l, r);
+    Node {
+        min: Vec3::from(l.min).min(Vec3::from(r.min)).to_array(),
+        max: Vec3::from(l.max).max(Vec3::from(r.max)).to_array(),
+        first: pair as u32,
+        count: 0,
+    }
+}
+
+/// Bins of [`split_part`] per axis.
+const BINS: usize = 32;
+
+/// Reorders `keep` into two parts, `..mid` and `mid..`, and returns `mid`: the cheapest
+/// cut by the SAH (`Aₗ·Nₗ + Aᵣ·Nᵣ`, boxes of the triangles) among [`BINS`] centroid bins
+/// per axis, so that a large triangle (a floor under the teapot) is cut off by itself
+/// rather than dragging a half of the mesh into a box its size. Deterministic: ties go to
+/// the lower axis and bin; with all centroids in one bin, the index median.
+fn split_part(tris: &[[Vec3; 3]], keep: &mut [u32]) -> usize {
+    let centroid = |i: u32| (tris[i as usize][0] + tris[i as usize][1] + tris[i as usize][2]) / 3.0;
+    let (lo, hi) = keep
+        .iter()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
+            let c = centroid(i);
+            (lo.min(c), hi.max(c))
+        });
+    let scale = Vec3::splat(BINS as f32) / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
+    let bin = |i: u32, axis: usize| {
+        (((centroid(i)[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1)
+    };
+    // Per axis and bin: triangle count and box.
+    let mut bins = [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
+    for &i in keep.iter() {
+        let t = &tris[i as usize];
+        let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+        for (axis, bins) in bins.iter_mut().enumerate() {
+            let b = &mut bins[bin(i, axis)];
+            *b = (b.0 + 1, b.1.min(tlo), b.2.max(thi));
+        }
+    }
+    let area = |lo: Vec3, hi: Vec3| {
+        let d = (hi - lo).max(Vec3::ZERO);
+        d.x * d.y + d.y * d.z + d.z * d.x
+    };
+    let mut best = (f32::INFINITY, 0usize, 0usize); // (cost, axis, first bin of the right)
+    for (axis, bins) in bins.iter().enumerate() {
+        // Right-hand sweep first, then the left one meets it at every cut.
+        let mut right = [(0usize, 0.0f32); BINS];
+        let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for k in (1..BINS).rev() {
+            (n, blo, bhi) = (n + bins[k].0, blo.min(bins[k].1), bhi.max(bins[k].2));
+            right[k] = (n, area(blo, bhi));
+        }
+        let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for k in 1..BINS {
+            (n, blo, bhi) = (
+                n + bins[k - 1].0,
+                blo.min(bins[k - 1].1),
+                bhi.max(bins[k - 1].2),
+            );
+            let (nr, ar) = right[k];
+            if n > 0 && nr > 0 {
+                let cost = area(blo, bhi) * n as f32 + ar * nr as f32;
+                if cost < best.0 {
+                    best = (cost, axis, k);
+                }
+            }
+        }
+    }
+    if best.0.is_finite() {
+        let (axis, cut) = (best.1, best.2);
+        let mut mid = 0;
+        for j in 0..keep.len() {
+            if bin(keep[j], axis) < cut {
+                keep.swap(mid, j);
+                mid += 1;
+            }
+        }
+        return mid;
+    }
+    let mid = keep.len() / 2;
+    keep.select_nth_unstable(mid);
+    mid
+}
+
+/// Leaves of up to [`BLOCK`] triangles merged bottom-up by the SAH, in one depth-first
+/// pass over obvhs' tree: the rule of obvhs' leaf collapser (after Meister's `bvh`),
+/// without its parent links, atomics, prefix sums and second copy of the tree (200 ms of a
+/// 1 M-triangle build on one thread). A node whose children are both leaves becomes one
+/// leaf of their `n = nₗ + nᵣ ≤ 8` triangles when `A·(n − c) ≤ Aₗ·nₗ + Aᵣ·nᵣ` (A: obvhs'
+/// half area, c: the preset's traversal cost), so the tree is the one obvhs would give.
+///
+/// The walk meets obvhs' leaves left to right and appends their triangles (indices into
+/// `tris`, through `keep`) to the returned order, so every subtree's triangles are one
+/// range of it and a merged leaf is the union of its children's ranges. Returns the nodes
+/// as obvhs lays them out (root 0, sibling pairs from index 1, children before parents;
+/// a leaf's `first` counts into the order) and the order.
+fn collapse_leaves(b: &Bvh2, keep: &[u32], cost: f32) -> (Vec<Node>, Vec<u32>) {
+    let half_area = |n: &Node| {
+        Aabb {
+            min: Vec3A::from(n.min),
+            max: Vec3A::from(n.max),
+        }
+        .half_area()
+    };
+    let mut out = vec![Node::default()]; // slot 0: the root, written last
+    let mut order = Vec::with_capacity(keep.len());
+    // Finished subtrees, each as its root node (a leaf, or an inner node whose pair is in
+    // `out`); (obvhs node, children done) still to walk.
+    let mut done: Vec<Node> = Vec::new();
+    let mut walk = vec![(0u32, false)];
+    while let Some((i, children_done)) = walk.pop() {
+        let o = &b.nodes[i as usize];
+        let mut node = node_of(o);
+        if o.is_leaf() {
+            let prims = &b.primitive_indices[o.first_index as usize..][..o.prim_count as usize];
+            node.first = order.len() as u32;
+            order.extend(prims.iter().map(|&p| keep[p as usize]));
+            done.push(node);
+        } else if !children_done {
+            walk.push((i, true));
+            walk.push((o.first_index + 1, false));
+            walk.push((o.first_index, false));
+        } else {
+            let (r, l) = (done.pop().unwrap(), done.pop().unwrap());
+            let n = l.count + r.count;
+            let merge = l.is_leaf()
+                && r.is_leaf()
+                && n <= BLOCK as u32
+                && half_area(&node) * (n as f32 - cost)
+                    <= half_area(&l) * l.count as f32 + half_area(&r) * r.count as f32;
+            if merge {
+                (node.first, node.count) = (l.first, n);
+            } else {
+                node.first = out.len() as u32;
+                out.extend([l, r]);
+            }
+            done.push(node);
+        }
+    }
+    out[0] = done.pop().unwrap();
+    (out, order)
+}
+
+/// The leaves of a depth-first tree ([`depth_first`]) in left-first preorder, each given
+/// its block's first row; returns the tree and each leaf's former `(first, count)`.
+fn depth_first_leaves(mut nodes: Vec<Node>) -> (Vec<Node>, Vec<(u32, u32)>) {
+    let mut leaves = Vec::new();
+    let (mut stack, lone_root) = (vec![0usize], nodes.len() == 1);
+    while let Some(i) = stack.pop() {
+        let n = &mut nodes[i];
+        if n.is_leaf() {
+            leaves.push((n.first, n.count));
+            n.first = ((leaves.len() - 1) * BLOCK) as u32;
+        } else if !lone_root {
+            stack.push(n.first as usize + 1);
+            stack.push(n.first as usize);
+        }
+    }
+    (nodes, leaves)
 }
 
 /// The tree re-laid in depth-first order (left subtree first), sibling pairs kept together
@@ -429,6 +678,57 @@ mod tests {
         assert!(leaves.iter().enumerate().all(|(k, &f)| f == k * BLOCK));
     }
 
+    /// Our one-pass leaf collapse gives the tree obvhs' own collapser gives: the same
+    /// leaves (as sets of triangles) and the same number of inner nodes.
+    #[test]
+    fn leaf_collapse_matches_obvhs() {
+        let tris = soup(20_000);
+        let keep: Vec<u32> = (0..tris.len() as u32).collect();
+        for quality in [BuildQuality::Fast, BuildQuality::Medium] {
+            let cost = quality.collapse_cost().unwrap();
+            let (ours, order) = collapse_leaves(&obvhs_tree(&tris, &keep, quality), &keep, cost);
+            let input: Vec<Triangle> = tris
+                .iter()
+                .map(|t| {
+                    let [v0, v1, v2] = t.map(Vec3A::from);
+                    Triangle { v0, v1, v2 }
+                })
+                .collect();
+            let mut core = Duration::ZERO;
+            let theirs = build_bvh2_from_tris(&input, quality.params(), &mut core);
+            let leaves = |nodes: Vec<(u32, u32)>, idx: &dyn Fn(u32) -> u32| {
+                let mut l: Vec<Vec<u32>> = nodes
+                    .iter()
+                    .map(|&(f, c)| {
+                        let mut v: Vec<u32> = (f..f + c).map(idx).collect();
+                        v.sort_unstable();
+                        v
+                    })
+                    .collect();
+                l.sort_unstable();
+                l
+            };
+            let ours_l: Vec<(u32, u32)> = ours
+                .iter()
+                .filter(|n| n.is_leaf())
+                .map(|n| (n.first, n.count))
+                .collect();
+            let theirs_l: Vec<(u32, u32)> = theirs
+                .nodes
+                .iter()
+                .filter(|n| n.is_leaf())
+                .map(|n| (n.first_index, n.prim_count))
+                .collect();
+            assert!(ours_l.len() > 2000, "{} leaves", ours_l.len());
+            assert_eq!(ours.len(), theirs.nodes.len(), "{quality:?}");
+            assert_eq!(
+                leaves(ours_l, &|r| order[r as usize]),
+                leaves(theirs_l, &|r| theirs.primitive_indices[r as usize]),
+                "{quality:?}"
+            );
+        }
+    }
+
     #[test]
     fn every_triangle_is_in_exactly_one_leaf_inside_its_box() {
         let tris = soup(3000);
@@ -456,6 +756,61 @@ mod tests {
         let sah = bvh.sah_cost();
         assert!(sah.is_finite() && sah >= 1.0, "SAH cost {sah}");
         assert!(bvh.depth < 64, "depth {}", bvh.depth);
+    }
+
+    /// A build cut into parts is a valid tree over every triangle, and finds exactly the
+    /// nearest t of the one-part build on every ray (the nearest t of a ray over a set of
+    /// triangles does not depend on the tree), with a floor-sized triangle among them.
+    #[test]
+    fn a_build_in_parts_finds_the_hits_of_one_part() {
+        let mut tris = soup(6000);
+        tris.push([
+            Vec3::new(-50.0, -1.0, -50.0),
+            Vec3::new(60.0, -1.0, -50.0),
+            Vec3::new(0.0, -1.0, 60.0),
+        ]);
+        let whole = Bvh::build_in_parts(&tris, BuildQuality::Fast, usize::MAX).unwrap();
+        let parts = Bvh::build_in_parts(&tris, BuildQuality::Fast, 700).unwrap();
+        let mut seen = vec![0u32; tris.len()];
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let n = parts.nodes[i];
+            let inside = |c: &Node| (0..3).all(|a| n.min[a] <= c.min[a] && c.max[a] <= n.max[a]);
+            if n.is_leaf() {
+                for r in n.first..n.first + n.count {
+                    let id = parts.tris.prim[r as usize] as usize;
+                    seen[id] += 1;
+                }
+            } else {
+                for c in [n.first as usize, n.first as usize + 1] {
+                    assert!(inside(&parts.nodes[c]), "node {c} outside its parent {i}");
+                    stack.push(c);
+                }
+            }
+        }
+        assert!(seen.iter().all(|&c| c == 1));
+        assert!(
+            parts.depth > whole.depth.min(4),
+            "depths {} {}",
+            parts.depth,
+            whole.depth
+        );
+        let (a, b) = (
+            crate::accel::NativeIntersector::from_bvh(whole, tris.len()),
+            crate::accel::NativeIntersector::from_bvh(parts, tris.len()),
+        );
+        let mut r = crate::math::rng::SplitMix(9);
+        let mut hits = 0;
+        for _ in 0..4000 {
+            let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 30.0 - Vec3::splat(10.0);
+            let d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - Vec3::splat(0.5);
+            let ray = crate::accel::Ray::new(o, d, 0.0, f32::INFINITY);
+            use crate::accel::Intersector;
+            let (x, y) = (a.intersect1(&ray), b.intersect1(&ray));
+            assert_eq!(x.t.to_bits(), y.t.to_bits(), "{ray:?}");
+            hits += (x.prim >= 0) as usize;
+        }
+        assert!(hits > 1000, "{hits} hits");
     }
 
     #[test]
