@@ -180,11 +180,12 @@ pub fn occluded<S: Stats>(
     blocked
 }
 
-/// Frustum walk: children the bound meets are pushed, the nearest by entry bound on top;
-/// a popped entry behind the largest active `tfar` is skipped. At a leaf, the lanes meet its
-/// box one by one; `leaf(first, count, active, &mut tfar)` tests the rows and returns the
-/// lanes that are finished (occlusion). Lanes shorten their `tfar` as they hit (blocked
-/// lanes to −∞), so the bound's far end is recomputed after each leaf.
+/// Frustum walk. The walk holds one current entry (a wide node, or a leaf child of one) in
+/// registers: of the children the bound meets, the nearest by entry bound becomes current
+/// and the others are pushed; a popped entry behind the largest active `tfar` is skipped. At
+/// a leaf, the lanes meet its box one by one; `leaf(first, count, active, &mut tfar)` tests
+/// the rows and returns the lanes that are finished (occlusion). Lanes shorten their `tfar`
+/// as they hit (blocked lanes to −∞), so the bound's far end is recomputed after each leaf.
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
@@ -195,46 +196,62 @@ fn walk<S: Stats>(
     mut leaf: impl FnMut(usize, usize, u32, &mut F32s) -> u32,
 ) {
     // (wide node, INNER or the slot of a leaf child of that node, entry bound)
-    let mut stack = Stack::<(u32, u32, f32), STACK>::with((0, INNER, f32::NEG_INFINITY));
+    let mut stack = Stack::<(u32, u32, f32), STACK>::new();
     let mut done = 0u32;
     let mut far = max_in(*tfar, p.valid);
-    while let Some((e, slot, t)) = stack.pop() {
-        // Step 1: skip what lies beyond every live lane's nearest hit.
-        if t > far {
-            continue;
-        }
+    let (mut e, mut slot) = (0u32, INNER);
+    loop {
         let n = &wide[e as usize];
         let live = p.valid & !done;
-        // Step 2: a leaf child: its box lane by lane, then its rows for the lanes inside.
         if slot != INNER {
+            // A leaf child: its box lane by lane, then its rows for the lanes inside.
             let s = slot as usize;
             let lo = [n.min[0][s], n.min[1][s], n.min[2][s]];
             let hi = [n.max[0][s], n.max[1][s], n.max[2][s]];
             let (m, _) = p.slab_box(lo, hi, *tfar);
             let active = bits(m) & live;
             stats.node(active.count_ones());
-            if active == 0 {
+            if active != 0 {
+                stats.tris(n.count[s], active.count_ones());
+                done |= leaf(n.child[s] as usize, n.count[s] as usize, active, tfar);
+                if done & p.valid == p.valid {
+                    return;
+                }
+                far = max_in(*tfar, p.valid);
+            }
+        } else {
+            // An inner node against the frustum, eight boxes in one test.
+            stats.node(live.count_ones());
+            let (tmin, hits) = f.slab8(n, far);
+            if hits != 0 {
+                let ts = tmin.to_array();
+                let entry = |s: usize| {
+                    if n.count[s] > 0 {
+                        (e, s as u32, ts[s])
+                    } else {
+                        (n.child[s], INNER, ts[s])
+                    }
+                };
+                let s = if hits & (hits - 1) == 0 {
+                    hits.trailing_zeros() as usize
+                } else {
+                    stack.push_all_but_nearest(&ts, hits, entry)
+                };
+                (e, slot, _) = entry(s);
                 continue;
             }
-            stats.tris(n.count[s], active.count_ones());
-            done |= leaf(n.child[s] as usize, n.count[s] as usize, active, tfar);
-            if done & p.valid == p.valid {
-                return;
-            }
-            far = max_in(*tfar, p.valid);
-            continue;
         }
-        // Step 3: an inner node against the frustum, eight boxes in one test.
-        stats.node(live.count_ones());
-        let (tmin, hits) = f.slab8(n, far);
-        let ts = tmin.to_array();
-        stack.push_nearest_on_top(&ts, hits, |s| {
-            if n.count[s] > 0 {
-                (e, s as u32, ts[s])
-            } else {
-                (n.child[s], INNER, ts[s])
+        // Next: the top entry that does not lie beyond every live lane's nearest hit.
+        loop {
+            match stack.pop() {
+                None => return,
+                Some((x, sl, t)) if t <= far => {
+                    (e, slot) = (x, sl);
+                    break;
+                }
+                Some(_) => {}
             }
-        });
+        }
     }
 }
 

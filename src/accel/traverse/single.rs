@@ -261,9 +261,11 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S
 /// depth ≤ [`crate::accel::build::bvh::MAX_DEPTH`] binary levels keeps D ≤ 125.
 const STACK: usize = 1024;
 
-/// Ordered traversal of the wide BVH: the children a ray meets are pushed farthest first,
-/// each with its entry distance, and skipped when popped behind the nearest hit. Leaves are
-/// tested as they are popped. `leaf(first, count, &mut tfar)` returns true to stop.
+/// Ordered traversal of the wide BVH. The walk holds one current entry (a node, or a leaf's
+/// rows) in registers: at an inner node the nearest child the ray meets becomes the current
+/// entry and only the others go on the stack, each with its entry distance, to be skipped
+/// when popped behind the nearest hit; with no child met the walk pops. Leaves are tested
+/// as they become current. `leaf(first, count, &mut tfar)` returns true to stop.
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
@@ -275,31 +277,46 @@ fn walk<S: Stats>(
     mut leaf: impl FnMut(usize, usize, &mut f32) -> bool,
 ) {
     // (node or first row, leaf row count (0: inner node), entry distance)
-    let mut stack = Stack::<(u32, u32, f32), STACK>::with((root, 0, f32::NEG_INFINITY));
-    while let Some((e, count, t)) = stack.pop() {
-        // Step 1: skip what lies beyond the nearest hit so far.
-        if t > *tfar {
-            continue;
-        }
-        // Step 2: a leaf's rows, one 8-wide test.
+    let mut stack = Stack::<(u32, u32, f32), STACK>::new();
+    let (mut e, mut count) = (root, 0u32);
+    loop {
         if count > 0 {
+            // A leaf's rows, one 8-wide test.
             stats.tris(count, 1);
             if leaf(e as usize, count as usize, tfar) {
                 return;
             }
-            continue;
+        } else {
+            // An inner node's eight boxes in one test. An empty slot's inverted box still
+            // passes: mask it out.
+            let n = &wide[e as usize];
+            stats.node(1);
+            let (tmin, hits) = p.slab8(n, *tfar);
+            let hits = hits & n.filled();
+            if hits != 0 {
+                let ts = tmin.to_array();
+                if hits & (hits - 1) == 0 {
+                    let s = hits.trailing_zeros() as usize;
+                    (e, count) = (n.child[s], n.count[s]);
+                    continue;
+                }
+                prefetch_children(wide, tris, n, hits);
+                let s = stack.push_all_but_nearest(&ts, hits, |s| (n.child[s], n.count[s], ts[s]));
+                (e, count) = (n.child[s], n.count[s]);
+                continue;
+            }
         }
-        // Step 3: an inner node's eight boxes in one test; its hit children pushed, the
-        // nearest on top. An empty slot's inverted box still passes: mask it out.
-        let n = &wide[e as usize];
-        stats.node(1);
-        let (tmin, hits) = p.slab8(n, *tfar);
-        let ts = tmin.to_array();
-        let hits = hits & n.filled();
-        if hits & (hits - 1) != 0 {
-            prefetch_children(wide, tris, n, hits);
+        // Next: the top entry that does not lie beyond the nearest hit so far.
+        loop {
+            match stack.pop() {
+                None => return,
+                Some((x, c, t)) if t <= *tfar => {
+                    (e, count) = (x, c);
+                    break;
+                }
+                Some(_) => {}
+            }
         }
-        stack.push_nearest_on_top(&ts, hits, |s| (n.child[s], n.count[s], ts[s]));
     }
 }
 

@@ -24,6 +24,15 @@ impl<T: Copy, const N: usize> Stack<T, N> {
         s
     }
 
+    /// An empty stack.
+    #[inline(always)]
+    pub fn new() -> Self {
+        Self {
+            slots: [const { MaybeUninit::uninit() }; N],
+            len: 0,
+        }
+    }
+
     /// Pushes `x`; more than `N` entries is a bug of the walk and panics (the index is
     /// bounds-checked), never an overflow.
     #[inline(always)]
@@ -80,6 +89,40 @@ impl<T: Copy, const N: usize> Stack<T, N> {
     }
 }
 
+impl<T: Copy, const N: usize> Default for Stack<T, N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: Copy, const N: usize> Stack<T, N> {
+    /// Pushes `entry(slot)` for every child in `hits` (at least two slots of a wide node)
+    /// but the nearest by entry distance `ts`, in slot order, and returns the nearest's slot:
+    /// the walk goes on with it at once, without a round trip through the stack.
+    #[inline(always)]
+    pub fn push_all_but_nearest(
+        &mut self,
+        ts: &[f32; WIDTH],
+        hits: u32,
+        entry: impl Fn(usize) -> T,
+    ) -> usize {
+        let mut rest = hits;
+        let mut near = rest.trailing_zeros() as usize;
+        rest &= rest - 1;
+        while rest != 0 {
+            let s = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            if ts[s] < ts[near] {
+                self.push(entry(near));
+                near = s;
+            } else {
+                self.push(entry(s));
+            }
+        }
+        near
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -103,6 +146,28 @@ mod tests {
         let mut s = Stack::<u32, 2>::with(1);
         s.push(2);
         s.push(3);
+    }
+
+    /// Every child of `hits` but the nearest is pushed once, the nearest is returned, and
+    /// what was below stays.
+    #[test]
+    fn all_but_the_nearest_child_are_pushed() {
+        let ts = [3.0, -1.0, 7.0, 0.5, 2.0, f32::INFINITY, 0.5, 9.0];
+        for hits in [0b11u32, 0b1000_0001, 0b0100_1001, 0b1111_1101, 0xff] {
+            let mut s = Stack::<usize, 12>::with(100);
+            let near = s.push_all_but_nearest(&ts, hits, |k| k);
+            let mut got = Vec::new();
+            while s.len() > 1 {
+                got.push(s.pop().unwrap());
+            }
+            assert_eq!(s.pop(), Some(100));
+            got.push(near);
+            got.sort_unstable();
+            let want: Vec<usize> = (0..WIDTH).filter(|k| hits >> k & 1 == 1).collect();
+            assert_eq!(got, want, "hits {hits:b}");
+            let best = want.iter().map(|&k| ts[k]).fold(f32::INFINITY, f32::min);
+            assert_eq!(ts[near], best, "hits {hits:b}: nearest {near}");
+        }
     }
 
     /// Every child of `hits` is pushed once, the nearest ends on top, and what was below
