@@ -1,5 +1,6 @@
 //! The native backend: our BVH, single-ray and packet kernels behind [`Intersector`].
 
+use crate::accel::build::blocks::{Block, TriangleSoa, BLOCK};
 use crate::accel::build::bvh::{BuildError, BuildQuality, Bvh};
 use crate::accel::build::wide::{collapse_mapped, WideNode};
 use crate::accel::stats::{Counters, NoStats, Stats};
@@ -11,7 +12,7 @@ use crate::accel::{
     check_order, traverse::single, unpermute, unpermute_hits, Coherence, Hit, HitBatch,
     Intersector, Ray, RayBatch, TraceMode,
 };
-use crate::math::lanes::LANES;
+use crate::math::lanes::{F32s, Vec3s, LANES};
 use glam::Vec3;
 use wide::f64x8;
 
@@ -173,27 +174,16 @@ impl NativeIntersector {
     #[inline(always)]
     fn refine_packet(&self, p: &Packet, h: &packet::PacketHits) -> ([f32; LANES], [f32; LANES]) {
         let (mut u, mut v) = (h.u.to_array(), h.v.to_array());
-        let o = [p.o.x.to_array(), p.o.y.to_array(), p.o.z.to_array()];
-        let d = [p.d.x.to_array(), p.d.y.to_array(), p.d.z.to_array()];
         for g in (0..LANES).step_by(8) {
             if h.row[g..g + 8].iter().all(|&r| r < 0) {
                 continue;
             }
-            let mut tri = [[[0.0f64; 8]; 3]; 3];
-            for l in 0..8 {
-                if let Ok(r) = usize::try_from(h.row[g + l]) {
-                    let t = self.bvh.tris.row(r);
-                    for (vx, pv) in tri.iter_mut().zip(t) {
-                        for a in 0..3 {
-                            vx[a][l] = pv[a] as f64;
-                        }
-                    }
-                }
-            }
-            let lanes = |c: &[f32; LANES]| f64x8::new(std::array::from_fn(|l| c[g + l] as f64));
-            let oo = [lanes(&o[0]), lanes(&o[1]), lanes(&o[2])];
-            let dd = [lanes(&d[0]), lanes(&d[1]), lanes(&d[2])];
-            let pp = tri.map(|vx| vx.map(f64x8::new));
+            let rows: &[i32; 8] = h.row[g..g + 8].try_into().expect("eight lanes");
+            let (oo, dd, pp) = (
+                half_f64(&p.o, g),
+                half_f64(&p.d, g),
+                rows_f64(&self.bvh.tris, rows),
+            );
             let fallback = (
                 u[g..g + 8].try_into().expect("eight lanes"),
                 v[g..g + 8].try_into().expect("eight lanes"),
@@ -572,6 +562,84 @@ impl Intersector for Counting<'_> {
             .occluded_ordered_with(rays, order, out, mode, coh, &mut c);
         self.add(&c, rays.len());
     }
+}
+
+/// Lanes `g .. g + 8` of a packet's 3-vector, widened to f64.
+#[inline(always)]
+fn half_f64(x: &Vec3s, g: usize) -> [f64x8; 3] {
+    [x.x, x.y, x.z].map(|c| widen(c, g))
+}
+
+/// Lanes `g .. g + 8` of `c` as f64: one conversion instruction with AVX-512.
+#[cfg(target_feature = "avx512f")]
+#[inline(always)]
+fn widen(c: F32s, g: usize) -> f64x8 {
+    use std::arch::x86_64::{__m256, _mm512_cvtps_pd};
+    // SAFETY: F32s (wide's f32x16) is 64 bytes of sixteen f32 lanes, [__m256; 2] the same
+    // lanes as two halves; both are plain vector data, valid for any bits.
+    let halves: [__m256; 2] = unsafe { std::mem::transmute::<F32s, [__m256; 2]>(c) };
+    // SAFETY: the conversion needs AVX-512F, which this build enables (the cfg above).
+    m512d_lanes(unsafe { _mm512_cvtps_pd(halves[g / 8]) })
+}
+
+/// An `__m512d` as wide's `f64x8` (the same eight f64 lanes).
+#[cfg(target_feature = "avx512f")]
+#[inline(always)]
+fn m512d_lanes(x: std::arch::x86_64::__m512d) -> f64x8 {
+    // SAFETY: both are 64 bytes of eight f64 lanes in lane order, plain vector data
+    // valid for any bits.
+    unsafe { std::mem::transmute::<std::arch::x86_64::__m512d, f64x8>(x) }
+}
+
+#[cfg(not(target_feature = "avx512f"))]
+#[inline(always)]
+fn widen(c: F32s, g: usize) -> f64x8 {
+    let a = c.to_array();
+    f64x8::new(std::array::from_fn(|l| a[g + l] as f64))
+}
+
+/// The triangles of eight hit rows as f64 lanes (`[vertex][axis]`); a lane without a hit
+/// (row −1) gets row 0's, and its result is ignored. With AVX-512, nine gathers straight
+/// from the blocks: filling f64 lanes by scalar stores made the vector loads that read
+/// them wait on failed store-to-load forwarding.
+#[cfg(target_feature = "avx512f")]
+#[inline(always)]
+fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
+    use std::arch::x86_64::{__m512i, _mm512_cvtps_pd, _mm512_i64gather_ps};
+    // Row r's column c lies at f32 index 72·(r / 8) + 8·c + r % 8 of the blocks.
+    let per_block = (std::mem::size_of::<Block>() / 4) as i64;
+    let idx = std::array::from_fn::<i64, 8, _>(|l| {
+        let r = rows[l].max(0) as i64;
+        (r / BLOCK as i64) * per_block + r % BLOCK as i64
+    });
+    // SAFETY: [i64; 8] and __m512i are both 64 bytes of plain integer data.
+    let idx = unsafe { std::mem::transmute::<[i64; 8], __m512i>(idx) };
+    let base = tris.blocks.as_ptr() as *const f32;
+    std::array::from_fn(|v| {
+        std::array::from_fn(|a| {
+            let col = (3 * v + a) * BLOCK;
+            // SAFETY: a hit row r is a row of the blocks (r < 8·blocks.len(), the
+            // TriangleSoa invariant), as is row 0 (a hit exists, so blocks is not empty):
+            // index 72·(r / 8) + col + r % 8 with col + r % 8 < 72 is inside block r / 8.
+            // AVX-512F, which the gather and the conversion need, is on (the cfg above).
+            m512d_lanes(unsafe { _mm512_cvtps_pd(_mm512_i64gather_ps::<4>(idx, base.add(col))) })
+        })
+    })
+}
+
+#[cfg(not(target_feature = "avx512f"))]
+#[inline(always)]
+fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
+    let mut tri = [[[0.0f64; 8]; 3]; 3];
+    for l in 0..8 {
+        let t = tris.row(rows[l].max(0) as usize);
+        for (vx, pv) in tri.iter_mut().zip(t) {
+            for a in 0..3 {
+                vx[a][l] = pv[a] as f64;
+            }
+        }
+    }
+    tri.map(|vx| vx.map(f64x8::new))
 }
 
 #[cfg(test)]
