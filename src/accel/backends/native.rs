@@ -1,6 +1,6 @@
 //! The native backend: our BVH, single-ray and packet kernels behind [`Intersector`].
 
-use crate::accel::build::blocks::{Block, TriangleSoa, BLOCK};
+use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::{BuildError, BuildQuality, Bvh};
 use crate::accel::build::wide::{collapse_mapped, WideNode};
 use crate::accel::stats::{Counters, NoStats, Stats};
@@ -605,6 +605,7 @@ fn widen(c: F32s, g: usize) -> f64x8 {
 #[cfg(target_feature = "avx512f")]
 #[inline(always)]
 fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
+    use crate::accel::build::blocks::{Block, BLOCK};
     use std::arch::x86_64::{__m512i, _mm512_cvtps_pd, _mm512_i64gather_ps};
     // Row r's column c lies at f32 index 72·(r / 8) + 8·c + r % 8 of the blocks.
     let per_block = (std::mem::size_of::<Block>() / 4) as i64;
