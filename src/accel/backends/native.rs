@@ -169,8 +169,9 @@ impl NativeIntersector {
     }
 
     /// The f64 barycentrics of a packet's hits, eight lanes per [`refine_bary8`] call,
-    /// straight from the packet's lanes and the hit rows while both are at hand (lanes
-    /// without a hit get a zero triangle, whose determinant sends them to the fallback).
+    /// straight from the packet's lanes and the hit rows while both are at hand ([`rows_f64`]:
+    /// lanes without a hit are computed on row 0's triangle and their result is ignored, as
+    /// the caller reads only lanes with a hit).
     #[inline(always)]
     fn refine_packet(&self, p: &Packet, h: &packet::PacketHits) -> ([f32; LANES], [f32; LANES]) {
         let (mut u, mut v) = (h.u.to_array(), h.v.to_array());

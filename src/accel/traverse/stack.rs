@@ -16,10 +16,7 @@ impl<T: Copy, const N: usize> Stack<T, N> {
     /// A stack holding `first`.
     #[inline(always)]
     pub fn with(first: T) -> Self {
-        let mut s = Self {
-            slots: [const { MaybeUninit::uninit() }; N],
-            len: 0,
-        };
+        let mut s = Self::new();
         s.push(first);
         s
     }
@@ -62,40 +59,6 @@ impl<T: Copy, const N: usize> Stack<T, N> {
         self.len == 0
     }
 
-    /// Pushes `entry(slot)` for every child in `hits` (bit set over a wide node's eight
-    /// slots), the nearest by entry distance `ts` on top (popped first), the others below it
-    /// in slot order: a full insertion sort branches on every comparison
-    /// (docs/PERFORMANCE.md, "Child order").
-    #[inline(always)]
-    pub fn push_nearest_on_top(
-        &mut self,
-        ts: &[f32; WIDTH],
-        mut hits: u32,
-        entry: impl Fn(usize) -> T,
-    ) {
-        if hits == 0 {
-            return;
-        }
-        let (mut bt, mut at) = (f32::INFINITY, self.len);
-        while hits != 0 {
-            let s = hits.trailing_zeros() as usize;
-            hits &= hits - 1;
-            if ts[s] < bt {
-                (bt, at) = (ts[s], self.len);
-            }
-            self.push(entry(s));
-        }
-        self.slots.swap(at, self.len - 1);
-    }
-}
-
-impl<T: Copy, const N: usize> Default for Stack<T, N> {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl<T: Copy, const N: usize> Stack<T, N> {
     /// Pushes `entry(slot)` for every child in `hits` (at least two slots of a wide node)
     /// but the nearest by entry distance `ts`, in slot order, and returns the nearest's slot:
     /// the walk goes on with it at once, without a round trip through the stack.
@@ -120,6 +83,12 @@ impl<T: Copy, const N: usize> Stack<T, N> {
             }
         }
         near
+    }
+}
+
+impl<T: Copy, const N: usize> Default for Stack<T, N> {
+    fn default() -> Self {
+        Self::new()
     }
 }
 
@@ -167,32 +136,6 @@ mod tests {
             assert_eq!(got, want, "hits {hits:b}");
             let best = want.iter().map(|&k| ts[k]).fold(f32::INFINITY, f32::min);
             assert_eq!(ts[near], best, "hits {hits:b}: nearest {near}");
-        }
-    }
-
-    /// Every child of `hits` is pushed once, the nearest ends on top, and what was below
-    /// stays.
-    #[test]
-    fn nearest_child_ends_on_top() {
-        let ts = [3.0, -1.0, 7.0, 0.5, 2.0, f32::INFINITY, 0.5, 9.0];
-        for hits in [0u32, 1, 0b1000_0000, 0b0100_1001, 0b1111_1101, 0xff] {
-            let mut s = Stack::<usize, 12>::with(100);
-            s.push(101);
-            s.push_nearest_on_top(&ts, hits, |k| k);
-            assert_eq!(s.len() - 2, hits.count_ones() as usize);
-            let mut got = Vec::new();
-            while s.len() > 2 {
-                got.push(s.pop().unwrap());
-            }
-            assert_eq!((s.pop(), s.pop()), (Some(101), Some(100)));
-            let mut slots = got.clone();
-            slots.sort_unstable();
-            let want: Vec<usize> = (0..WIDTH).filter(|k| hits >> k & 1 == 1).collect();
-            assert_eq!(slots, want, "hits {hits:b}");
-            if let Some(&top) = got.first() {
-                let best = want.iter().map(|&k| ts[k]).fold(f32::INFINITY, f32::min);
-                assert_eq!(ts[top], best, "hits {hits:b}: top {top}");
-            }
         }
     }
 }
