@@ -91,15 +91,24 @@ fn benches(c: &mut Criterion) {
 
         let native = NativeIntersector::new(&tris, BuildQuality::default()).unwrap();
         #[allow(unused_mut)]
-        let mut embree: Vec<(&'static str, Box<dyn Intersector>)> = Vec::new();
+        let mut embree: Vec<(&'static str, &'static str, Box<dyn Intersector>)> = Vec::new();
         #[cfg(feature = "embree")]
         {
-            use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
+            use packtrace::accel::backends::embree::{
+                EmbreeAt, EmbreeIntersector, PacketWidth, SceneFlags,
+            };
             for (n, f) in [
                 ("robust", SceneFlags::Robust),
                 ("default", SceneFlags::Default),
             ] {
-                embree.push((n, Box::new(EmbreeIntersector::new(&tris, f).unwrap())));
+                let scene = std::sync::Arc::new(EmbreeIntersector::new(&tris, f).unwrap());
+                for (path, width) in [
+                    ("packets8", PacketWidth::W8),
+                    ("packets16", PacketWidth::W16),
+                ] {
+                    let scene = scene.clone();
+                    embree.push((n, path, Box::new(EmbreeAt { scene, width })));
+                }
             }
         }
         for &kind in &cfg.kinds {
@@ -123,7 +132,7 @@ fn benches(c: &mut Criterion) {
                 } else {
                     BenchmarkId::new(
                         format!("embree-{}-{}", s.flags, s.query),
-                        format!("{}-{}", s.path.name(), s.order),
+                        format!("{}-{}", s.path_name, s.order),
                     )
                 };
                 g.bench_function(id, |b| b.iter(|| job.run(None)));

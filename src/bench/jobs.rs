@@ -15,7 +15,7 @@ pub const CHUNK: usize = 1 << 16;
 pub enum Path {
     /// One ray at a time (`rtcIntersect1`).
     Single,
-    /// SIMD packets in the given order (`rtcIntersect16`).
+    /// SIMD packets in the given order (`rtcIntersect8` or `rtcIntersect16` for Embree).
     Packets,
     /// Each queue in its wavefront order ([`queue_order`]: sorted unless its keys come in
     /// runs), then packets; the sort is timed.
@@ -45,6 +45,9 @@ pub fn query_name(c: Coherence) -> &'static str {
 pub struct JobSpec {
     pub backend: &'static str,
     pub path: Path,
+    /// The path as the report spells it: [`Path::name`], except Embree's packets, which
+    /// name their width (`packets8`, `packets16`).
+    pub path_name: &'static str,
     /// `given`, or `sorted` (rays pre-sorted by our key outside the timing).
     pub order: &'static str,
     /// Embree scene flags (`robust`/`default`); `-` for native.
@@ -144,6 +147,7 @@ pub fn native_jobs<'a>(
             spec: JobSpec {
                 backend: "native",
                 path,
+                path_name: path.name(),
                 order: "given",
                 flags: "-",
                 query: "auto",
@@ -157,25 +161,30 @@ pub fn native_jobs<'a>(
         .collect()
 }
 
-/// The Embree jobs at `threads`: rtcIntersect1/rtcOccluded1 and the 16-wide packet calls ×
-/// given and sorted order × coherent and incoherent query flag, for each scene in `embree`
-/// (one per scene-flag setting). The best of them is "Embree at its best".
+/// The Embree jobs at `threads`: rtcIntersect1/rtcOccluded1 and the packet calls of each
+/// width in `embree` (8 and 16 lanes) × given and sorted order × coherent and incoherent
+/// query flag, for each scene-flag setting. The best of them is "Embree at its best".
+/// Entries of `embree` are (scene flags, packet path name, intersector); single rays are
+/// timed once per scene flags, from its first entry.
 pub fn embree_jobs<'a>(
-    embree: &'a [(&'static str, Box<dyn Intersector>)],
+    embree: &'a [(&'static str, &'static str, Box<dyn Intersector>)],
     given: &'a [RayBatch],
     sorted: &'a [RayBatch],
     occlusion: bool,
     threads: usize,
 ) -> Vec<Job<'a>> {
     let mut jobs = Vec::new();
-    for (flags, e) in embree {
-        for path in [Path::Single, Path::Packets] {
+    for (i, (flags, packets, e)) in embree.iter().enumerate() {
+        let first = embree[..i].iter().all(|(f, _, _)| f != flags);
+        let paths = [(Path::Single, "single"), (Path::Packets, *packets)];
+        for (path, path_name) in paths.into_iter().filter(|p| first || p.0 == Path::Packets) {
             for (order, queues) in [("given", given), ("sorted", sorted)] {
                 for coh in [Coherence::Coherent, Coherence::Incoherent] {
                     jobs.push(Job {
                         spec: JobSpec {
                             backend: "embree",
                             path,
+                            path_name,
                             order,
                             flags,
                             query: query_name(coh),

@@ -2,9 +2,11 @@
 //! kind, timed [`jobs`] per backend × path × order × flags, every sample kept with its median
 //! and spread, and the speed targets: native at its best over Embree at its best.
 //!
-//! "Embree at its best" is the fastest of rtcIntersect1 and rtcIntersect16 (rtcOccluded1/16
-//! for shadow rays) × coherent and incoherent query flag × robust and default scene flags, in
-//! the given order and in our sorted order, on the same rays.
+//! "Embree at its best" is the fastest of rtcIntersect1, rtcIntersect8 and rtcIntersect16
+//! (rtcOccluded1/8/16 for shadow rays) × coherent and incoherent query flag × robust and
+//! default scene flags, in the given order and in our sorted order, on the same rays. Both
+//! packet widths are timed: Embree runs a width its ISA has no kernels for without its packet
+//! traversal (16-wide calls on an AVX2 machine ignored the coherent flag).
 
 pub mod jobs;
 
@@ -225,7 +227,7 @@ pub fn bench_kind(
     scene: &Scene,
     cfg: &Config,
     native: &NativeIntersector,
-    embree: &[(&'static str, Box<dyn Intersector>)],
+    embree: &[(&'static str, &'static str, Box<dyn Intersector>)],
     kind: RayKind,
 ) -> Result<KindReport, BenchError> {
     let rays = ray_set(scene, kind, cfg)?;
@@ -280,7 +282,7 @@ pub fn bench_kind(
             let spread = Spread::of(&rates);
             Row {
                 backend: job.spec.backend,
-                path: job.spec.path.name(),
+                path: job.spec.path_name,
                 order: job.spec.order,
                 flags: job.spec.flags,
                 query: job.spec.query,
@@ -338,14 +340,18 @@ fn target_for(kind: RayKind, rows: &[Row]) -> Option<Target> {
 fn coherent_speedup(rows: &[Row]) -> Option<f64> {
     let pk = |q: &'static str| {
         fastest(rows, |r| {
-            r.backend == "embree" && r.path == "packets" && r.order == "given" && r.query == q
+            r.backend == "embree"
+                && r.path.starts_with("packets")
+                && r.order == "given"
+                && r.query == q
         })
     };
     Some(pk("coherent")?.mrays_per_s / pk("incoherent")?.mrays_per_s)
 }
 
 /// Intersectors by name (Embree's, one per scene-flag setting).
-pub type Named = Vec<(&'static str, Box<dyn Intersector>)>;
+/// Embree's traced scenes: (scene flags, packet path name, intersector).
+pub type Named = Vec<(&'static str, &'static str, Box<dyn Intersector>)>;
 
 /// Builds the Embree scenes to trace (robust and default flags) and times their builds into
 /// `build`; the embree build target compares the robust HIGH build with native's.
@@ -355,7 +361,7 @@ fn embree_scenes(
     cfg: &Config,
     build: &mut Vec<BuildRow>,
 ) -> Result<Named, BenchError> {
-    use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
+    use crate::accel::backends::embree::{EmbreeAt, EmbreeIntersector, PacketWidth, SceneFlags};
     let all_flags = [
         ("robust", SceneFlags::Robust),
         ("default", SceneFlags::Default),
@@ -385,7 +391,14 @@ fn embree_scenes(
         // sched_yield for the rest of the run, a whole core taken from every later
         // measurement of both backends (rtcIntersect* runs on the caller's thread anyway).
         let e = EmbreeIntersector::with_threads(tris, flags, None).map_err(BenchError::Runtime)?;
-        out.push((name, Box::new(e)));
+        let scene = std::sync::Arc::new(e);
+        for (path, width) in [
+            ("packets8", PacketWidth::W8),
+            ("packets16", PacketWidth::W16),
+        ] {
+            let scene = scene.clone();
+            out.push((name, path, Box::new(EmbreeAt { scene, width })));
+        }
     }
     Ok(out)
 }
@@ -498,6 +511,7 @@ pub fn kernel_loop(
         spec: jobs::JobSpec {
             backend: acc.name(),
             path,
+            path_name: path.name(),
             order: "given",
             flags: "-",
             query: "auto",

@@ -238,7 +238,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
             referee.embree.add(verdict(&tris, &r, e.t, e.prim, want));
         }
         referee.disagreeing = disagree.len();
-        // The occlusion form of the same set: rtcOccluded16 against the native any-hit
+        // The occlusion form of the same set: rtcOccluded8/16 (Embree's width) against the native any-hit
         // packets. On edge/vertex rays a native-only block is excused, as a native-only hit.
         let (mut on, mut oe) = (Vec::new(), Vec::new());
         native.occluded(rays, &mut on, TraceMode::Packets, Coherence::Incoherent);

@@ -64,7 +64,37 @@ pub struct RtcRayHit16 {
 #[derive(Clone, Copy, Debug)]
 pub struct Valid16(pub [i32; 16]);
 
+/// `RTCHit8` of Embree ≥ 4.3 (the 16-wide layout at 8 lanes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct RtcHit8 {
+    pub ng_x: [f32; 8],
+    pub ng_y: [f32; 8],
+    pub ng_z: [f32; 8],
+    pub u: [f32; 8],
+    pub v: [f32; 8],
+    pub prim_id: [u32; 8],
+    pub geom_id: [u32; 8],
+    pub inst_id: [[u32; 8]; 1],
+    pub inst_prim_id: [[u32; 8]; 1],
+}
+
+/// `RTCRayHit8` of Embree ≥ 4.3: 672 bytes, 32-byte aligned.
+#[repr(C, align(32))]
+#[derive(Clone, Copy, Debug)]
+pub struct RtcRayHit8 {
+    pub ray: sys::RTCRay8,
+    pub hit: RtcHit8,
+}
+
+/// The valid mask of an 8-wide call, aligned like the ray packet (see [`Valid16`]).
+#[repr(C, align(32))]
+#[derive(Clone, Copy, Debug)]
+pub struct Valid8(pub [i32; 8]);
+
 const _: () = assert!(std::mem::align_of::<Valid16>() == 64);
+const _: () = assert!(std::mem::align_of::<Valid8>() == 32);
+const _: () = assert!(std::mem::size_of::<RtcRayHit8>() == 672);
 const _: () = assert!(std::mem::size_of::<RtcRayHit>() == 96);
 const _: () = assert!(std::mem::size_of::<RtcRayHit16>() == 1344);
 
@@ -80,9 +110,12 @@ const VERSION_MAX: isize = 49999;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SceneFlags {
-    /// RTC_SCENE_FLAG_ROBUST: conservative traversal (no spatial splits in the HIGH build).
+    /// RTC_SCENE_FLAG_ROBUST: Embree's watertight (Plücker) triangle test on vertex
+    /// leaves, and its plain binned-SAH build even at HIGH quality.
     Robust,
-    /// No flags: faster, HIGH quality uses spatial splits.
+    /// No flags: the faster Möller-Trumbore test on leaves with precomputed edges (not
+    /// watertight); HIGH quality adds spatial splits, which on our scenes trace no faster
+    /// than the MEDIUM build without them (README, performance).
     Default,
 }
 
@@ -96,6 +129,36 @@ impl SceneFlags {
     }
 }
 
+/// Lanes of Embree's packet calls: `rtcIntersect8`/`rtcOccluded8` or the 16-wide ones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum PacketWidth {
+    #[serde(rename = "8")]
+    W8,
+    #[serde(rename = "16")]
+    W16,
+}
+
+impl PacketWidth {
+    /// Embree's own width on this CPU: 16 with AVX-512, else 8. Embree runs a packet
+    /// call wider than its ISA's vectors without its packet kernels: on an AVX2 machine
+    /// its coherent 16-wide camera packets ran at 1.00× its incoherent ones (the flag had
+    /// no effect), and 8-wide ones at 1.5-1.6× (README, performance).
+    pub fn native() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return PacketWidth::W16;
+        }
+        PacketWidth::W8
+    }
+
+    pub fn lanes(self) -> usize {
+        match self {
+            PacketWidth::W8 => 8,
+            PacketWidth::W16 => 16,
+        }
+    }
+}
+
 /// An Embree device and committed scene over one triangle list.
 pub struct EmbreeIntersector {
     device: sys::RTCDevice,
@@ -103,6 +166,8 @@ pub struct EmbreeIntersector {
     count: usize,
     pub version: isize,
     pub flags: SceneFlags,
+    /// The packet calls [`TraceMode::Packets`] makes (default: [`PacketWidth::native`]).
+    pub width: PacketWidth,
     /// Wall time from the new scene to its commit: buffers filled and BVH built (device
     /// creation, which starts Embree's thread pool, is not in it).
     pub build_time: std::time::Duration,
@@ -209,6 +274,7 @@ impl EmbreeIntersector {
             count: tris.len(),
             version,
             flags,
+            width: PacketWidth::native(),
             build_time,
         })
     }
@@ -296,92 +362,126 @@ impl EmbreeIntersector {
             }
         }
     }
-
-    /// Loads up to 16 rays from `start` into `r16`, the step both packet calls share:
-    /// returns how many rays were taken and Embree's valid mask (-1 for a ray the tracers
-    /// accept, 0 for an invalid one, which Embree must not touch, and for missing lanes).
-    fn load16(rays: &RayBatch, start: usize, r16: &mut sys::RTCRay16) -> (usize, Valid16) {
-        let n = (rays.len() - start).min(16);
-        let mut valid = Valid16([0; 16]);
-        for l in 0..n {
-            let r = rays.get(start + l);
-            if !r.is_valid() {
-                continue;
-            }
-            valid.0[l] = -1;
-            r16.org_x[l] = r.org.x;
-            r16.org_y[l] = r.org.y;
-            r16.org_z[l] = r.org.z;
-            r16.dir_x[l] = r.dir.x;
-            r16.dir_y[l] = r.dir.y;
-            r16.dir_z[l] = r.dir.z;
-            r16.tnear[l] = r.tnear;
-            r16.tfar[l] = r.tfar;
-            r16.mask[l] = u32::MAX;
-        }
-        (n, valid)
-    }
-
-    /// Packet of up to 16 rays from `start`. `rh` is reused across the packets of a batch:
-    /// every field Embree reads is rewritten for the valid lanes, and the others are masked.
-    fn intersect16(
-        &self,
-        rays: &RayBatch,
-        start: usize,
-        hits: &mut HitBatch,
-        rh: &mut RtcRayHit16,
-        args: &mut sys::RTCIntersectArguments,
-    ) {
-        let (n, valid) = Self::load16(rays, start, &mut rh.ray);
-        for l in 0..n {
-            if valid.0[l] != 0 {
-                rh.hit.geom_id[l] = INVALID_ID;
-            }
-        }
-        // SAFETY: valid has 16 entries and 64-byte alignment (Valid16); rh has the ≥4.3
-        // RTCRayHit16 layout and 64-byte alignment (Box honours the type's alignment).
-        unsafe {
-            sys::rtcIntersect16(
-                valid.0.as_ptr(),
-                self.scene,
-                rh as *mut RtcRayHit16 as *mut sys::RTCRayHit16,
-                args,
-            )
-        };
-        for l in 0..n {
-            if valid.0[l] != 0 && rh.hit.geom_id[l] != INVALID_ID {
-                hits.set(
-                    start + l,
-                    Hit {
-                        t: rh.ray.tfar[l],
-                        u: rh.hit.u[l],
-                        v: rh.hit.v[l],
-                        prim: rh.hit.prim_id[l] as i32,
-                    },
-                );
-            }
-        }
-    }
-
-    /// Occlusion of up to 16 rays from `start`; `r16` is reused as in [`Self::intersect16`].
-    fn occluded16(
-        &self,
-        rays: &RayBatch,
-        start: usize,
-        out: &mut [bool],
-        r16: &mut sys::RTCRay16,
-        args: &mut sys::RTCOccludedArguments,
-    ) {
-        let (n, valid) = Self::load16(rays, start, r16);
-
-        // SAFETY: RTCRay16's layout did not change in 4.3 and it is 64-byte aligned; valid
-        // has 16 entries and 64-byte alignment (Valid16).
-        unsafe { sys::rtcOccluded16(valid.0.as_ptr(), self.scene, r16, args) };
-        for l in 0..n {
-            out[start + l] = valid.0[l] != 0 && r16.tfar[l] == f32::NEG_INFINITY;
-        }
-    }
 }
+
+/// The packet calls of one width K: loading K rays, `rtcIntersectK` and `rtcOccludedK`.
+/// One body for both widths (8: Embree's native width with AVX2, 16: with AVX-512).
+macro_rules! packet_calls {
+    ($k:literal, $Ray:ty, $RayHit:ident, $SysRayHit:ty, $Valid:ident, $rtc_intersect:path,
+     $rtc_occluded:path, $load:ident, $intersect:ident, $occluded:ident) => {
+        impl EmbreeIntersector {
+            /// Loads up to K rays from `start` into `rk`, the step both packet calls share:
+            /// returns how many rays were taken and Embree's valid mask (-1 for a ray the tracers
+            /// accept, 0 for an invalid one, which Embree must not touch, and for missing lanes).
+            fn $load(rays: &RayBatch, start: usize, rk: &mut $Ray) -> (usize, $Valid) {
+                let n = (rays.len() - start).min($k);
+                let mut valid = $Valid([0; $k]);
+                for l in 0..n {
+                    let r = rays.get(start + l);
+                    if !r.is_valid() {
+                        continue;
+                    }
+                    valid.0[l] = -1;
+                    rk.org_x[l] = r.org.x;
+                    rk.org_y[l] = r.org.y;
+                    rk.org_z[l] = r.org.z;
+                    rk.dir_x[l] = r.dir.x;
+                    rk.dir_y[l] = r.dir.y;
+                    rk.dir_z[l] = r.dir.z;
+                    rk.tnear[l] = r.tnear;
+                    rk.tfar[l] = r.tfar;
+                    rk.mask[l] = u32::MAX;
+                }
+                (n, valid)
+            }
+
+            /// Packet of up to K rays from `start`. `rh` is reused across the packets of a batch:
+            /// every field Embree reads is rewritten for the valid lanes, and the others are masked.
+            fn $intersect(
+                &self,
+                rays: &RayBatch,
+                start: usize,
+                hits: &mut HitBatch,
+                rh: &mut $RayHit,
+                args: &mut sys::RTCIntersectArguments,
+            ) {
+                let (n, valid) = Self::$load(rays, start, &mut rh.ray);
+                for l in 0..n {
+                    if valid.0[l] != 0 {
+                        rh.hit.geom_id[l] = INVALID_ID;
+                    }
+                }
+                // SAFETY: valid has K entries and the packet's alignment ($Valid); rh has the
+                // ≥4.3 ray-hit layout of K lanes and its alignment (Box honours the type's).
+                unsafe {
+                    $rtc_intersect(
+                        valid.0.as_ptr(),
+                        self.scene,
+                        rh as *mut $RayHit as *mut $SysRayHit,
+                        args,
+                    )
+                };
+                for l in 0..n {
+                    if valid.0[l] != 0 && rh.hit.geom_id[l] != INVALID_ID {
+                        hits.set(
+                            start + l,
+                            Hit {
+                                t: rh.ray.tfar[l],
+                                u: rh.hit.u[l],
+                                v: rh.hit.v[l],
+                                prim: rh.hit.prim_id[l] as i32,
+                            },
+                        );
+                    }
+                }
+            }
+
+            /// Occlusion of up to K rays from `start`; `rk` is reused as in the intersect call.
+            fn $occluded(
+                &self,
+                rays: &RayBatch,
+                start: usize,
+                out: &mut [bool],
+                rk: &mut $Ray,
+                args: &mut sys::RTCOccludedArguments,
+            ) {
+                let (n, valid) = Self::$load(rays, start, rk);
+
+                // SAFETY: the RTCRay8/16 layouts did not change in 4.3 and are aligned to their
+                // size; valid has K entries and that alignment ($Valid).
+                unsafe { $rtc_occluded(valid.0.as_ptr(), self.scene, rk, args) };
+                for l in 0..n {
+                    out[start + l] = valid.0[l] != 0 && rk.tfar[l] == f32::NEG_INFINITY;
+                }
+            }
+        }
+    };
+}
+
+packet_calls!(
+    16,
+    sys::RTCRay16,
+    RtcRayHit16,
+    sys::RTCRayHit16,
+    Valid16,
+    sys::rtcIntersect16,
+    sys::rtcOccluded16,
+    load16,
+    intersect16,
+    occluded16
+);
+packet_calls!(
+    8,
+    sys::RTCRay8,
+    RtcRayHit8,
+    sys::RTCRayHit8,
+    Valid8,
+    sys::rtcIntersect8,
+    sys::rtcOccluded8,
+    load8,
+    intersect8,
+    occluded8
+);
 
 impl Drop for EmbreeIntersector {
     fn drop(&mut self) {
@@ -419,6 +519,23 @@ impl Intersector for EmbreeIntersector {
         r.tfar == f32::NEG_INFINITY
     }
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence) {
+        self.intersect_as(self.width, rays, hits, mode, coh)
+    }
+    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence) {
+        self.occluded_as(self.width, rays, out, mode, coh)
+    }
+}
+
+impl EmbreeIntersector {
+    /// Nearest hits of a batch with packet calls of `width` lanes ([`TraceMode::Packets`]).
+    pub fn intersect_as(
+        &self,
+        width: PacketWidth,
+        rays: &RayBatch,
+        hits: &mut HitBatch,
+        mode: TraceMode,
+        coh: Coherence,
+    ) {
         hits.reset(rays.len());
         let mut args = Self::args(coh);
         match mode {
@@ -430,16 +547,36 @@ impl Intersector for EmbreeIntersector {
             TraceMode::Packets => {
                 // One packet struct per batch (a heap allocation per packet cost Embree
                 // up to a third of its shadow-packet rate under glibc malloc).
-                // SAFETY: all-zero is a valid RTCRayHit16 bit pattern (plain floats and
-                // ints); Box honours its 64-byte alignment.
-                let mut rh: Box<RtcRayHit16> = Box::new(unsafe { std::mem::zeroed() });
-                for start in (0..rays.len()).step_by(16) {
-                    self.intersect16(rays, start, hits, &mut rh, &mut args);
+                // All-zero is a valid RTCRayHit8/16 bit pattern (plain floats and ints), and
+                // Box honours their alignment.
+                match width {
+                    PacketWidth::W16 => {
+                        // SAFETY: all-zero RtcRayHit16 is valid (above).
+                        let mut rh: Box<RtcRayHit16> = Box::new(unsafe { std::mem::zeroed() });
+                        for start in (0..rays.len()).step_by(16) {
+                            self.intersect16(rays, start, hits, &mut rh, &mut args);
+                        }
+                    }
+                    PacketWidth::W8 => {
+                        // SAFETY: all-zero RtcRayHit8 is valid (above).
+                        let mut rh: Box<RtcRayHit8> = Box::new(unsafe { std::mem::zeroed() });
+                        for start in (0..rays.len()).step_by(8) {
+                            self.intersect8(rays, start, hits, &mut rh, &mut args);
+                        }
+                    }
                 }
             }
         }
     }
-    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence) {
+    /// Occlusion of a batch with packet calls of `width` lanes ([`TraceMode::Packets`]).
+    pub fn occluded_as(
+        &self,
+        width: PacketWidth,
+        rays: &RayBatch,
+        out: &mut Vec<bool>,
+        mode: TraceMode,
+        coh: Coherence,
+    ) {
         out.clear();
         out.resize(rays.len(), false);
         let mut args = Self::occ_args(coh);
@@ -456,13 +593,52 @@ impl Intersector for EmbreeIntersector {
                 }
             }
             TraceMode::Packets => {
-                // SAFETY: all-zero is a valid RTCRay16 (plain floats and ints).
-                let mut r16: Box<sys::RTCRay16> = Box::new(unsafe { std::mem::zeroed() });
-                for start in (0..rays.len()).step_by(16) {
-                    self.occluded16(rays, start, out, &mut r16, &mut args);
+                // All-zero is a valid RTCRay8/16 (plain floats and ints).
+                match width {
+                    PacketWidth::W16 => {
+                        // SAFETY: all-zero RTCRay16 is valid (above).
+                        let mut r: Box<sys::RTCRay16> = Box::new(unsafe { std::mem::zeroed() });
+                        for start in (0..rays.len()).step_by(16) {
+                            self.occluded16(rays, start, out, &mut r, &mut args);
+                        }
+                    }
+                    PacketWidth::W8 => {
+                        // SAFETY: all-zero RTCRay8 is valid (above).
+                        let mut r: Box<sys::RTCRay8> = Box::new(unsafe { std::mem::zeroed() });
+                        for start in (0..rays.len()).step_by(8) {
+                            self.occluded8(rays, start, out, &mut r, &mut args);
+                        }
+                    }
                 }
             }
         }
+    }
+}
+
+/// One Embree scene traced with packet calls of a given width (`bench` measures both).
+pub struct EmbreeAt {
+    pub scene: std::sync::Arc<EmbreeIntersector>,
+    pub width: PacketWidth,
+}
+
+impl Intersector for EmbreeAt {
+    fn name(&self) -> &'static str {
+        "embree"
+    }
+    fn triangle_count(&self) -> usize {
+        self.scene.count
+    }
+    fn intersect1(&self, ray: &Ray) -> Hit {
+        self.scene.intersect1(ray)
+    }
+    fn occluded1(&self, ray: &Ray) -> bool {
+        self.scene.occluded1(ray)
+    }
+    fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, mode: TraceMode, coh: Coherence) {
+        self.scene.intersect_as(self.width, rays, hits, mode, coh)
+    }
+    fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, mode: TraceMode, coh: Coherence) {
+        self.scene.occluded_as(self.width, rays, out, mode, coh)
     }
 }
 

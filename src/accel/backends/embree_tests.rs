@@ -86,6 +86,78 @@ fn embree_writes_nothing_past_our_rayhit_structs() {
         g.guard.iter().all(|&b| b == 0xAB),
         "Embree wrote past RtcRayHit16"
     );
+
+    #[repr(C, align(32))]
+    struct Guarded8 {
+        rh: RtcRayHit8,
+        guard: [u8; 128],
+    }
+    // SAFETY: all-zero is valid for these plain-data structs.
+    let mut g: Box<Guarded8> = Box::new(unsafe { std::mem::zeroed() });
+    g.guard = [0xAB; 128];
+    for l in 0..8 {
+        g.rh.ray.org_x[l] = 0.1 + 0.02 * l as f32;
+        g.rh.ray.org_y[l] = 0.2;
+        g.rh.ray.org_z[l] = 1.0;
+        g.rh.ray.dir_z[l] = -1.0;
+        g.rh.ray.tfar[l] = 10.0;
+        g.rh.ray.mask[l] = u32::MAX;
+        g.rh.hit.geom_id[l] = INVALID_ID;
+    }
+    let valid = Valid8([-1; 8]);
+    // SAFETY: as above, 8 valid lanes, 32-byte aligned struct.
+    unsafe {
+        sys::rtcIntersect8(
+            valid.0.as_ptr(),
+            e.scene,
+            &mut g.rh as *mut RtcRayHit8 as *mut sys::RTCRayHit8,
+            &mut EmbreeIntersector::args(Coherence::Coherent),
+        )
+    };
+    assert!(g.rh.hit.geom_id.iter().all(|&id| id == 0));
+    assert!(
+        (g.rh.hit.u[7] - 0.24).abs() < 1e-6,
+        "lane 7's u: {}",
+        g.rh.hit.u[7]
+    );
+    assert!(
+        g.guard.iter().all(|&b| b == 0xAB),
+        "Embree wrote past RtcRayHit8"
+    );
+}
+
+/// Our ray-hit mirrors keep the bindings' ray structs at offset 0 and the ≥4.3 hit right
+/// after them, at the sizes the bindings give (only `instPrimID` is added at the end).
+#[test]
+fn packet_layouts_follow_the_bindings() {
+    use std::mem::{offset_of, size_of};
+    assert_eq!(offset_of!(RtcRayHit8, hit), size_of::<sys::RTCRay8>());
+    assert_eq!(offset_of!(RtcRayHit16, hit), size_of::<sys::RTCRay16>());
+    assert_eq!(size_of::<RtcHit8>(), size_of::<sys::RTCHit8>() + 8 * 4);
+    assert_eq!(size_of::<RtcHit16>(), size_of::<sys::RTCHit16>() + 16 * 4);
+    assert_eq!(
+        offset_of!(RtcHit8, geom_id),
+        offset_of!(sys::RTCHit8, geomID)
+    );
+    assert_eq!(
+        offset_of!(RtcHit16, geom_id),
+        offset_of!(sys::RTCHit16, geomID)
+    );
+}
+
+/// Embree's own packet width is the CPU's: 16 lanes with AVX-512, else 8, and a new
+/// scene traces with it.
+#[test]
+fn packet_width_follows_the_cpu() {
+    let want = if std::arch::is_x86_feature_detected!("avx512f") {
+        PacketWidth::W16
+    } else {
+        PacketWidth::W8
+    };
+    assert_eq!(PacketWidth::native(), want);
+    let e = EmbreeIntersector::new(&TRI, SceneFlags::Robust).unwrap();
+    assert_eq!(e.width, want);
+    assert_eq!(want.lanes(), if want == PacketWidth::W16 { 16 } else { 8 });
 }
 
 /// The flags the backend sends are the bindings' values, and those are Embree 4's
@@ -129,16 +201,20 @@ fn trait_paths_agree_on_a_known_hit() {
         Ray::new(Vec3::splat(f32::NAN), Vec3::X, 0.0, 1.0),
         Ray::new(Vec3::new(5.0, 5.0, 1.0), -Vec3::Z, 0.0, 9.0),
     ]);
-    let mut hb = HitBatch::default();
-    e.intersect(&b, &mut hb, TraceMode::Packets, Coherence::Incoherent);
-    assert_eq!(hb.prim, vec![0, -1, -1]);
-    let mut o = Vec::new();
-    e.occluded(&b, &mut o, TraceMode::Packets, Coherence::Incoherent);
-    assert_eq!(o, vec![true, false, false]);
+    for w in [PacketWidth::W8, PacketWidth::W16] {
+        let mut hb = HitBatch::default();
+        e.intersect_as(w, &b, &mut hb, TraceMode::Packets, Coherence::Incoherent);
+        assert_eq!(hb.prim, vec![0, -1, -1], "{w:?}");
+        assert!((hb.t[0] - 1.0).abs() < 1e-6, "{w:?}");
+        let mut o = Vec::new();
+        e.occluded_as(w, &b, &mut o, TraceMode::Packets, Coherence::Incoherent);
+        assert_eq!(o, vec![true, false, false], "{w:?}");
+    }
     assert!(e.occluded1(&r));
 }
 
-/// Packet calls from stacks of every 16-byte offset, on a real tree, give the right hits.
+/// Packet calls of both widths from stacks of every 16-byte offset, on a real tree, give
+/// the right hits.
 /// The guard against the fault itself is the compile-time `align_of::<Valid16>() == 64`:
 /// Embree loads the valid mask with an aligned 64-byte vector load, the mask was once a
 /// plain `[i32; 16]` on the stack, and `bench` crashed in some runs (a build with the mask
@@ -174,12 +250,17 @@ fn packet_calls_work_at_any_stack_depth() {
         std::hint::black_box(pad);
     }
     let run = || {
-        let mut h = HitBatch::default();
-        e.intersect(&b, &mut h, TraceMode::Packets, Coherence::Coherent);
-        assert!(h.prim.iter().all(|&p| p >= 0), "every ray hits the grid");
-        let mut o = Vec::new();
-        e.occluded(&b, &mut o, TraceMode::Packets, Coherence::Incoherent);
-        assert!(o.iter().all(|&x| x));
+        for w in [PacketWidth::W8, PacketWidth::W16] {
+            let mut h = HitBatch::default();
+            e.intersect_as(w, &b, &mut h, TraceMode::Packets, Coherence::Coherent);
+            assert!(
+                h.prim.iter().all(|&p| p >= 0),
+                "every ray hits the grid ({w:?})"
+            );
+            let mut o = Vec::new();
+            e.occluded_as(w, &b, &mut o, TraceMode::Packets, Coherence::Incoherent);
+            assert!(o.iter().all(|&x| x), "{w:?}");
+        }
     };
     shifted::<16>(&run);
     shifted::<32>(&run);
