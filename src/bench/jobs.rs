@@ -84,7 +84,17 @@ impl Job<'_> {
         match pool {
             Some(p) if self.spec.threads > 1 => {
                 let t0 = Instant::now();
-                let sort = p.install(|| self.queues.par_iter().map(work).sum::<Duration>());
+                // One task per queue: rayon's adaptive splitting stops at a few pieces, and
+                // on a set whose queues differ in cost (shadow rays: 2-9.5 ms a queue, the
+                // costly ones first) one thread was left with a third of the work to run
+                // alone (2 threads 1.47x one).
+                let sort = p.install(|| {
+                    self.queues
+                        .par_iter()
+                        .with_max_len(1)
+                        .map(work)
+                        .sum::<Duration>()
+                });
                 Pass {
                     trace: t0.elapsed(),
                     sort: sort / self.spec.threads as u32,

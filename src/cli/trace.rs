@@ -166,6 +166,7 @@ pub fn trace_parallel(
             .zip(v.par_chunks_mut(chunk))
             .zip(prim.par_chunks_mut(chunk))
             .enumerate()
+            .with_max_len(1) // one task per chunk (see `jobs::Job::run`)
             .for_each_init(HitBatch::default, |h, (k, (((t, u), v), prim))| {
                 let (part, order, coh) = chunk_of(rays, k, t.len(), sorted);
                 match order {
@@ -194,6 +195,7 @@ pub fn occlude_parallel(
     on_threads(threads, || {
         out.par_chunks_mut(chunk_size(sorted))
             .enumerate()
+            .with_max_len(1) // one task per chunk (see `jobs::Job::run`)
             .for_each_init(Vec::new, |o, (k, dst)| {
                 let (part, order, coh) = chunk_of(rays, k, dst.len(), sorted);
                 match order {

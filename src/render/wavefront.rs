@@ -141,6 +141,9 @@ pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Fil
     let work = || {
         tiles
             .par_iter()
+            // One task per tile: rayon's adaptive splitting stopped at a few pieces, one
+            // thread left alone with costly tiles (see `bench::jobs::Job::run`).
+            .with_max_len(1)
             .map(|t| {
                 let r = render_tile(scene, &cam, accel, t, o);
                 bar.inc(1);
