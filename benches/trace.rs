@@ -94,21 +94,13 @@ fn benches(c: &mut Criterion) {
         let mut embree: Vec<(&'static str, &'static str, Box<dyn Intersector>)> = Vec::new();
         #[cfg(feature = "embree")]
         {
-            use packtrace::accel::backends::embree::{
-                EmbreeAt, EmbreeIntersector, PacketWidth, SceneFlags,
-            };
+            use packtrace::accel::backends::embree::{EmbreeAt, EmbreeIntersector, SceneFlags};
             for (n, f) in [
                 ("robust", SceneFlags::Robust),
                 ("default", SceneFlags::Default),
             ] {
-                let scene = std::sync::Arc::new(EmbreeIntersector::new(&tris, f).unwrap());
-                for (path, width) in [
-                    ("packets8", PacketWidth::W8),
-                    ("packets16", PacketWidth::W16),
-                ] {
-                    let scene = scene.clone();
-                    embree.push((n, path, Box::new(EmbreeAt { scene, width })));
-                }
+                let e = EmbreeIntersector::new(&tris, f).unwrap();
+                embree.extend(EmbreeAt::each_width(e).map(|(path, acc)| (n, path, acc)));
             }
         }
         for &kind in &cfg.kinds {

@@ -361,7 +361,7 @@ fn embree_scenes(
     cfg: &Config,
     build: &mut Vec<BuildRow>,
 ) -> Result<Named, BenchError> {
-    use crate::accel::backends::embree::{EmbreeAt, EmbreeIntersector, PacketWidth, SceneFlags};
+    use crate::accel::backends::embree::{EmbreeAt, EmbreeIntersector, SceneFlags};
     let all_flags = [
         ("robust", SceneFlags::Robust),
         ("default", SceneFlags::Default),
@@ -391,14 +391,7 @@ fn embree_scenes(
         // sched_yield for the rest of the run, a whole core taken from every later
         // measurement of both backends (rtcIntersect* runs on the caller's thread anyway).
         let e = EmbreeIntersector::with_threads(tris, flags, None).map_err(BenchError::Runtime)?;
-        let scene = std::sync::Arc::new(e);
-        for (path, width) in [
-            ("packets8", PacketWidth::W8),
-            ("packets16", PacketWidth::W16),
-        ] {
-            let scene = scene.clone();
-            out.push((name, path, Box::new(EmbreeAt { scene, width })));
-        }
+        out.extend(EmbreeAt::each_width(e).map(|(path, acc)| (name, path, acc)));
     }
     Ok(out)
 }

@@ -130,11 +130,9 @@ impl SceneFlags {
 }
 
 /// Lanes of Embree's packet calls: `rtcIntersect8`/`rtcOccluded8` or the 16-wide ones.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PacketWidth {
-    #[serde(rename = "8")]
     W8,
-    #[serde(rename = "16")]
     W16,
 }
 
@@ -142,20 +140,13 @@ impl PacketWidth {
     /// Embree's own width on this CPU: 16 with AVX-512, else 8. Embree runs a packet
     /// call wider than its ISA's vectors without its packet kernels: on an AVX2 machine
     /// its coherent 16-wide camera packets ran at 1.00× its incoherent ones (the flag had
-    /// no effect), and 8-wide ones at 1.5-1.6× (README, performance).
+    /// no effect), and 8-wide ones at 1.41× (1.71× with robust flags; README, performance).
     pub fn native() -> Self {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f") {
             return PacketWidth::W16;
         }
         PacketWidth::W8
-    }
-
-    pub fn lanes(self) -> usize {
-        match self {
-            PacketWidth::W8 => 8,
-            PacketWidth::W16 => 16,
-        }
     }
 }
 
@@ -368,8 +359,41 @@ impl EmbreeIntersector {
 /// One body for both widths (8: Embree's native width with AVX2, 16: with AVX-512).
 macro_rules! packet_calls {
     ($k:literal, $Ray:ty, $RayHit:ident, $SysRayHit:ty, $Valid:ident, $rtc_intersect:path,
-     $rtc_occluded:path, $load:ident, $intersect:ident, $occluded:ident) => {
+     $rtc_occluded:path, $load:ident, $intersect:ident, $occluded:ident,
+     $intersect_all:ident, $occluded_all:ident) => {
         impl EmbreeIntersector {
+            /// Every ray of `rays` in packets of K. One packet struct per batch (a heap
+            /// allocation per packet cost Embree up to a third of its shadow-packet rate
+            /// under glibc malloc).
+            fn $intersect_all(
+                &self,
+                rays: &RayBatch,
+                hits: &mut HitBatch,
+                args: &mut sys::RTCIntersectArguments,
+            ) {
+                // SAFETY: all-zero is a valid ray-hit bit pattern (plain floats and ints);
+                // Box honours the type's alignment.
+                let mut rh: Box<$RayHit> = Box::new(unsafe { std::mem::zeroed() });
+                for start in (0..rays.len()).step_by($k) {
+                    self.$intersect(rays, start, hits, &mut rh, args);
+                }
+            }
+
+            /// Occlusion of every ray of `rays` in packets of K, one packet struct per batch.
+            fn $occluded_all(
+                &self,
+                rays: &RayBatch,
+                out: &mut [bool],
+                args: &mut sys::RTCOccludedArguments,
+            ) {
+                // SAFETY: all-zero is a valid ray (plain floats and ints); Box honours the
+                // type's alignment.
+                let mut r: Box<$Ray> = Box::new(unsafe { std::mem::zeroed() });
+                for start in (0..rays.len()).step_by($k) {
+                    self.$occluded(rays, start, out, &mut r, args);
+                }
+            }
+
             /// Loads up to K rays from `start` into `rk`, the step both packet calls share:
             /// returns how many rays were taken and Embree's valid mask (-1 for a ray the tracers
             /// accept, 0 for an invalid one, which Embree must not touch, and for missing lanes).
@@ -468,7 +492,9 @@ packet_calls!(
     sys::rtcOccluded16,
     load16,
     intersect16,
-    occluded16
+    occluded16,
+    intersect_all16,
+    occluded_all16
 );
 packet_calls!(
     8,
@@ -480,7 +506,9 @@ packet_calls!(
     sys::rtcOccluded8,
     load8,
     intersect8,
-    occluded8
+    occluded8,
+    intersect_all8,
+    occluded_all8
 );
 
 impl Drop for EmbreeIntersector {
@@ -544,28 +572,10 @@ impl EmbreeIntersector {
                     hits.set(i, self.intersect1_with(&rays.get(i), &mut args));
                 }
             }
-            TraceMode::Packets => {
-                // One packet struct per batch (a heap allocation per packet cost Embree
-                // up to a third of its shadow-packet rate under glibc malloc).
-                // All-zero is a valid RTCRayHit8/16 bit pattern (plain floats and ints), and
-                // Box honours their alignment.
-                match width {
-                    PacketWidth::W16 => {
-                        // SAFETY: all-zero RtcRayHit16 is valid (above).
-                        let mut rh: Box<RtcRayHit16> = Box::new(unsafe { std::mem::zeroed() });
-                        for start in (0..rays.len()).step_by(16) {
-                            self.intersect16(rays, start, hits, &mut rh, &mut args);
-                        }
-                    }
-                    PacketWidth::W8 => {
-                        // SAFETY: all-zero RtcRayHit8 is valid (above).
-                        let mut rh: Box<RtcRayHit8> = Box::new(unsafe { std::mem::zeroed() });
-                        for start in (0..rays.len()).step_by(8) {
-                            self.intersect8(rays, start, hits, &mut rh, &mut args);
-                        }
-                    }
-                }
-            }
+            TraceMode::Packets => match width {
+                PacketWidth::W16 => self.intersect_all16(rays, hits, &mut args),
+                PacketWidth::W8 => self.intersect_all8(rays, hits, &mut args),
+            },
         }
     }
     /// Occlusion of a batch with packet calls of `width` lanes ([`TraceMode::Packets`]).
@@ -592,25 +602,10 @@ impl EmbreeIntersector {
                     }
                 }
             }
-            TraceMode::Packets => {
-                // All-zero is a valid RTCRay8/16 (plain floats and ints).
-                match width {
-                    PacketWidth::W16 => {
-                        // SAFETY: all-zero RTCRay16 is valid (above).
-                        let mut r: Box<sys::RTCRay16> = Box::new(unsafe { std::mem::zeroed() });
-                        for start in (0..rays.len()).step_by(16) {
-                            self.occluded16(rays, start, out, &mut r, &mut args);
-                        }
-                    }
-                    PacketWidth::W8 => {
-                        // SAFETY: all-zero RTCRay8 is valid (above).
-                        let mut r: Box<sys::RTCRay8> = Box::new(unsafe { std::mem::zeroed() });
-                        for start in (0..rays.len()).step_by(8) {
-                            self.occluded8(rays, start, out, &mut r, &mut args);
-                        }
-                    }
-                }
-            }
+            TraceMode::Packets => match width {
+                PacketWidth::W16 => self.occluded_all16(rays, out, &mut args),
+                PacketWidth::W8 => self.occluded_all8(rays, out, &mut args),
+            },
         }
     }
 }
@@ -619,6 +614,24 @@ impl EmbreeIntersector {
 pub struct EmbreeAt {
     pub scene: std::sync::Arc<EmbreeIntersector>,
     pub width: PacketWidth,
+}
+
+impl EmbreeAt {
+    /// One scene at each packet width, named as `bench` reports the paths: `packets8`,
+    /// `packets16`.
+    pub fn each_width(scene: EmbreeIntersector) -> [(&'static str, Box<dyn Intersector>); 2] {
+        let scene = std::sync::Arc::new(scene);
+        let at = |width| -> Box<dyn Intersector> {
+            Box::new(EmbreeAt {
+                scene: scene.clone(),
+                width,
+            })
+        };
+        [
+            ("packets8", at(PacketWidth::W8)),
+            ("packets16", at(PacketWidth::W16)),
+        ]
+    }
 }
 
 impl Intersector for EmbreeAt {

@@ -157,7 +157,6 @@ fn packet_width_follows_the_cpu() {
     assert_eq!(PacketWidth::native(), want);
     let e = EmbreeIntersector::new(&TRI, SceneFlags::Robust).unwrap();
     assert_eq!(e.width, want);
-    assert_eq!(want.lanes(), if want == PacketWidth::W16 { 16 } else { 8 });
 }
 
 /// The flags the backend sends are the bindings' values, and those are Embree 4's
