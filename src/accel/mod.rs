@@ -125,7 +125,7 @@ impl RayBatch {
         self.tnear.push(r.tnear);
         self.tfar.push(r.tfar);
     }
-    #[inline]
+    #[inline(always)]
     pub fn get(&self, i: usize) -> Ray {
         Ray {
             org: Vec3::new(self.ox[i], self.oy[i], self.oz[i]),

@@ -173,12 +173,14 @@ pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut 
 /// Nearest hit of one ray with the f32 barycentrics of the leaf test, and the SoA row hit
 /// (-1: miss); the caller refines the barycentrics ([`refine_bary`] or, for many hits,
 /// [`crate::accel::traverse::triangle::refine_bary8`]).
+#[inline(always)]
 pub fn nearest<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> (Hit, i64) {
     nearest_from(bvh, wide, 0, ray, stats)
 }
 
 /// [`nearest`] over the subtree of wide node `root` only (a packet hands a lane over to
 /// it there).
+#[inline(always)]
 pub fn nearest_from<S: Stats>(
     bvh: &Bvh,
     wide: &[WideNode],
