@@ -592,11 +592,46 @@ fn m512d_lanes(x: std::arch::x86_64::__m512d) -> f64x8 {
     unsafe { std::mem::transmute::<std::arch::x86_64::__m512d, f64x8>(x) }
 }
 
-#[cfg(not(target_feature = "avx512f"))]
+/// Lanes `g .. g + 8` of `c` as f64 (`g` is 0: eight lanes): two conversion instructions.
+#[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+#[inline(always)]
+fn widen(c: F32s, g: usize) -> f64x8 {
+    use std::arch::x86_64::{__m128, _mm256_cvtps_pd};
+    debug_assert_eq!(g, 0);
+    // SAFETY: F32s (wide's f32x8) is 32 bytes of eight f32 lanes, [__m128; 2] the same
+    // lanes as two halves; both are plain vector data, valid for any bits.
+    let halves: [__m128; 2] = unsafe { std::mem::transmute::<F32s, [__m128; 2]>(c) };
+    // SAFETY: the conversion needs AVX, which this build enables (AVX2, the cfg above).
+    m256d_lanes(halves.map(|h| unsafe { _mm256_cvtps_pd(h) }))
+}
+
+/// Two `__m256d` as wide's `f64x8` (its halves, lanes in order).
+#[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+#[inline(always)]
+fn m256d_lanes(x: [std::arch::x86_64::__m256d; 2]) -> f64x8 {
+    // SAFETY: without AVX-512, f64x8 is repr(C) { a: f64x4, b: f64x4 }, each f64x4 one
+    // __m256d: 64 bytes of eight f64 lanes in lane order, plain data valid for any bits.
+    unsafe { std::mem::transmute::<[std::arch::x86_64::__m256d; 2], f64x8>(x) }
+}
+
+#[cfg(not(target_feature = "avx2"))]
 #[inline(always)]
 fn widen(c: F32s, g: usize) -> f64x8 {
     let a = c.to_array();
     f64x8::new(std::array::from_fn(|l| a[g + l] as f64))
+}
+
+/// The f32 offset of column 0 of each row in the blocks, for the gathers of [`rows_f64`]:
+/// row r's column c lies at 72·(r / 8) + 8·c + r % 8; row −1 (no hit) reads row 0.
+#[cfg(target_feature = "avx2")]
+#[inline(always)]
+fn gather_index(rows: &[i32; 8]) -> [i64; 8] {
+    use crate::accel::build::blocks::{Block, BLOCK};
+    let per_block = (std::mem::size_of::<Block>() / 4) as i64;
+    std::array::from_fn(|l| {
+        let r = rows[l].max(0) as i64;
+        (r / BLOCK as i64) * per_block + r % BLOCK as i64
+    })
 }
 
 /// The triangles of eight hit rows as f64 lanes (`[vertex][axis]`); a lane without a hit
@@ -606,16 +641,10 @@ fn widen(c: F32s, g: usize) -> f64x8 {
 #[cfg(target_feature = "avx512f")]
 #[inline(always)]
 fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
-    use crate::accel::build::blocks::{Block, BLOCK};
+    use crate::accel::build::blocks::BLOCK;
     use std::arch::x86_64::{__m512i, _mm512_cvtps_pd, _mm512_i64gather_ps};
-    // Row r's column c lies at f32 index 72·(r / 8) + 8·c + r % 8 of the blocks.
-    let per_block = (std::mem::size_of::<Block>() / 4) as i64;
-    let idx = std::array::from_fn::<i64, 8, _>(|l| {
-        let r = rows[l].max(0) as i64;
-        (r / BLOCK as i64) * per_block + r % BLOCK as i64
-    });
     // SAFETY: [i64; 8] and __m512i are both 64 bytes of plain integer data.
-    let idx = unsafe { std::mem::transmute::<[i64; 8], __m512i>(idx) };
+    let idx = unsafe { std::mem::transmute::<[i64; 8], __m512i>(gather_index(rows)) };
     let base = tris.blocks.as_ptr() as *const f32;
     std::array::from_fn(|v| {
         std::array::from_fn(|a| {
@@ -629,7 +658,31 @@ fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
     })
 }
 
-#[cfg(not(target_feature = "avx512f"))]
+/// [`rows_f64`] with AVX2: eighteen four-lane gathers straight from the blocks (the
+/// scalar fill below stalls on failed store-to-load forwarding, as it did with AVX-512).
+#[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+#[inline(always)]
+fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
+    use crate::accel::build::blocks::BLOCK;
+    use std::arch::x86_64::{__m256i, _mm256_cvtps_pd, _mm256_i64gather_ps};
+    // SAFETY: [i64; 8] and [__m256i; 2] are both 64 bytes of plain integer data.
+    let idx = unsafe { std::mem::transmute::<[i64; 8], [__m256i; 2]>(gather_index(rows)) };
+    let base = tris.blocks.as_ptr() as *const f32;
+    std::array::from_fn(|v| {
+        std::array::from_fn(|a| {
+            let col = (3 * v + a) * BLOCK;
+            // SAFETY: a hit row r is a row of the blocks (r < 8·blocks.len(), the
+            // TriangleSoa invariant), as is row 0 (a hit exists, so blocks is not empty):
+            // index 72·(r / 8) + col + r % 8 with col + r % 8 < 72 is inside block r / 8.
+            // AVX2, which the gather and the conversion need, is on (the cfg above).
+            m256d_lanes(
+                idx.map(|h| unsafe { _mm256_cvtps_pd(_mm256_i64gather_ps::<4>(base.add(col), h)) }),
+            )
+        })
+    })
+}
+
+#[cfg(not(target_feature = "avx2"))]
 #[inline(always)]
 fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
     let mut tri = [[[0.0f64; 8]; 3]; 3];

@@ -359,3 +359,43 @@ fn every_path_agrees_with_the_independent_f64_reference() {
         "{ties} ties: the reference decides almost every ray"
     );
 }
+
+/// The f64 lanes of [`rows_f64`] (gathers where the CPU has them) are exactly the rows'
+/// vertices, lane for lane, with a missed lane (row −1) reading row 0; [`widen`] keeps
+/// every lane of a packet's column.
+#[test]
+fn rows_f64_and_widen_read_the_exact_lanes() {
+    let n = NativeIntersector::new(&soup(300, 17), BuildQuality::Medium).unwrap();
+    let tris = &n.bvh.tris;
+    let rows_n = (8 * tris.blocks.len()) as i32; // every row, padding included
+    let mut r = SplitMix(5);
+    for _ in 0..50 {
+        let rows: [i32; 8] = std::array::from_fn(|l| {
+            if l == 3 {
+                -1
+            } else {
+                (r.next_f32() * rows_n as f32) as i32 % rows_n
+            }
+        });
+        let got = rows_f64(tris, &rows);
+        for (l, &row) in rows.iter().enumerate() {
+            let want = tris.row(row.max(0) as usize);
+            for v in 0..3 {
+                for a in 0..3 {
+                    assert_eq!(
+                        got[v][a].to_array()[l],
+                        want[v][a] as f64,
+                        "row {row} v{v} a{a}"
+                    );
+                }
+            }
+        }
+    }
+    let c = F32s::new(std::array::from_fn(|l| l as f32 * 1.5 - 3.25));
+    for g in (0..LANES).step_by(8) {
+        let w = widen(c, g).to_array();
+        for l in 0..8 {
+            assert_eq!(w[l], c.to_array()[g + l] as f64);
+        }
+    }
+}
