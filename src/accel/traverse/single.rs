@@ -194,39 +194,17 @@ pub fn nearest_from<S: Stats>(
     }
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
-    let mut row = -1i64;
-    let sr = Sheared1::new(p.o, p.d);
-    walk(
-        wide,
-        &bvh.tris,
-        root,
-        &p,
-        &mut tfar,
-        stats,
-        |first, count, tfar| {
-            for start in (first..first + count).step_by(8) {
-                let live = (1u32 << (first + count - start).min(8)) - 1;
-                let (mut m, t, u, v) = leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live);
-                while m != 0 {
-                    let l = m.trailing_zeros() as usize;
-                    m &= m - 1;
-                    let tl = t.as_array()[l];
-                    if tl < *tfar || row < 0 {
-                        *tfar = tl;
-                        best.u = u.as_array()[l];
-                        best.v = v.as_array()[l];
-                        row = (start + l) as i64;
-                    }
-                }
-            }
-            false
-        },
-    );
-    if row >= 0 {
-        best.t = tfar;
-        best.prim = bvh.tris.prim[row as usize];
+    let mut leaf = RowHits::<false>::new(&bvh.tris, &p);
+    walk(wide, &bvh.tris, root, &p, &mut tfar, stats, &mut leaf);
+    if leaf.row >= 0 {
+        best = Hit {
+            t: tfar,
+            u: leaf.u,
+            v: leaf.v,
+            prim: bvh.tris.prim[leaf.row as usize],
+        };
     }
-    (best, row)
+    (best, leaf.row)
 }
 
 /// Whether anything lies within `[tnear, tfar]` along the ray.
@@ -236,27 +214,71 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S
     }
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
-    let sr = Sheared1::new(p.o, p.d);
-    let mut hit = false;
-    walk(
-        wide,
-        &bvh.tris,
-        0,
-        &p,
-        &mut tfar,
-        stats,
-        |first, count, tfar| {
-            for start in (first..first + count).step_by(8) {
-                let live = (1u32 << (first + count - start).min(8)) - 1;
-                if leaf8(&bvh.tris, start, &sr, p.tnear, *tfar, live).0 != 0 {
-                    hit = true;
-                    return true;
+    let mut leaf = RowHits::<true>::new(&bvh.tris, &p);
+    walk(wide, &bvh.tris, 0, &p, &mut tfar, stats, &mut leaf);
+    leaf.row >= 0
+}
+
+/// What the walk does at a leaf: [`LeafVisit::visit`] tests the rows `first .. first +
+/// count`, may shorten `tfar`, and returns true to stop the walk. A trait rather than a
+/// closure so that the test is inlined into the walk: as a closure it stayed a call, and
+/// every call spilled the ray's vector registers (the ABI saves no ymm register).
+trait LeafVisit {
+    fn visit(&mut self, first: usize, count: usize, tfar: &mut f32) -> bool;
+}
+
+/// The leaf test of both queries: the f32 barycentrics and SoA row (−1: none) of the
+/// nearest hit so far (of equal distances the later row wins); with `ANY` (occlusion) the
+/// first hit found stops the walk.
+struct RowHits<'a, const ANY: bool> {
+    tris: &'a TriangleSoa,
+    sr: Sheared1,
+    tnear: f32,
+    u: f32,
+    v: f32,
+    row: i64,
+}
+
+impl<'a, const ANY: bool> RowHits<'a, ANY> {
+    fn new(tris: &'a TriangleSoa, p: &Prepared) -> Self {
+        Self {
+            tris,
+            sr: Sheared1::new(p.o, p.d),
+            tnear: p.tnear,
+            u: 0.0,
+            v: 0.0,
+            row: -1,
+        }
+    }
+}
+
+impl<const ANY: bool> LeafVisit for RowHits<'_, ANY> {
+    #[inline(always)]
+    fn visit(&mut self, first: usize, count: usize, tfar: &mut f32) -> bool {
+        let end = first + count;
+        let mut start = first;
+        while start < end {
+            let live = (1u32 << (end - start).min(8)) - 1;
+            let (mut m, t, u, v) = leaf8(self.tris, start, &self.sr, self.tnear, *tfar, live);
+            if ANY && m != 0 {
+                self.row = (start + m.trailing_zeros() as usize) as i64;
+                return true;
+            }
+            while m != 0 {
+                let l = m.trailing_zeros() as usize;
+                m &= m - 1;
+                let tl = t.as_array()[l];
+                if tl < *tfar || self.row < 0 {
+                    *tfar = tl;
+                    self.u = u.as_array()[l];
+                    self.v = v.as_array()[l];
+                    self.row = (start + l) as i64;
                 }
             }
-            false
-        },
-    );
-    hit
+            start += 8;
+        }
+        false
+    }
 }
 
 /// Stack entries of the single-ray walk; a wide tree of depth D needs at most 7·D + 1, and
@@ -267,7 +289,7 @@ const STACK: usize = 1024;
 /// rows) in registers: at an inner node the nearest child the ray meets becomes the current
 /// entry and only the others go on the stack, each with its entry distance, to be skipped
 /// when popped behind the nearest hit; with no child met the walk pops. Leaves are tested
-/// as they become current. `leaf(first, count, &mut tfar)` returns true to stop.
+/// as they become current, by `leaf` ([`LeafVisit`]).
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
@@ -276,7 +298,7 @@ fn walk<S: Stats>(
     p: &Prepared,
     tfar: &mut f32,
     stats: &mut S,
-    mut leaf: impl FnMut(usize, usize, &mut f32) -> bool,
+    leaf: &mut impl LeafVisit,
 ) {
     // (node or first row, leaf row count (0: inner node), entry distance)
     let mut stack = Stack::<(u32, u32, f32), STACK>::new();
@@ -285,7 +307,7 @@ fn walk<S: Stats>(
         if count > 0 {
             // A leaf's rows, one 8-wide test.
             stats.tris(count, 1);
-            if leaf(e as usize, count as usize, tfar) {
+            if leaf.visit(e as usize, count as usize, tfar) {
                 return;
             }
         } else {
@@ -329,22 +351,32 @@ fn walk<S: Stats>(
 fn prefetch_children(wide: &[WideNode], tris: &TriangleSoa, n: &WideNode, mut hits: u32) {
     #[cfg(target_arch = "x86_64")]
     while hits != 0 {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        use crate::accel::build::blocks::Block;
+        use std::mem::size_of;
         let s = hits.trailing_zeros() as usize;
         hits &= hits - 1;
-        let (ptr, len) = if n.count[s] > 0 {
+        // The line counts are constants, so each loop is unrolled (a `step_by` loop over
+        // the byte length cost 1.6 % of the gens 2-4 walk's instructions).
+        if n.count[s] > 0 {
             let b = tris.block_ptr(n.child[s] as usize);
-            (b, std::mem::size_of::<crate::accel::build::blocks::Block>())
+            prefetch_lines::<{ size_of::<Block>().div_ceil(64) }>(b);
         } else {
-            let w = &wide[n.child[s] as usize] as *const WideNode as *const u8;
-            (w, std::mem::size_of::<WideNode>())
-        };
-        for off in (0..len).step_by(64) {
-            // SAFETY: a prefetch never faults and reads nothing the program sees; the
-            // address is inside (or one line past) a live allocation.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.wrapping_add(off) as *const i8) };
+            let w = wide.as_ptr().wrapping_add(n.child[s] as usize) as *const u8;
+            prefetch_lines::<{ size_of::<WideNode>().div_ceil(64) }>(w);
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (wide, tris, n, hits);
+}
+
+/// Prefetches the `LINES` cache lines from `ptr`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_lines<const LINES: usize>(ptr: *const u8) {
+    use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+    for k in 0..LINES {
+        // SAFETY: a prefetch never faults and reads nothing the program sees; the address
+        // is inside (or one line past) a live allocation.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.wrapping_add(64 * k) as *const i8) };
+    }
 }
