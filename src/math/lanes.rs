@@ -55,7 +55,8 @@ pub fn mask_from_bits(b: u32) -> Mask {
     wide::bytemuck::cast(m)
 }
 
-/// Largest lane of `x`.
+/// Largest lane of `x`, which holds no NaN (the AVX reduction's max would pass a NaN on
+/// only from some lanes).
 #[inline(always)]
 pub fn hmax(x: F32s) -> f32 {
     #[cfg(target_feature = "avx512f")]
@@ -64,7 +65,25 @@ pub fn hmax(x: F32s) -> f32 {
         // instruction exists on every CPU this build runs on.
         unsafe { std::arch::x86_64::_mm512_reduce_max_ps(x.into()) }
     }
-    #[cfg(not(target_feature = "avx512f"))]
+    #[cfg(all(target_feature = "avx", not(target_feature = "avx512f")))]
+    {
+        use std::arch::x86_64::{
+            __m256, _mm256_castps256_ps128, _mm256_extractf128_ps, _mm_cvtss_f32, _mm_max_ps,
+            _mm_max_ss, _mm_movehl_ps, _mm_shuffle_ps,
+        };
+        // SAFETY: F32s (wide's f32x8) and __m256 are both 32 bytes of eight f32 lanes,
+        // plain vector data valid for any bits.
+        let v = unsafe { std::mem::transmute::<F32s, __m256>(x) };
+        // SAFETY: AVX is enabled at compile time (this branch's cfg), so these
+        // instructions exist on every CPU this build runs on. Three halvings, no lane
+        // loop: the callers' lanes are never NaN (masked-out lanes hold −∞).
+        unsafe {
+            let m = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+            let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+            _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps::<0b01>(m, m)))
+        }
+    }
+    #[cfg(not(target_feature = "avx"))]
     {
         x.to_array().into_iter().fold(f32::NEG_INFINITY, f32::max)
     }
