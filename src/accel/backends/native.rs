@@ -294,11 +294,10 @@ impl NativeIntersector {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
                     stats.packet();
-                    let b = if let Some(f) = Frustum::for_packet(&p, coh) {
-                        frustum::occluded(&self.bvh, &self.wide, &p, &f, stats)
-                    } else {
-                        wide_packet::occluded(&self.bvh, &self.wide, &p, stats)
-                    };
+                    // Camera packets are bounded from their origin, shadow rays to a point
+                    // light from their ends; the bound only saves box tests.
+                    let bound = Frustum::for_packet(&p, coh).or_else(|| Frustum::converging(&p));
+                    let b = wide_packet::occluded(&self.bvh, &self.wide, &p, bound.as_ref(), stats);
                     for l in 0..n {
                         out[order.ray(start + l)] = b >> l & 1 == 1;
                     }

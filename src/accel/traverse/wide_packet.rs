@@ -3,10 +3,13 @@
 //! lanes, and every pending child carries the mask of the lanes that reached it. One wide
 //! node stands for up to seven BVH2 nodes, so a packet makes fewer box tests and stack
 //! steps than on the BVH2 ([`crate::accel::traverse::packet`]), where a pair of siblings is one step.
+//! A packet with an interval bound ([`crate::accel::traverse::frustum::Frustum`]) first culls
+//! the eight children against it in one test.
 
 use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
+use crate::accel::traverse::frustum::Frustum;
 use crate::accel::traverse::packet::{occlude_leaf, Packet};
 use crate::accel::traverse::stack::Stack;
 use crate::math::lanes::{bits, mask_from_bits, F32s};
@@ -18,7 +21,58 @@ const STACK: usize = 1024;
 /// Occlusion of the packet over the wide tree: bit i set when lane i's segment is blocked.
 /// Leaf children are tested as soon as lanes reach them (an early block ends those lanes'
 /// walk), inner children are pushed with their lane masks.
-pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut S) -> u32 {
+///
+/// With a `bound` of the packet's rays (a [`Frustum`] that never culls a box a lane's own
+/// test accepts), each node first meets the bound in one eight-wide test, and only the
+/// children it keeps meet the lanes one by one: the same nodes are visited, with fewer box
+/// tests when the bound is tight.
+#[inline(always)]
+pub fn occluded<S: Stats>(
+    bvh: &Bvh,
+    wide: &[WideNode],
+    p: &Packet,
+    bound: Option<&Frustum>,
+    stats: &mut S,
+) -> u32 {
+    match bound {
+        Some(f) => walk(bvh, wide, p, &Bounded(f, f.far(p, p.tfar)), stats),
+        None => walk(bvh, wide, p, &Filled, stats),
+    }
+}
+
+/// The children of a wide node that the walk tests lane by lane.
+trait Candidates {
+    fn of(&self, n: &WideNode) -> u32;
+}
+
+/// Every filled slot.
+struct Filled;
+
+impl Candidates for Filled {
+    #[inline(always)]
+    fn of(&self, n: &WideNode) -> u32 {
+        n.filled()
+    }
+}
+
+/// The slots a bound meets before its far distance.
+struct Bounded<'a>(&'a Frustum, f32);
+
+impl Candidates for Bounded<'_> {
+    #[inline(always)]
+    fn of(&self, n: &WideNode) -> u32 {
+        self.0.slab8(n, self.1).1
+    }
+}
+
+#[inline(always)]
+fn walk<S: Stats>(
+    bvh: &Bvh,
+    wide: &[WideNode],
+    p: &Packet,
+    cull: &impl Candidates,
+    stats: &mut S,
+) -> u32 {
     let mut blocked = 0u32;
     let mut tfar = p.tfar;
     // (wide node, the lanes that reached it)
@@ -33,7 +87,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], p: &Packet, stats: &mut 
         stats.node(active.count_ones());
         // Step 2: each child's box for the live lanes; leaves are tested at once (an
         // early block ends those lanes' walk), inner children pushed with their lanes.
-        let mut filled = n.filled();
+        let mut filled = cull.of(n);
         while filled != 0 {
             let s = filled.trailing_zeros() as usize;
             filled &= filled - 1;
@@ -98,7 +152,11 @@ mod tests {
             }
             let p = Packet::load(&b, 0, LANES);
             let want = single_occlusion(&bvh, &wide, &b, 0);
-            assert_eq!(occluded(&bvh, &wide, &p, &mut NoStats), want, "packet {k}");
+            assert_eq!(
+                occluded(&bvh, &wide, &p, None, &mut NoStats),
+                want,
+                "packet {k}"
+            );
             blocked += want.count_ones();
             free += (p.valid & !want).count_ones();
         }
