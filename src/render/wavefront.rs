@@ -102,12 +102,55 @@ impl PathQueue {
     }
 }
 
-/// Shadow rays: each adds `radiance` to its pixel unless occluded.
+/// Shadow rays: each adds `radiance` to its pixel unless occluded. Shading queues one ray
+/// per lit light for each hit; they are kept light by light, so that a traced batch holds
+/// rays that end at one light (coherent packets; native bounds them from the light,
+/// `Frustum::converging`), and `seq` keeps the order they were queued in.
 #[derive(Default)]
 pub struct ShadowQueue {
+    /// Per light index: the rays to it.
+    pub lights: Vec<LightShadows>,
+    /// (light, index in its queue) in the order shading queued them: the direct light goes
+    /// into the pixels in this order, so each pixel's sum is added up as from one
+    /// interleaved queue, whatever the number of lights.
+    pub seq: Vec<(u32, u32)>,
+}
+
+/// The shadow rays to one light, each with its pixel, its radiance and (once traced)
+/// whether it is blocked.
+#[derive(Default)]
+pub struct LightShadows {
     pub rays: RayBatch,
     pub pixel: Vec<u32>,
     pub radiance: Vec<Vec3>,
+    pub occluded: Vec<bool>,
+}
+
+impl ShadowQueue {
+    fn clear(&mut self) {
+        for l in &mut self.lights {
+            l.rays.clear();
+            l.pixel.clear();
+            l.radiance.clear();
+        }
+        self.seq.clear();
+    }
+
+    fn push(&mut self, light: usize, ray: Ray, pixel: u32, radiance: Vec3) {
+        if self.lights.len() <= light {
+            self.lights.resize_with(light + 1, LightShadows::default);
+        }
+        let q = &mut self.lights[light];
+        self.seq.push((light as u32, q.pixel.len() as u32));
+        q.rays.push(ray);
+        q.pixel.push(pixel);
+        q.radiance.push(radiance);
+    }
+
+    /// Number of queued rays.
+    fn len(&self) -> usize {
+        self.seq.len()
+    }
 }
 
 /// A rectangle of the image.
@@ -200,7 +243,6 @@ fn render_tile(
     let mut next = PathQueue::default();
     let mut shadow = ShadowQueue::default();
     let mut hits = HitBatch::default();
-    let mut occluded = Vec::new();
     generate(cam, t, o.width, o.spp, &mut q);
     st.primary = q.len() as u64;
     for depth in 0..=o.max_depth {
@@ -227,8 +269,8 @@ fn render_tile(
             &mut shadow,
             &mut next,
         );
-        st.shadow += shadow.pixel.len() as u64;
-        trace_shadows(accel, &shadow, o.mode, &mut occluded, &mut acc);
+        st.shadow += shadow.len() as u64;
+        trace_shadows(accel, &mut shadow, o.mode, &mut acc);
         // Guard: a non-finite value never reaches the framebuffer.
         for p in acc.iter_mut() {
             if !p.is_finite() {
@@ -296,9 +338,7 @@ fn shade(
     next: &mut PathQueue,
 ) -> u64 {
     let mut dropped = 0u64;
-    shadow.rays.clear();
-    shadow.pixel.clear();
-    shadow.radiance.clear();
+    shadow.clear();
     let min_w = scene.settings.min_weight;
     for i in 0..q.len() {
         let (px, w) = (q.pixel[i], q.weight[i]);
@@ -313,7 +353,7 @@ fn shade(
         let m = &scene.materials[s.material];
         dropped += add(acc, px, w * ambient(m, s.color, scene.settings.ambient));
         let lit_origin = s.spawn_point(true);
-        for l in &scene.lights {
+        for (li, l) in scene.lights.iter().enumerate() {
             let to_light = l.position - lit_origin;
             let dist = to_light.length();
             if dist == 0.0 || !dist.is_finite() {
@@ -328,11 +368,8 @@ fn shade(
                 dropped += !(w * c).is_finite() as u64;
                 continue;
             }
-            shadow
-                .rays
-                .push(Ray::new(lit_origin, to_light, 0.0, 1.0 - 1e-4));
-            shadow.pixel.push(px);
-            shadow.radiance.push(w * c);
+            let ray = Ray::new(lit_origin, to_light, 0.0, 1.0 - 1e-4);
+            shadow.push(li, ray, px, w * c);
         }
         if !recurse {
             continue;
@@ -362,19 +399,21 @@ fn shade(
     dropped
 }
 
-/// Stage 4: the occlusion of the shadow queue, and the direct light of every unblocked
-/// shadow ray into its pixel (`occluded` is scratch space, kept across bounces).
+/// Stage 4: the occlusion of the shadow queue, one batch per light, and the direct light of
+/// every unblocked shadow ray into its pixel, in the order the rays were queued.
 fn trace_shadows(
     accel: &dyn Intersector,
-    shadow: &ShadowQueue,
+    shadow: &mut ShadowQueue,
     mode: TraceMode,
-    occluded: &mut Vec<bool>,
     acc: &mut [Vec3],
 ) {
-    accel.occluded(&shadow.rays, occluded, mode, Coherence::Incoherent);
-    for i in 0..shadow.pixel.len() {
-        if !occluded[i] {
-            acc[shadow.pixel[i] as usize] += shadow.radiance[i];
+    for q in &mut shadow.lights {
+        accel.occluded(&q.rays, &mut q.occluded, mode, Coherence::Incoherent);
+    }
+    for &(l, k) in &shadow.seq {
+        let (q, k) = (&shadow.lights[l as usize], k as usize);
+        if !q.occluded[k] {
+            acc[q.pixel[k] as usize] += q.radiance[k];
         }
     }
 }

@@ -148,3 +148,43 @@ fn simd_keys_and_bounds_equal_the_scalar_definition() {
         }
     }
 }
+
+/// Shadow rays to two lights, queued interleaved: each light's rays are traced as one
+/// batch, and only the unblocked ones (light 1, behind the ray origins; light 0 is behind
+/// a triangle) light their pixels.
+#[test]
+fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
+    let tri = [[
+        Vec3::new(-4.0, -4.0, 1.0),
+        Vec3::new(4.0, -4.0, 1.0),
+        Vec3::new(0.0, 4.0, 1.0),
+    ]];
+    let accel = crate::accel::NativeIntersector::new(&tri, Default::default()).unwrap();
+    let mut q = ShadowQueue::default();
+    for px in 0..3u32 {
+        let o = Vec3::new(px as f32 * 0.1, 0.0, 0.0);
+        for (light, at) in [
+            (0, Vec3::new(0.0, 0.0, 2.0)),
+            (1, Vec3::new(0.0, 0.0, -2.0)),
+        ] {
+            q.push(
+                light,
+                Ray::new(o, at - o, 0.0, 1.0 - 1e-4),
+                px,
+                Vec3::splat(light as f32 + 1.0),
+            );
+        }
+    }
+    assert_eq!(q.len(), 6);
+    assert_eq!((q.lights[0].rays.len(), q.lights[1].rays.len()), (3, 3));
+    assert_eq!(q.seq[..3], [(0, 0), (1, 0), (0, 1)]);
+    let mut acc = vec![Vec3::ZERO; 3];
+    trace_shadows(&accel, &mut q, TraceMode::Packets, &mut acc);
+    assert_eq!(
+        acc,
+        vec![Vec3::splat(2.0); 3],
+        "light 0 blocked, light 1 lights each pixel"
+    );
+    q.clear();
+    assert_eq!(q.len(), 0);
+}
