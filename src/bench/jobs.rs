@@ -7,8 +7,11 @@ use crate::accel::{Coherence, HitBatch, Intersector, RayBatch, TraceMode};
 use crate::render::wavefront::queue_order;
 use std::time::{Duration, Instant};
 
-/// Rays per queue: the unit a thread takes, and the renderer's queue size.
-pub const CHUNK: usize = 1 << 16;
+/// Rays per queue: the unit a thread takes. With 16 k rays the gens 2-4 set (472 k rays at
+/// 1080p) makes 29 tasks, so two threads end within a small task of each other; 64 k-ray
+/// queues made 8, of which two threads could split no better than 4 : 3.2 (at most 1.8×
+/// one thread, less as the generations differ in cost).
+pub const CHUNK: usize = 1 << 14;
 
 /// How a job traces its queues.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -210,4 +213,38 @@ pub fn embree_jobs<'a>(
         }
     }
     jobs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accel::Ray;
+    use glam::Vec3;
+
+    /// The queues hold every ray once, in order, none longer than a chunk; and a set the
+    /// size of the 1080p gens 2-4 set makes enough of them that two threads can split it
+    /// within 4 % (64 k-ray queues: 7.2 of them, 4 against 3.2 at best, 11 %).
+    #[test]
+    fn queues_cover_the_set_in_order_and_balance_two_threads() {
+        let mut b = RayBatch::default();
+        for i in 0..(2 * CHUNK + 5) {
+            b.push(Ray::new(Vec3::splat(i as f32), Vec3::X, 0.0, 1.0));
+        }
+        let q = queues(&b);
+        assert_eq!(
+            q.iter().map(|q| q.len()).collect::<Vec<_>>(),
+            [CHUNK, CHUNK, 5]
+        );
+        let firsts: Vec<f32> = q.iter().map(|q| q.ox[0]).collect();
+        assert_eq!(firsts, [0.0, CHUNK as f32, 2.0 * CHUNK as f32]);
+        // Whole queues and a last part: the better of the two threads' shares at best.
+        let units = 472_536.0 / CHUNK as f64;
+        let whole = units.floor();
+        let (a, b) = ((whole / 2.0).ceil(), (whole / 2.0).floor() + units - whole);
+        let worst = a.max(b) / (units / 2.0);
+        assert!(
+            worst <= 1.04,
+            "{units:.2} queues: a thread gets {worst:.3}x its half"
+        );
+    }
 }

@@ -82,7 +82,7 @@ fn seconds(s: &str) -> Result<f64, String> {
 pub enum KernelPath {
     Single,
     Packets,
-    /// Sort each 64 k-ray queue, then trace packets in that order.
+    /// Sort each 16 k-ray queue, then trace packets in that order.
     Wavefront,
 }
 

@@ -467,7 +467,7 @@ pub const COHERENT_RUN: usize = 2 * LANES;
 /// Stage 2 of a bounce: the order in which a queue is traced, `None` for the order given.
 /// The keys are computed either way (1.5 ns/ray); when the queue's rays already come in runs
 /// of one key averaging [`COHERENT_RUN`] or more, sorting them only breaks packets up at
-/// cell boundaries. Teapot 262 k, bench queues of 64 k rays: reflection, refraction and
+/// cell boundaries. Teapot 262 k, bench queues of 64 k rays (then): reflection, refraction and
 /// shadow rays from the camera hits run 80-240 rays long and are kept as given; gens 2-4
 /// run 6-19 and random rays 1, and are sorted.
 #[must_use]
