@@ -129,13 +129,12 @@ impl Frustum {
             })
         };
         let o = [p.o.x, p.o.y, p.o.z];
-        let abs3 = |v: [F32s; 3]| v[0].abs().fast_max(v[1].abs()).fast_max(v[2].abs());
-        let length = p.tfar * abs3([p.d.x, p.d.y, p.d.z]);
         // NaN-free: every valid lane is finite here.
         if extent(e) * 8.0 >= extent(o) {
             return None;
         }
-        let reach = abs3(o) + length;
+        let abs3 = |v: [F32s; 3]| v[0].abs().fast_max(v[1].abs()).fast_max(v[2].abs());
+        let reach = abs3(o) + p.tfar * abs3([p.d.x, p.d.y, p.d.z]);
         let delta = max_in(reach, valid) * APEX_MARGIN + f32::MIN_POSITIVE;
         if !delta.is_finite() {
             return None;
@@ -282,14 +281,13 @@ fn walk<S: Stats>(
     let (mut e, mut slot) = (0u32, INNER);
     loop {
         let n = &wide[e as usize];
-        let live = p.valid;
         if slot != INNER {
             // A leaf child: its box lane by lane, then its rows for the lanes inside.
             let s = slot as usize;
             let lo = [n.min[0][s], n.min[1][s], n.min[2][s]];
             let hi = [n.max[0][s], n.max[1][s], n.max[2][s]];
             let (m, _) = p.slab_box(lo, hi, *tfar);
-            let active = bits(m) & live;
+            let active = bits(m) & p.valid;
             stats.node(active.count_ones());
             if active != 0 {
                 stats.tris(n.count[s], active.count_ones());
@@ -298,7 +296,7 @@ fn walk<S: Stats>(
             }
         } else {
             // An inner node against the frustum, eight boxes in one test.
-            stats.node(live.count_ones());
+            stats.node(p.valid.count_ones());
             let (tmin, hits) = f.slab8(n, far);
             if hits != 0 {
                 let ts = tmin.to_array();
@@ -318,7 +316,7 @@ fn walk<S: Stats>(
                 continue;
             }
         }
-        // Next: the top entry that does not lie beyond every live lane's nearest hit.
+        // Next: the top entry that does not lie beyond every lane's nearest hit.
         loop {
             match stack.pop() {
                 None => return,
