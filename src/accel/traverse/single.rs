@@ -325,7 +325,12 @@ fn walk<S: Stats>(
                     continue;
                 }
                 prefetch_children(wide, tris, n, hits);
-                let s = stack.push_all_but_nearest(&ts, hits, |s| (n.child[s], n.count[s], ts[s]));
+                let s = stack.push_sorted_all_but_nearest(
+                    &ts,
+                    hits,
+                    |s| (n.child[s], n.count[s], ts[s]),
+                    |e| e.2,
+                );
                 (e, count) = (n.child[s], n.count[s]);
                 continue;
             }

@@ -84,6 +84,38 @@ impl<T: Copy, const N: usize> Stack<T, N> {
         }
         near
     }
+
+    /// [`Stack::push_all_but_nearest`], with the pushed entries ordered by `key` (their
+    /// entry distance), the farthest deepest: the walk then pops the remaining children
+    /// nearest first, as Embree's single-ray kernels do, and a nearer hit found in one
+    /// child culls more of the others. An insertion sort over the one to seven pushed
+    /// entries (most nodes push one or two).
+    #[inline(always)]
+    pub fn push_sorted_all_but_nearest(
+        &mut self,
+        ts: &[f32; WIDTH],
+        hits: u32,
+        entry: impl Fn(usize) -> T,
+        key: impl Fn(&T) -> f32,
+    ) -> usize {
+        let base = self.len;
+        let near = self.push_all_but_nearest(ts, hits, entry);
+        for i in base + 1..self.len {
+            // SAFETY: `base <= j - 1 < i < len`: slots `base .. len` were written by the
+            // pushes above (the invariant), and the loop only moves values among them.
+            unsafe {
+                let x = self.slots[i].assume_init();
+                let kx = key(&x);
+                let mut j = i;
+                while j > base && key(&self.slots[j - 1].assume_init()) < kx {
+                    self.slots[j] = self.slots[j - 1];
+                    j -= 1;
+                }
+                self.slots[j].write(x);
+            }
+        }
+        near
+    }
 }
 
 impl<T: Copy, const N: usize> Default for Stack<T, N> {
@@ -115,6 +147,33 @@ mod tests {
         let mut s = Stack::<u32, 2>::with(1);
         s.push(2);
         s.push(3);
+    }
+
+    /// The sorted push leaves the same entries as the unsorted one, ordered farthest
+    /// deepest, above what was already on the stack.
+    #[test]
+    fn sorted_push_pops_the_other_children_nearest_first() {
+        let ts = [3.0, -1.0, 7.0, 0.5, 2.0, f32::INFINITY, 0.25, 9.0];
+        for hits in [
+            0b11u32,
+            0b1000_0001,
+            0b0100_1001,
+            0b1111_1101,
+            0xff,
+            0b1010_0100,
+        ] {
+            let mut s = Stack::<usize, 12>::with(100);
+            let near = s.push_sorted_all_but_nearest(&ts, hits, |k| k, |&k| ts[k]);
+            let mut got = Vec::new();
+            while s.len() > 1 {
+                got.push(s.pop().unwrap());
+            }
+            assert_eq!(s.pop(), Some(100));
+            let mut want: Vec<usize> = (0..WIDTH).filter(|k| hits >> k & 1 == 1).collect();
+            want.sort_by(|&a, &b| ts[a].total_cmp(&ts[b]));
+            assert_eq!(near, want[0], "hits {hits:b}");
+            assert_eq!(got, want[1..], "hits {hits:b}: pop order");
+        }
     }
 
     /// Every child of `hits` but the nearest is pushed once, the nearest is returned, and
