@@ -9,7 +9,7 @@ use crate::accel::traverse::single::ROBUST_SCALE;
 use crate::accel::traverse::single::{self, leaf8, Sheared1};
 use crate::accel::traverse::stack::Stack;
 use crate::accel::traverse::triangle::{intersect_lanes, ShearedRays};
-use crate::accel::{Ray, RayBatch};
+use crate::accel::RayBatch;
 use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
@@ -102,6 +102,12 @@ impl Packet {
             tfar,
             valid,
         }
+    }
+
+    /// Lane `l` prepared for the single-ray leaf test (its axes and shear).
+    #[inline(always)]
+    pub(crate) fn sheared_lane(&self, l: usize) -> Sheared1 {
+        Sheared1::from_lane(&self.sheared, l)
     }
 
     /// Lanes that meet the node's box before their current `tfar`, and their entry distance.
@@ -206,8 +212,7 @@ pub fn intersect_hybrid<S: Stats>(
                     while b != 0 {
                         let l = b.trailing_zeros() as usize;
                         b &= b - 1;
-                        let ray = Ray::new(p.o.lane(l), p.d.lane(l), p.tnear.as_array()[l], ta[l]);
-                        let (hit, r) = single::nearest_from(bvh, wide, w, &ray, stats);
+                        let (hit, r) = single::nearest_from_lane(bvh, wide, w, p, l, ta[l], stats);
                         if r >= 0 {
                             (ta[l], ua[l], va[l], h.row[l]) = (hit.t, hit.u, hit.v, r as i32);
                         }
@@ -460,6 +465,7 @@ struct Child {
 mod tests {
     use super::*;
     use crate::accel::build::bvh::BuildQuality;
+    use crate::accel::Ray;
     use crate::math::rng::SplitMix;
     use glam::Vec3;
 

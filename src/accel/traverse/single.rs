@@ -10,6 +10,7 @@ use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
+use crate::accel::traverse::packet::Packet;
 use crate::accel::traverse::stack::Stack;
 use crate::accel::traverse::triangle::{refine_bary, watertight, ShearedRays};
 use crate::accel::{Hit, Ray};
@@ -48,17 +49,25 @@ struct Prepared {
 
 impl Prepared {
     fn new(r: &Ray) -> Self {
+        let inv = Vec3::new(safe_inv(r.dir.x), safe_inv(r.dir.y), safe_inv(r.dir.z));
+        Self::with_inv(r.org, r.dir, inv, r.tnear)
+    }
+
+    /// The ray of origin `o`, direction `d` and reciprocal direction `inv` (as
+    /// [`safe_inv`] computes it).
+    #[inline(always)]
+    fn with_inv(o: Vec3, d: Vec3, inv: Vec3, tnear: f32) -> Self {
         let s = f32x8::splat;
         Self {
-            o: r.org,
-            d: r.dir,
-            tnear: r.tnear,
-            ox: s(r.org.x),
-            oy: s(r.org.y),
-            oz: s(r.org.z),
-            ix: s(safe_inv(r.dir.x)),
-            iy: s(safe_inv(r.dir.y)),
-            iz: s(safe_inv(r.dir.z)),
+            o,
+            d,
+            tnear,
+            ox: s(o.x),
+            oy: s(o.y),
+            oz: s(o.z),
+            ix: s(inv.x),
+            iy: s(inv.y),
+            iz: s(inv.z),
         }
     }
 
@@ -196,6 +205,49 @@ pub fn nearest_from<S: Stats>(
     let mut tfar = ray.tfar;
     let mut leaf = RowHits::<false>::new(&bvh.tris, &p);
     walk(wide, &bvh.tris, root, &p, &mut tfar, stats, &mut leaf);
+    if leaf.row >= 0 {
+        best = Hit {
+            t: tfar,
+            u: leaf.u,
+            v: leaf.v,
+            prim: bvh.tris.prim[leaf.row as usize],
+        };
+    }
+    (best, leaf.row)
+}
+
+/// [`nearest_from`] for lane `l` of a packet, a valid ray, within `tfar`: the walk a
+/// packet hands a lone lane over to. The packet already holds the lane's reciprocal
+/// direction and shear, the same values [`Prepared::new`] and [`Sheared1::new`] compute
+/// (same formulas, lane for lane), so the walk starts without four divisions on its
+/// critical path.
+#[inline(always)]
+pub(crate) fn nearest_from_lane<S: Stats>(
+    bvh: &Bvh,
+    wide: &[WideNode],
+    root: u32,
+    p: &Packet,
+    l: usize,
+    tfar: f32,
+    stats: &mut S,
+) -> (Hit, i64) {
+    let prep = Prepared::with_inv(
+        p.o.lane(l),
+        p.d.lane(l),
+        p.inv.lane(l),
+        p.tnear.as_array()[l],
+    );
+    let mut tfar = tfar;
+    let mut leaf = RowHits::<false> {
+        tris: &bvh.tris,
+        sr: p.sheared_lane(l),
+        tnear: prep.tnear,
+        u: 0.0,
+        v: 0.0,
+        row: -1,
+    };
+    walk(wide, &bvh.tris, root, &prep, &mut tfar, stats, &mut leaf);
+    let mut best = Hit::MISS;
     if leaf.row >= 0 {
         best = Hit {
             t: tfar,
