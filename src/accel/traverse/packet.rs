@@ -10,7 +10,7 @@ use crate::accel::traverse::single::{self, leaf8, Sheared1};
 use crate::accel::traverse::stack::Stack;
 use crate::accel::traverse::triangle::{intersect_lanes, ShearedRays};
 use crate::accel::RayBatch;
-use crate::math::lanes::{bits, load, mask_from_bits, max_in, min_in, F32s, Mask, Vec3s, LANES};
+use crate::math::lanes::{bits, load, mask_from_bits, F32s, Mask, Vec3s, LANES};
 
 /// Up to `LANES` rays loaded as lanes. Lanes past the batch end and invalid rays are not in
 /// `valid` and never report a hit.
@@ -361,8 +361,10 @@ enum Visit {
 
 /// Nearest-hit packet walk. `visit(Visit, active_lanes, &mut tfar)` tests a leaf (or
 /// finishes lanes on the wide tree, where `hand.0` names a wide node and at most `hand.1`
-/// lanes are active). Lanes shorten their `tfar` as they hit, so a popped node is skipped
-/// when it lies behind every active lane's `tfar` (its entry distance rides on the stack).
+/// lanes are active). Lanes shorten their `tfar` as they hit, so a popped node goes on
+/// with only the lanes whose entry distance (each lane's rides on the stack, as in
+/// Embree's packet kernels) is not behind their `tfar`, the single walk's rule lane by
+/// lane, and is skipped when none is left.
 /// Occlusion packets walk the 8-wide tree instead ([`crate::accel::traverse::wide_packet`]).
 #[inline(always)]
 fn walk<S: Stats>(
@@ -379,11 +381,12 @@ fn walk<S: Stats>(
     if root == 0 {
         return;
     }
-    // (BVH2 node, the lanes that reached it, their smallest entry distance)
-    let mut stack = Stack::<(u32, u32, f32), { MAX_DEPTH + 2 }>::with((0, root, min_in(t, root)));
-    while let Some((mut node, mut active, tmin)) = stack.pop() {
-        // Step 1: skip when every lane that reached it already has a nearer hit.
-        if active == 0 || tmin > max_in(*tfar, active) {
+    // (BVH2 node, the lanes that reached it, their entry distances)
+    let mut stack = Stack::<(u32, u32, F32s), { MAX_DEPTH + 2 }>::with((0, root, t));
+    while let Some((mut node, lanes, entry)) = stack.pop() {
+        // Step 1: only the lanes with no hit nearer than their entry go on; none: skip.
+        let mut active = lanes & bits(entry.simd_le(*tfar));
+        if active == 0 {
             continue;
         }
         // Step 2: descend, following the nearer child and pushing the farther one.
@@ -433,7 +436,7 @@ fn walk<S: Stats>(
                     } else {
                         (right, left)
                     };
-                    stack.push((far.node as u32, far.lanes, min_in(far.t, far.lanes)));
+                    stack.push((far.node as u32, far.lanes, far.t));
                     node = near.node as u32;
                     active = near.lanes;
                 }
