@@ -412,6 +412,11 @@ fn walk<S: Stats>(
                 break;
             }
             let l = n.first as usize;
+            // Both children's next reads (their pairs, or leaf blocks) go out now, before
+            // the box tests decide which are visited: the loads overlap the tests, and the
+            // pushed child's the near child's subtree.
+            prefetch_node(bvh, l);
+            prefetch_node(bvh, l + 1);
             let (ml, tl) = p.slab(&nodes[l], *tfar);
             let (mr, tr) = p.slab(&nodes[l + 1], *tfar);
             let bl = bits(ml) & active;
@@ -451,6 +456,19 @@ fn walk<S: Stats>(
                 (false, false) => break,
             }
         }
+    }
+}
+
+/// Asks for the memory the walk reads next at `node`: its leaf's triangle block, or its
+/// children's pair (one cache line).
+#[inline(always)]
+fn prefetch_node(bvh: &Bvh, node: usize) {
+    let n = &bvh.nodes[node];
+    if n.is_leaf() {
+        single::prefetch_block(&bvh.tris, n.first as usize);
+    } else {
+        let pair = bvh.nodes.as_ptr().wrapping_add(n.first as usize) as *const u8;
+        single::prefetch_lines::<1>(pair);
     }
 }
 
