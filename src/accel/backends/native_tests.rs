@@ -72,6 +72,53 @@ fn single_and_packet_kernels_equal_brute_force() {
     assert!(hits > 500, "the test set must actually hit things: {hits}");
 }
 
+/// A lane handed over to the single walk with its packet's setup (reciprocal direction,
+/// shear) walks exactly as the same ray traced alone: same t, barycentrics and row, bit for
+/// bit, also for directions with zero, tiny and negative components (where the reciprocal's
+/// sign and the shear's axis choice could part ways).
+#[test]
+fn a_handed_over_lane_walks_as_the_same_ray_alone() {
+    use crate::accel::traverse::single;
+    let tris = soup(3000, 14);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let mut rays = random_rays(1500, 15);
+    let mut r = SplitMix(16);
+    for k in 0..500 {
+        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 6.0 - 1.0;
+        let mut d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
+        // Zero, signed-zero and denormal components, and exact ties between axes.
+        match k % 5 {
+            0 => d.x = 0.0,
+            1 => d.y = -0.0,
+            2 => d.z = 1e-40,
+            3 => d.y = d.x,
+            _ => d = -d.abs(),
+        }
+        rays.push(Ray::new(o, d, 0.0, f32::INFINITY));
+    }
+    let mut hits = 0;
+    for start in (0..rays.len()).step_by(LANES) {
+        let n = (rays.len() - start).min(LANES);
+        let p = Packet::load(&rays, start, n);
+        for l in 0..n {
+            let ray = rays.get(start + l);
+            let (alone, ra) = single::nearest_from(&acc.bvh, &acc.wide, 0, &ray, &mut NoStats);
+            let (lane, rl) =
+                single::nearest_from_lane(&acc.bvh, &acc.wide, 0, &p, l, ray.tfar, &mut NoStats);
+            assert_eq!(ra, rl, "ray {}", start + l);
+            assert_eq!(
+                [alone.t, alone.u, alone.v].map(f32::to_bits),
+                [lane.t, lane.u, lane.v].map(f32::to_bits),
+                "ray {}",
+                start + l
+            );
+            assert_eq!(alone.prim, lane.prim, "ray {}", start + l);
+            hits += usize::from(ra >= 0);
+        }
+    }
+    assert!(hits > 400, "the set must hit: {hits}");
+}
+
 /// Handing lanes over to the wide tree (at the root, at 4 lanes, at 1) finds the same
 /// nearest hits as packets that never hand over.
 #[test]
