@@ -197,23 +197,12 @@ pub fn nearest_from<S: Stats>(
     ray: &Ray,
     stats: &mut S,
 ) -> (Hit, i64) {
-    let mut best = Hit::MISS;
     if !ray.is_valid() {
-        return (best, -1);
+        return (Hit::MISS, -1);
     }
     let p = Prepared::new(ray);
-    let mut tfar = ray.tfar;
-    let mut leaf = RowHits::<false>::new(&bvh.tris, &p);
-    walk(wide, &bvh.tris, root, &p, &mut tfar, stats, &mut leaf);
-    if leaf.row >= 0 {
-        best = Hit {
-            t: tfar,
-            u: leaf.u,
-            v: leaf.v,
-            prim: bvh.tris.prim[leaf.row as usize],
-        };
-    }
-    (best, leaf.row)
+    let sr = Sheared1::new(p.o, p.d);
+    nearest_prepared(bvh, wide, root, &p, sr, ray.tfar, stats)
 }
 
 /// [`nearest_from`] for lane `l` of a packet, a valid ray, within `tfar`: the walk a
@@ -237,26 +226,34 @@ pub(crate) fn nearest_from_lane<S: Stats>(
         p.inv.lane(l),
         p.tnear.as_array()[l],
     );
+    nearest_prepared(bvh, wide, root, &prep, p.sheared_lane(l), tfar, stats)
+}
+
+/// The nearest-hit walk of both entry points, from the ray's box-test setup `p` and its
+/// leaf-test setup `sr`, within `tfar`: the hit and its SoA row (−1: miss).
+#[inline(always)]
+fn nearest_prepared<S: Stats>(
+    bvh: &Bvh,
+    wide: &[WideNode],
+    root: u32,
+    p: &Prepared,
+    sr: Sheared1,
+    tfar: f32,
+    stats: &mut S,
+) -> (Hit, i64) {
     let mut tfar = tfar;
-    let mut leaf = RowHits::<false> {
-        tris: &bvh.tris,
-        sr: p.sheared_lane(l),
-        tnear: prep.tnear,
-        u: 0.0,
-        v: 0.0,
-        row: -1,
-    };
-    walk(wide, &bvh.tris, root, &prep, &mut tfar, stats, &mut leaf);
-    let mut best = Hit::MISS;
-    if leaf.row >= 0 {
-        best = Hit {
-            t: tfar,
-            u: leaf.u,
-            v: leaf.v,
-            prim: bvh.tris.prim[leaf.row as usize],
-        };
+    let mut leaf = RowHits::<false>::new(&bvh.tris, sr, p.tnear);
+    walk(wide, &bvh.tris, root, p, &mut tfar, stats, &mut leaf);
+    if leaf.row < 0 {
+        return (Hit::MISS, -1);
     }
-    (best, leaf.row)
+    let hit = Hit {
+        t: tfar,
+        u: leaf.u,
+        v: leaf.v,
+        prim: bvh.tris.prim[leaf.row as usize],
+    };
+    (hit, leaf.row)
 }
 
 /// Whether anything lies within `[tnear, tfar]` along the ray.
@@ -266,7 +263,7 @@ pub fn occluded<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S
     }
     let p = Prepared::new(ray);
     let mut tfar = ray.tfar;
-    let mut leaf = RowHits::<true>::new(&bvh.tris, &p);
+    let mut leaf = RowHits::<true>::new(&bvh.tris, Sheared1::new(p.o, p.d), p.tnear);
     walk(wide, &bvh.tris, 0, &p, &mut tfar, stats, &mut leaf);
     leaf.row >= 0
 }
@@ -292,11 +289,11 @@ struct RowHits<'a, const ANY: bool> {
 }
 
 impl<'a, const ANY: bool> RowHits<'a, ANY> {
-    fn new(tris: &'a TriangleSoa, p: &Prepared) -> Self {
+    fn new(tris: &'a TriangleSoa, sr: Sheared1, tnear: f32) -> Self {
         Self {
             tris,
-            sr: Sheared1::new(p.o, p.d),
-            tnear: p.tnear,
+            sr,
+            tnear,
             u: 0.0,
             v: 0.0,
             row: -1,
