@@ -115,8 +115,10 @@ pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3)
         return Vec3::ZERO;
     }
     let r = reflect(-l, n);
-    let spec = if m.ks > 0.0 {
-        m.ks * r.dot(v).max(0.0).powf(m.shininess)
+    let rv = r.dot(v);
+    // `powf(0, n) = 0` for every n > 0: the call is skipped for lobes facing away.
+    let spec = if m.ks > 0.0 && (rv > 0.0 || m.shininess <= 0.0) {
+        m.ks * rv.max(0.0).powf(m.shininess)
     } else {
         0.0
     };

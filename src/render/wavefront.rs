@@ -18,6 +18,7 @@ use crate::math::lanes::{load, F32s, I32s, LANES};
 use crate::scene::Scene;
 use glam::Vec3;
 use rayon::prelude::*;
+use std::sync::Mutex;
 use std::time::Instant;
 
 /// Flags that override the scene, and execution settings.
@@ -182,13 +183,18 @@ pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Fil
         .collect();
     let bar = progress_bar(o.progress, tiles.len() as u64);
     let work = || {
+        // One set of queues per worker thread, locked by its owner only.
+        let workers = rayon::current_num_threads().max(1);
+        let queues: Vec<Mutex<TileQueues>> = (0..workers).map(|_| Mutex::default()).collect();
         tiles
             .par_iter()
             // One task per tile: rayon's adaptive splitting stopped at a few pieces, one
             // thread left alone with costly tiles (see `bench::jobs::Job::run`).
             .with_max_len(1)
             .map(|t| {
-                let r = render_tile(scene, &cam, accel, t, o);
+                let k = rayon::current_thread_index().unwrap_or(0) % workers;
+                let mut w = queues[k].lock().unwrap_or_else(|e| e.into_inner());
+                let r = render_tile(scene, &cam, accel, t, o, &mut w);
                 bar.inc(1);
                 r
             })
@@ -230,47 +236,54 @@ fn progress_bar(on: bool, n: u64) -> indicatif::ProgressBar {
     b
 }
 
+/// A worker's queues, reused from tile to tile. Each stage clears what it fills, so a tile
+/// starts from empty queues. Their memory is allocated a few times per thread, not grown
+/// from nothing in every tile: before, a 640×480 render of the recursive scene made 98.9 k
+/// reallocations, and their copies were 92 M of its 5.40 G instructions.
+#[derive(Default)]
+struct TileQueues {
+    q: PathQueue,
+    next: PathQueue,
+    shadow: ShadowQueue,
+    hits: HitBatch,
+}
+
 fn render_tile(
     scene: &Scene,
     cam: &PinholeCamera,
     accel: &dyn Intersector,
     t: &Tile,
     o: &RenderOptions,
+    w: &mut TileQueues,
 ) -> (Vec<Vec3>, RenderStats) {
     let mut acc = vec![Vec3::ZERO; (t.w * t.h) as usize];
     let mut st = RenderStats::default();
-    let mut q = PathQueue::default();
-    let mut next = PathQueue::default();
-    let mut shadow = ShadowQueue::default();
-    let mut hits = HitBatch::default();
-    generate(cam, t, o.width, o.spp, &mut q);
+    let TileQueues {
+        q,
+        next,
+        shadow,
+        hits,
+    } = w;
+    generate(cam, t, o.width, o.spp, q);
     st.primary = q.len() as u64;
     for depth in 0..=o.max_depth {
         if q.is_empty() {
             break;
         }
         if depth == 0 {
-            accel.intersect(&q.rays, &mut hits, o.mode, Coherence::Coherent);
+            accel.intersect(&q.rays, hits, o.mode, Coherence::Coherent);
         } else {
             st.secondary += q.len() as u64;
             let inc = Coherence::Incoherent;
             match queue_order(&q.rays) {
-                Some(order) => accel.intersect_ordered(&q.rays, &order, &mut hits, o.mode, inc),
-                None => accel.intersect(&q.rays, &mut hits, o.mode, inc),
+                Some(order) => accel.intersect_ordered(&q.rays, &order, hits, o.mode, inc),
+                None => accel.intersect(&q.rays, hits, o.mode, inc),
             }
         }
         next.clear();
-        st.nonfinite += shade(
-            scene,
-            &q,
-            &hits,
-            depth < o.max_depth,
-            &mut acc,
-            &mut shadow,
-            &mut next,
-        );
+        st.nonfinite += shade(scene, q, hits, depth < o.max_depth, &mut acc, shadow, next);
         st.shadow += shadow.len() as u64;
-        trace_shadows(accel, &mut shadow, o.mode, &mut acc);
+        trace_shadows(accel, shadow, o.mode, &mut acc);
         // Guard: a non-finite value never reaches the framebuffer.
         for p in acc.iter_mut() {
             if !p.is_finite() {
@@ -278,7 +291,7 @@ fn render_tile(
                 st.nonfinite += 1;
             }
         }
-        std::mem::swap(&mut q, &mut next);
+        std::mem::swap(q, next);
     }
     let inv = 1.0 / o.spp as f32;
     for p in &mut acc {
@@ -378,11 +391,8 @@ fn shade(
         if let Some((dir, k)) = b.reflect {
             let nw = w * k;
             if nw.max_element() >= min_w {
-                next.push(
-                    Ray::new(s.spawn_point(true), dir, 0.0, f32::INFINITY),
-                    px,
-                    nw,
-                );
+                // Reflected rays leave on the lit side: from the shadow rays' origin.
+                next.push(Ray::new(lit_origin, dir, 0.0, f32::INFINITY), px, nw);
             }
         }
         if let Some((dir, k)) = b.refract {

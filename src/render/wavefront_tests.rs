@@ -188,3 +188,42 @@ fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
     q.clear();
     assert_eq!(q.len(), 0);
 }
+
+/// A worker's queues carry nothing from one tile into the next: a tile rendered with the
+/// queues another tile (more rays, other lights' queues filled) left behind is bit for bit
+/// the tile rendered with fresh ones.
+#[test]
+fn reused_queues_render_a_tile_as_fresh_ones_do() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/recursive.toml");
+    let scene = crate::scene::load(&path, &Default::default()).unwrap();
+    let accel =
+        crate::accel::NativeIntersector::new(&scene.triangles(), Default::default()).unwrap();
+    let mut o = RenderOptions::from_scene(&scene);
+    (o.width, o.height, o.max_depth) = (96, 72, 5);
+    let cam = PinholeCamera::new(&scene.camera, o.width, o.height);
+    let small = Tile {
+        x0: 40,
+        y0: 30,
+        w: 9,
+        h: 7,
+    };
+    let big = Tile {
+        x0: 0,
+        y0: 0,
+        w: 96,
+        h: 72,
+    };
+    let (fresh, st) = render_tile(&scene, &cam, &accel, &small, &o, &mut TileQueues::default());
+    let mut w = TileQueues::default();
+    let (_, big_st) = render_tile(&scene, &cam, &accel, &big, &o, &mut w);
+    assert!(big_st.total() > st.total() && st.secondary > 0 && st.shadow > 0);
+    let (again, st2) = render_tile(&scene, &cam, &accel, &small, &o, &mut w);
+    let bits = |px: &[Vec3]| -> Vec<[u32; 3]> {
+        px.iter().map(|p| p.to_array().map(f32::to_bits)).collect()
+    };
+    assert_eq!(bits(&fresh), bits(&again));
+    assert_eq!(
+        (st.primary, st.shadow, st.secondary),
+        (st2.primary, st2.shadow, st2.secondary)
+    );
+}
