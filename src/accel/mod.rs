@@ -188,10 +188,20 @@ impl RayBatch {
     }
     pub fn from_rays(rays: &[Ray]) -> Self {
         let mut b = Self::with_capacity(rays.len());
-        for r in rays {
-            b.push(*r);
-        }
+        b.extend_from_rays(rays);
         b
+    }
+    /// Appends `rays`, one pass per column: a column grows once, where [`RayBatch::push`]
+    /// checks eight capacities per ray.
+    pub fn extend_from_rays(&mut self, rays: &[Ray]) {
+        self.ox.extend(rays.iter().map(|r| r.org.x));
+        self.oy.extend(rays.iter().map(|r| r.org.y));
+        self.oz.extend(rays.iter().map(|r| r.org.z));
+        self.dx.extend(rays.iter().map(|r| r.dir.x));
+        self.dy.extend(rays.iter().map(|r| r.dir.y));
+        self.dz.extend(rays.iter().map(|r| r.dir.z));
+        self.tnear.extend(rays.iter().map(|r| r.tnear));
+        self.tfar.extend(rays.iter().map(|r| r.tfar));
     }
 }
 

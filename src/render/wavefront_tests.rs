@@ -176,10 +176,11 @@ fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
         }
     }
     assert_eq!(q.len(), 6);
-    assert_eq!((q.lights[0].rays.len(), q.lights[1].rays.len()), (3, 3));
+    assert_eq!((q.lights[0].pixel.len(), q.lights[1].pixel.len()), (3, 3));
     assert_eq!(q.seq[..3], [(0, 0), (1, 0), (0, 1)]);
     let mut acc = vec![Vec3::ZERO; 3];
     trace_shadows(&accel, &mut q, TraceMode::Packets, &mut acc);
+    assert_eq!((q.lights[0].rays.len(), q.lights[1].rays.len()), (3, 3));
     assert_eq!(
         acc,
         vec![Vec3::splat(2.0); 3],
