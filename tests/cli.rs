@@ -40,6 +40,14 @@ fn every_shipped_scene_renders_small_without_nan() {
         let mean: f32 = img.pixels().map(|p| p.0[0] + p.0[1] + p.0[2]).sum::<f32>() / (96.0 * 72.0);
         assert!(mean > 0.05, "{}: image is black", scene.display());
         assert!(stderr(&o).contains("Mrays/s"), "summary line");
+        // The render's time and the share of it in the intersector, a percentage.
+        let e = stderr(&o);
+        let share = e
+            .split_once(" % of it tracing")
+            .and_then(|(before, _)| before.rsplit(", ").next())
+            .and_then(|p| p.parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("no tracing share in the summary: {e}"));
+        assert!((0.0..=100.0).contains(&share), "tracing share {share} %");
     }
 }
 

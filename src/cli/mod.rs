@@ -376,7 +376,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     }
     if !a.quiet {
         eprintln!(
-            "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",
+            "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles; render {:.2} s, {:.0} % of it tracing); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",
             a.output.display(),
             o.width,
             o.height,
@@ -387,6 +387,8 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             tb.duration_since(t0).as_secs_f64(),
             build,
             tris.len(),
+            st.seconds,
+            100.0 * st.trace_seconds / st.tile_seconds.max(1e-9),
             st.primary,
             st.shadow,
             st.secondary,

@@ -61,7 +61,12 @@ pub struct RenderStats {
     /// Contributions that were NaN or infinite and were kept out of the framebuffer (a bug
     /// if ever non-zero; the CLI warns).
     pub nonfinite: u64,
+    /// Wall time of the render.
     pub seconds: f64,
+    /// Time the tiles spent, summed over the threads, and the part of it inside the
+    /// intersector's calls (the rest is ray generation, shading and the queues).
+    pub tile_seconds: f64,
+    pub trace_seconds: f64,
 }
 
 impl RenderStats {
@@ -73,6 +78,8 @@ impl RenderStats {
         self.shadow += o.shadow;
         self.secondary += o.secondary;
         self.nonfinite += o.nonfinite;
+        self.tile_seconds += o.tile_seconds;
+        self.trace_seconds += o.trace_seconds;
     }
 }
 
@@ -270,6 +277,8 @@ fn render_tile(
     o: &RenderOptions,
     w: &mut TileQueues,
 ) -> (Vec<Vec3>, RenderStats) {
+    let start = Instant::now();
+    let mut traced = std::time::Duration::ZERO;
     let mut acc = vec![Vec3::ZERO; (t.w * t.h) as usize];
     let mut st = RenderStats::default();
     let TileQueues {
@@ -285,6 +294,7 @@ fn render_tile(
             break;
         }
         q.seal();
+        let t0 = Instant::now();
         if depth == 0 {
             accel.intersect(&q.rays, hits, o.mode, Coherence::Coherent);
         } else {
@@ -295,10 +305,11 @@ fn render_tile(
                 None => accel.intersect(&q.rays, hits, o.mode, inc),
             }
         }
+        traced += t0.elapsed();
         next.clear();
         st.nonfinite += shade(scene, q, hits, depth < o.max_depth, &mut acc, shadow, next);
         st.shadow += shadow.len() as u64;
-        trace_shadows(accel, shadow, o.mode, &mut acc);
+        traced += trace_shadows(accel, shadow, o.mode, &mut acc);
         // Guard: a non-finite value never reaches the framebuffer.
         for p in acc.iter_mut() {
             if !p.is_finite() {
@@ -312,6 +323,8 @@ fn render_tile(
     for p in &mut acc {
         *p *= inv;
     }
+    st.trace_seconds = traced.as_secs_f64();
+    st.tile_seconds = start.elapsed().as_secs_f64();
     (acc, st)
 }
 
@@ -425,17 +438,21 @@ fn shade(
 }
 
 /// Stage 4: the occlusion of the shadow queue, one batch per light, and the direct light of
-/// every unblocked shadow ray into its pixel, in the order the rays were queued.
+/// every unblocked shadow ray into its pixel, in the order the rays were queued. Returns
+/// the time spent in the intersector.
 fn trace_shadows(
     accel: &dyn Intersector,
     shadow: &mut ShadowQueue,
     mode: TraceMode,
     acc: &mut [Vec3],
-) {
+) -> std::time::Duration {
+    let mut traced = std::time::Duration::ZERO;
     for q in &mut shadow.lights {
         q.rays.extend_from_rays(&q.staged);
         q.staged.clear();
+        let t0 = Instant::now();
         accel.occluded(&q.rays, &mut q.occluded, mode, Coherence::Incoherent);
+        traced += t0.elapsed();
     }
     for &(l, k) in &shadow.seq {
         let (q, k) = (&shadow.lights[l as usize], k as usize);
@@ -443,6 +460,7 @@ fn trace_shadows(
             acc[q.pixel[k] as usize] += q.radiance[k];
         }
     }
+    traced
 }
 
 /// Adds a contribution to a pixel unless it is NaN or infinite (returns 1 then).

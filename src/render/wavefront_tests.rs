@@ -179,7 +179,7 @@ fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
     assert_eq!((q.lights[0].pixel.len(), q.lights[1].pixel.len()), (3, 3));
     assert_eq!(q.seq[..3], [(0, 0), (1, 0), (0, 1)]);
     let mut acc = vec![Vec3::ZERO; 3];
-    trace_shadows(&accel, &mut q, TraceMode::Packets, &mut acc);
+    let _ = trace_shadows(&accel, &mut q, TraceMode::Packets, &mut acc);
     assert_eq!((q.lights[0].rays.len(), q.lights[1].rays.len()), (3, 3));
     assert_eq!(
         acc,
@@ -218,6 +218,7 @@ fn reused_queues_render_a_tile_as_fresh_ones_do() {
     let mut w = TileQueues::default();
     let (_, big_st) = render_tile(&scene, &cam, &accel, &big, &o, &mut w);
     assert!(big_st.total() > st.total() && st.secondary > 0 && st.shadow > 0);
+    assert!(0.0 < st.trace_seconds && st.trace_seconds < st.tile_seconds);
     let (again, st2) = render_tile(&scene, &cam, &accel, &small, &o, &mut w);
     let bits = |px: &[Vec3]| -> Vec<[u32; 3]> {
         px.iter().map(|p| p.to_array().map(f32::to_bits)).collect()
