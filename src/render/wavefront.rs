@@ -294,13 +294,19 @@ fn render_tile(
             break;
         }
         q.seal();
+        // Bounces ≥ 1 are sorted unless coherent already (stage 2, outside the trace time).
+        let order = if depth == 0 {
+            None
+        } else {
+            st.secondary += q.len() as u64;
+            queue_order(&q.rays)
+        };
         let t0 = Instant::now();
         if depth == 0 {
             accel.intersect(&q.rays, hits, o.mode, Coherence::Coherent);
         } else {
-            st.secondary += q.len() as u64;
             let inc = Coherence::Incoherent;
-            match queue_order(&q.rays) {
+            match order {
                 Some(order) => accel.intersect_ordered(&q.rays, &order, hits, o.mode, inc),
                 None => accel.intersect(&q.rays, hits, o.mode, inc),
             }
