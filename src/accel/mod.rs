@@ -115,7 +115,6 @@ impl RayBatch {
             v.clear();
         }
     }
-    #[inline(always)]
     pub fn push(&mut self, r: Ray) {
         self.ox.push(r.org.x);
         self.oy.push(r.org.y);

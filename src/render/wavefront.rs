@@ -102,10 +102,8 @@ impl PathQueue {
         self.pixel.push(pixel);
         self.weight.push(weight);
     }
-    /// Moves the staged rays into `rays`.
     fn seal(&mut self) {
-        self.rays.extend_from_rays(&self.staged);
-        self.staged.clear();
+        seal(&mut self.rays, &mut self.staged);
     }
     fn clear(&mut self) {
         self.rays.clear();
@@ -119,6 +117,12 @@ impl PathQueue {
     pub fn is_empty(&self) -> bool {
         self.pixel.is_empty()
     }
+}
+
+/// Moves a queue's staged rays into its SoA `rays`, one pass per column.
+fn seal(rays: &mut RayBatch, staged: &mut Vec<Ray>) {
+    rays.extend_from_rays(staged);
+    staged.clear();
 }
 
 /// Shadow rays: each adds `radiance` to its pixel unless occluded. Shading queues one ray
@@ -454,8 +458,7 @@ fn trace_shadows(
 ) -> std::time::Duration {
     let mut traced = std::time::Duration::ZERO;
     for q in &mut shadow.lights {
-        q.rays.extend_from_rays(&q.staged);
-        q.staged.clear();
+        seal(&mut q.rays, &mut q.staged);
         let t0 = Instant::now();
         accel.occluded(&q.rays, &mut q.occluded, mode, Coherence::Incoherent);
         traced += t0.elapsed();
