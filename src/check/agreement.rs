@@ -58,8 +58,15 @@ pub struct Agreement {
     pub same_prim: usize,
     /// Differing prims at the same t (within the tie tolerance): shared edges and vertices.
     pub prim_ties: usize,
-    /// Differing prims at different t.
+    /// Differing prims at different t, not excused by the f64 referee.
     pub prim_conflicts: usize,
+    /// Differing prims at different t where the f64 referee judges native's answer right
+    /// or a tie (a grazing ray within one ulp of a shared edge): excused, see
+    /// [`Agreement::excuse_conflicts`].
+    pub conflicts_excused: usize,
+    /// The rays counted in `prim_conflicts`, for the referee.
+    #[serde(skip)]
+    pub conflict_rays: Vec<usize>,
     /// Edge/vertex rays (target at t = 1) where native hits at the target and Embree passes
     /// it to hit something behind: Embree slipping through, excused.
     pub embree_leaks: usize,
@@ -110,6 +117,19 @@ impl Agreement {
             self.same_prim
         };
         ok as f64 / self.both_hit as f64
+    }
+
+    /// Excuses the conflicts (different prims at different t) on which `native_ok` says
+    /// native's answer is right or a tie by an independent judge (the f64 referee of
+    /// [`crate::check::arbiter`]): a conflict is a failure of native only when native is
+    /// wrong. Returns how many were excused.
+    pub fn excuse_conflicts(&mut self, mut native_ok: impl FnMut(usize) -> bool) -> usize {
+        let before = self.conflict_rays.len();
+        self.conflict_rays.retain(|&i| !native_ok(i));
+        let excused = before - self.conflict_rays.len();
+        self.prim_conflicts -= excused;
+        self.conflicts_excused += excused;
+        excused
     }
 
     /// The failed conditions (empty: agreement holds). On edge/vertex rays native-only hits
@@ -304,6 +324,7 @@ pub fn compare(
                     a.embree_leaks += 1;
                 } else {
                     a.prim_conflicts += 1;
+                    a.conflict_rays.push(i);
                     why = Some("different prims at different t");
                 }
             }

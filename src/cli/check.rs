@@ -204,7 +204,10 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         let mut he = HitBatch::default();
         native.intersect(rays, &mut hn, TraceMode::Packets, Coherence::Incoherent);
         embree.intersect(rays, &mut he, TraceMode::Packets, Coherence::Incoherent);
-        let ag = compare(rays, &tris, &hn, &he, &th, *edge);
+        let mut ag = compare(rays, &tris, &hn, &he, &th, *edge);
+        // A conflict (different prims at different t) fails only where the f64 referee
+        // finds native's answer wrong; every conflict is judged, whatever --arbitrate says.
+        crate::check::excuse_judged_conflicts(&mut ag, rays, &tris, &hn);
         let mut fails = ag.failures(&th);
         // The referee on the rays where the two disagree (hit against miss, or different
         // triangles at different distances), up to --arbitrate of them.
@@ -258,7 +261,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         failed |= !fails.is_empty();
         if !a.json && (!a.quiet || !fails.is_empty()) {
             println!(
-                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %{}, same prim {:.4} % ({} ties, {} embree leaks), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}; vs f64: native {:.2e}, embree {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
+                "{name:>10}: {} rays, occlusion agree {:.4} % (native-only {occ_native_only}, embree-only {occ_embree_only}), hit/miss agree {:.4} %{}, same prim {:.4} % ({} ties, {} embree leaks{}), native-only {}, embree-only {}, t err max {:.2e} p99.9 {:.2e} (|dt|/t p99.9 {:.2e}; vs f64: native {:.2e}, embree {:.2e}), bary diff p99.9 {:.2e} (vs f64: native {:.2e}, embree {:.2e}){}",
                 ag.rays,
                 occ_agree * 100.0,
                 ag.hit_miss_fraction() * 100.0,
@@ -273,6 +276,15 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
                 ag.same_prim_fraction() * 100.0,
                 ag.prim_ties,
                 ag.embree_leaks,
+                if ag.conflicts_excused > 0 {
+                    format!(
+                        ", {} conflict{} excused: native right or tie by the referee",
+                        ag.conflicts_excused,
+                        if ag.conflicts_excused == 1 { "" } else { "s" }
+                    )
+                } else {
+                    String::new()
+                },
                 ag.native_only,
                 ag.embree_only,
                 ag.t_err_max,
