@@ -67,7 +67,7 @@ impl RayKind {
                 "uniform origins in the scene bounds, uniform directions (most miss)"
             }
             RayKind::RandomHit => {
-                "origins on a sphere around the scene, aimed at random points of its surface"
+                "origins on a sphere around the scene, each aimed at a random point of a random triangle"
             }
             RayKind::Edges => {
                 "aimed exactly at interior edges and vertices, from outside the bounds"
@@ -104,7 +104,7 @@ pub fn make_rays(
     Ok(match kind {
         RayKind::Primary => primary(scene, size.0, size.1, 1),
         RayKind::Random => random(scene, n, seed),
-        RayKind::RandomHit => random_hit(scene, n, seed),
+        RayKind::RandomHit => random_hit(scene, n, seed)?,
         RayKind::Edges => edges(scene, n, seed),
         RayKind::Secondary => {
             let mut all = RayBatch::default();
@@ -229,40 +229,67 @@ pub fn random(scene: &Scene, n: usize, seed: u64) -> RayBatch {
 
 /// `n` rays that reach the surface, as incoherent work does (a path tracer's bounces, an
 /// occlusion query between two objects): origins uniform on a sphere of 1.5× the bounds'
-/// half-diagonal around their centre, each aimed at a uniform random point of the surface
-/// (triangles weighted by area, uniform barycentrics), so `t = 1` lies on that point and
-/// `tfar = +inf`. The first hit may be nearer (something in front of the target). Without
-/// triangles: no rays.
-pub fn random_hit(scene: &Scene, n: usize, seed: u64) -> RayBatch {
-    let tris = scene.mesh.tris.len();
-    let mut cum = Vec::with_capacity(tris);
-    let mut total = 0.0f64;
-    for i in 0..tris {
-        let t = scene.mesh.triangle(i);
-        total += 0.5 * (t[1] - t[0]).cross(t[2] - t[0]).length() as f64;
-        cum.push(total);
+/// half-diagonal around their centre, each aimed at a uniform random point (uniform
+/// barycentrics) of a triangle drawn uniformly among those of non-zero area, so `t = 1`
+/// lies on that point, and `tfar = +inf`. Only rays that see their target are kept: a
+/// candidate whose first hit (native BVH) is another triangle, in front of the target, is
+/// drawn again. If fewer than one candidate in 64 sees its target (a scene closed around
+/// its triangles), the set is filled with unchecked candidates.
+///
+/// Weighted by area, 94.8 % of the teapot scene's rays (1 M triangles) aimed at its floor's
+/// two triangles; unchecked, 42 % of those aimed at the teapot ended on the floor's
+/// underside: one wide node and one leaf per ray, a set that timed per-ray overhead, not
+/// traversal. Without triangles of non-zero area: no rays.
+pub fn random_hit(scene: &Scene, n: usize, seed: u64) -> Result<RayBatch, BuildError> {
+    let tris = scene.triangles();
+    // Degenerate triangles (a patch's pole) have no interior to aim at.
+    let live: Vec<u32> = (0..tris.len())
+        .filter(|&i| {
+            let t = &tris[i];
+            let area = (t[1] - t[0]).cross(t[2] - t[0]).length();
+            area > 0.0 && area.is_finite()
+        })
+        .map(|i| i as u32)
+        .collect();
+    let mut out = RayBatch::with_capacity(if live.is_empty() { 0 } else { n });
+    if live.is_empty() {
+        return Ok(out);
     }
-    let mut out = RayBatch::with_capacity(if total > 0.0 { n } else { 0 });
-    if total <= 0.0 || !total.is_finite() {
-        return out;
-    }
+    let accel = NativeIntersector::new(&tris, BuildQuality::default())?;
     let (lo, hi) = scene.bounds();
     let c = (lo + hi) * 0.5;
     let radius = (hi - lo).length().max(1e-6) * 0.75;
     let mut r = SplitMix(seed);
-    for _ in 0..n {
-        let pick = r.next_f64() * total;
-        let i = cum.partition_point(|&a| a <= pick).min(tris - 1);
-        let t = scene.mesh.triangle(i);
-        let (mut a, mut b) = (r.next_f32(), r.next_f32());
-        if a + b > 1.0 {
-            (a, b) = (1.0 - a, 1.0 - b);
+    let (mut drawn, mut hits) = (0usize, HitBatch::default());
+    while out.len() < n {
+        let want = n - out.len();
+        let check = drawn < 64 * n;
+        let batch = if check { want.max(4096) } else { want };
+        let mut cand = RayBatch::with_capacity(batch);
+        let mut target = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            let k = ((r.next_f64() * live.len() as f64) as usize).min(live.len() - 1);
+            let t = &tris[live[k] as usize];
+            let (mut a, mut b) = (r.next_f32(), r.next_f32());
+            if a + b > 1.0 {
+                (a, b) = (1.0 - a, 1.0 - b);
+            }
+            let p = t[0] + (t[1] - t[0]) * a + (t[2] - t[0]) * b;
+            let o = c + uniform_dir(&mut r) * radius;
+            cand.push(Ray::new(o, p - o, 0.0, f32::INFINITY));
+            target.push(live[k] as i32);
         }
-        let target = t[0] + (t[1] - t[0]) * a + (t[2] - t[0]) * b;
-        let o = c + uniform_dir(&mut r) * radius;
-        out.push(Ray::new(o, target - o, 0.0, f32::INFINITY));
+        drawn += batch;
+        if check {
+            accel.intersect(&cand, &mut hits, TraceMode::Packets, Coherence::Incoherent);
+        }
+        for i in 0..batch {
+            if out.len() < n && (!check || hits.prim[i] == target[i]) {
+                out.push(cand.get(i));
+            }
+        }
     }
-    out
+    Ok(out)
 }
 
 fn uniform_dir(r: &mut SplitMix) -> Vec3 {
@@ -368,4 +395,52 @@ pub fn edge_rays(scene: &Scene, n: usize, seed: u64, vertices_only: bool) -> Ray
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accel::build::bvh::BuildQuality;
+    use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, TraceMode};
+
+    /// On the shipped teapot scene (teapot and a two-triangle floor), random-hit rays are
+    /// traversal work: under 1 % end on the floor (area weighting sent 94.8 % there, and
+    /// unchecked origins below the floor another 42 % of the rest), and every ray sees its
+    /// target: its first hit is at `t = 1` (within rounding; 0.1 % of grazing rays allowed).
+    #[test]
+    fn random_hit_rays_aim_at_triangles_not_at_area() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/teapot.toml");
+        let limits = crate::scene::Limits {
+            steps_override: Some(16),
+            ..Default::default()
+        };
+        let scene = crate::scene::load(&path, &limits).unwrap();
+        let tris = scene.triangles();
+        // The floor: the object whose triangles are the fewest (two).
+        let per_object = |o: u32| scene.tri_object.iter().filter(|&&x| x == o).count();
+        let floor_obj = (0..scene.objects.len() as u32)
+            .min_by_key(|&o| per_object(o))
+            .unwrap();
+        assert_eq!(per_object(floor_obj), 2, "the floor is two triangles");
+        let native = NativeIntersector::new(&tris, BuildQuality::default()).unwrap();
+        let rays = random_hit(&scene, 20_000, 3).unwrap();
+        assert_eq!(rays.len(), 20_000);
+        let mut hits = HitBatch::default();
+        native.intersect(&rays, &mut hits, TraceMode::Packets, Coherence::Incoherent);
+        let floor = hits
+            .prim
+            .iter()
+            .filter(|&&p| p >= 0 && scene.tri_object[p as usize] == floor_obj)
+            .count();
+        assert!(floor < 200, "{floor} of 20 000 rays end on the floor");
+        let off = (0..rays.len())
+            .filter(|&i| (hits.t[i] - 1.0).abs() > 1e-4 || hits.t[i].is_nan())
+            .count();
+        // Grazing rays meet their target's plane with an ill-conditioned t: a few ulps of
+        // the f32 target point move it by more than 1e-4.
+        assert!(
+            off <= 20,
+            "{off} of 20 000 rays first hit away from their target point"
+        );
+    }
 }
