@@ -11,7 +11,7 @@ use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
 use crate::accel::traverse::packet::Packet;
-use crate::accel::traverse::stack::Stack;
+use crate::accel::traverse::stack::ChildStack;
 use crate::accel::traverse::triangle::{refine_bary, watertight, ShearedRays};
 use crate::accel::{Hit, Ray};
 use wide::f32x8;
@@ -331,7 +331,8 @@ impl<const ANY: bool> LeafVisit for RowHits<'_, ANY> {
 }
 
 /// Stack entries of the single-ray walk; a wide tree of depth D needs at most 7·D + 1, and
-/// depth ≤ [`crate::accel::build::bvh::MAX_DEPTH`] binary levels keeps D ≤ 125.
+/// depth ≤ [`crate::accel::build::bvh::MAX_DEPTH`] binary levels keeps D ≤ 125 (7·124 + 1
+/// entries, and the 8 slots a block push writes above them).
 const STACK: usize = 1024;
 
 /// Ordered traversal of the wide BVH. The walk holds one current entry (a node, or a leaf's
@@ -350,7 +351,7 @@ fn walk<S: Stats>(
     leaf: &mut impl LeafVisit,
 ) {
     // (node or first row, leaf row count (0: inner node), entry distance)
-    let mut stack = Stack::<(u32, u32, f32), STACK>::new();
+    let mut stack = ChildStack::<STACK>::new();
     let (mut e, mut count) = (root, 0u32);
     loop {
         if count > 0 {
@@ -374,13 +375,20 @@ fn walk<S: Stats>(
                     continue;
                 }
                 prefetch_children(wide, tris, n, hits);
-                let s = stack.push_sorted_all_but_nearest(
-                    &ts,
-                    hits,
-                    |s| (n.child[s], n.count[s], ts[s]),
-                    |e| e.2,
-                );
-                (e, count) = (n.child[s], n.count[s]);
+                let rest = hits & (hits - 1);
+                if rest & (rest - 1) == 0 {
+                    // Two children (about half the nodes with several): the nearer goes
+                    // on at once, the farther is pushed, by one comparison.
+                    let (a, b) = (
+                        hits.trailing_zeros() as usize,
+                        rest.trailing_zeros() as usize,
+                    );
+                    let (near, far) = if ts[b] < ts[a] { (b, a) } else { (a, b) };
+                    stack.push(n.child[far], n.count[far], ts[far]);
+                    (e, count) = (n.child[near], n.count[near]);
+                } else {
+                    (e, count) = stack.push_sorted_all_but_nearest(&n.child, &n.count, &ts, hits);
+                }
                 continue;
             }
         }
