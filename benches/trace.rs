@@ -115,12 +115,12 @@ fn benches(c: &mut Criterion) {
             g.sample_size(10)
                 .measurement_time(Duration::from_secs(3))
                 .throughput(Throughput::Elements(rays.len() as u64));
-            let mut all = jobs::native_jobs(&native, &given, occ, 1);
+            let mut all = jobs::native_jobs(&native, &given, &sorted, occ, 1);
             all.extend(jobs::embree_jobs(&embree, &given, &sorted, occ, 1));
             for job in &all {
                 let s = job.spec;
                 let id = if s.backend == "native" {
-                    BenchmarkId::new("native", s.path.name())
+                    BenchmarkId::new("native", format!("{}-{}", s.path.name(), s.order))
                 } else {
                     BenchmarkId::new(
                         format!("embree-{}-{}", s.flags, s.query),

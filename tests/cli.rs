@@ -681,6 +681,20 @@ fn bench_runs_from_anywhere_and_reports_every_sample() {
         .all(|b| b["threads"].is_u64()));
     let rows = scene["kinds"][0]["rows"].as_array().unwrap();
     assert!(!rows.is_empty());
+    // Native runs on both inputs Embree gets: the rays as given and pre-sorted.
+    for (path, order) in [
+        ("single", "given"),
+        ("packets", "given"),
+        ("wavefront", "given"),
+        ("single", "sorted"),
+        ("packets", "sorted"),
+    ] {
+        assert!(
+            rows.iter()
+                .any(|r| r["backend"] == "native" && r["path"] == path && r["order"] == order),
+            "no native {path} row on the {order} rays"
+        );
+    }
     for r in rows {
         let s: Vec<f64> = r["samples"]
             .as_array()

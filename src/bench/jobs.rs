@@ -147,27 +147,36 @@ pub fn queues(rays: &RayBatch) -> Vec<RayBatch> {
         .collect()
 }
 
-/// The native jobs at `threads`: single rays, packets and the sorted wavefront.
+/// The native jobs at `threads`: single rays, packets and the sorted wavefront on the rays
+/// as given, and single rays and packets on the same rays pre-sorted by our key outside the
+/// timing (`sorted`, the input Embree's sorted rows get).
 pub fn native_jobs<'a>(
     native: &'a dyn Intersector,
     given: &'a [RayBatch],
+    sorted: &'a [RayBatch],
     occlusion: bool,
     threads: usize,
 ) -> Vec<Job<'a>> {
-    [Path::Single, Path::Packets, Path::Wavefront]
-        .into_iter()
-        .map(|path| Job {
+    let runs = [
+        (Path::Single, "given", given),
+        (Path::Packets, "given", given),
+        (Path::Wavefront, "given", given),
+        (Path::Single, "sorted", sorted),
+        (Path::Packets, "sorted", sorted),
+    ];
+    runs.into_iter()
+        .map(|(path, order, queues)| Job {
             spec: JobSpec {
                 backend: "native",
                 path,
                 path_name: path.name(),
-                order: "given",
+                order,
                 flags: "-",
                 query: "auto",
                 threads,
             },
             acc: native,
-            queues: given,
+            queues,
             occlusion,
             coherence: None,
         })

@@ -6,7 +6,10 @@
 //! (rtcOccluded1/8/16 for shadow rays) × coherent and incoherent query flag × robust and
 //! default scene flags, in the given order and in our sorted order, on the same rays. Both
 //! packet widths are timed: Embree runs a width its ISA has no kernels for without its packet
-//! traversal (16-wide calls on an AVX2 machine ignored the coherent flag).
+//! traversal (16-wide calls on an AVX2 machine ignored the coherent flag). Native at its
+//! best is the fastest of its single-ray, packet and sorted-wavefront paths on the given
+//! rays (the wavefront's sort timed) and of single rays and packets on the same sorted rays
+//! Embree's sorted rows get (sorted outside the timing for both).
 
 pub mod jobs;
 
@@ -249,7 +252,7 @@ pub fn bench_kind(
     let mut all: Vec<Job> = Vec::new();
     for &t in &cfg.threads {
         if cfg.native {
-            all.extend(jobs::native_jobs(native, &given, occ, t));
+            all.extend(jobs::native_jobs(native, &given, &sorted, occ, t));
         }
         all.extend(jobs::embree_jobs(embree, &given, &sorted, occ, t));
     }
@@ -317,7 +320,7 @@ fn fastest(rows: &[Row], f: impl Fn(&Row) -> bool) -> Option<&Row> {
 /// A row's configuration in a few words.
 pub fn describe(r: &Row) -> String {
     if r.backend == "native" {
-        format!("native {}", r.path)
+        format!("native {} {}", r.path, r.order)
     } else {
         format!("embree {} {} {} {}", r.path, r.order, r.flags, r.query)
     }
@@ -585,7 +588,7 @@ mod tests {
         ];
         let t = target_for(RayKind::Primary, &rows).unwrap();
         assert_eq!(t.ratio, 0.4);
-        assert_eq!(t.native, "native packets");
+        assert_eq!(t.native, "native packets given");
         assert!(t.embree.contains("coherent") && !t.embree.contains("incoherent"));
         assert_eq!(t.required, Some(1.0));
         assert_eq!(coherent_speedup(&rows), Some(2.0));
