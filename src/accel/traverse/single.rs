@@ -375,20 +375,7 @@ fn walk<S: Stats>(
                     continue;
                 }
                 prefetch_children(wide, tris, n, hits);
-                let rest = hits & (hits - 1);
-                if rest & (rest - 1) == 0 {
-                    // Two children (about half the nodes with several): the nearer goes
-                    // on at once, the farther is pushed, by one comparison.
-                    let (a, b) = (
-                        hits.trailing_zeros() as usize,
-                        rest.trailing_zeros() as usize,
-                    );
-                    let (near, far) = if ts[b] < ts[a] { (b, a) } else { (a, b) };
-                    stack.push(n.child[far], n.count[far], ts[far]);
-                    (e, count) = (n.child[near], n.count[near]);
-                } else {
-                    (e, count) = stack.push_sorted_all_but_nearest(&n.child, &n.count, &ts, hits);
-                }
+                (e, count) = stack.push_sorted_all_but_nearest(&n.child, &n.count, &ts, hits);
                 continue;
             }
         }

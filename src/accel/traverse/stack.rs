@@ -185,7 +185,8 @@ impl<const N: usize> ChildStack<N> {
     /// For the children in `hits` (at least two slots) of a wide node with children
     /// `child`, row counts `count` and entry distances `ts`: pushes every one but the
     /// nearest, the farthest deepest (the walk then pops them nearest first, as Embree's
-    /// single-ray kernels do), and returns the nearest's (child, count). Distances within
+    /// single-ray kernels do), and returns the nearest's (child, count): two children by one
+    /// comparison, more by one sort of eight keys ([`sorted_desc`]). Distances within
     /// 8 ulps of each other may come in either order (the sort key drops their 3 low
     /// bits for the slot); the order only steers the walk, the hits do not depend on it.
     /// More than `N - 8` entries before the push is a bug of the walk and panics.
@@ -197,10 +198,21 @@ impl<const N: usize> ChildStack<N> {
         ts: &[f32; WIDTH],
         hits: u32,
     ) -> (u32, u32) {
+        let rest = hits & (hits - 1);
+        if rest & (rest - 1) == 0 {
+            // Two children (about half the nodes with several): the nearer goes on at
+            // once, the farther is pushed, by one comparison.
+            let (a, b) = (
+                hits.trailing_zeros() as usize,
+                rest.trailing_zeros() as usize,
+            );
+            let (near, far) = if ts[b] < ts[a] { (b, a) } else { (a, b) };
+            self.push(child[far], count[far], ts[far]);
+            return (child[near], count[near]);
+        }
         let base = self.len;
         assert!(base + WIDTH <= N, "traversal stack overflow");
         let k = hits.count_ones() as usize;
-        debug_assert!(k >= 2);
         let (c, n, d) = sorted_desc(child, count, ts, hits);
         // SAFETY: `base + WIDTH <= N` (asserted): the eight slots from `base` are in
         // bounds of each column; writing them keeps slots below `base` as they were.
