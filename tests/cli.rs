@@ -102,6 +102,63 @@ fn export_writes_the_traced_triangles_and_reloads_bit_exactly() {
         .all(|l| l.starts_with("v ") || l.starts_with("f ") || l.starts_with('#')));
 }
 
+/// `trace` picks its path per 64 k-ray block: random rays that hit go singly (the JSON's
+/// `single_rays` counts them), with exactly the hits `--single` writes; camera rays go in
+/// packets; `--packets` and `--single` force one path.
+#[test]
+fn trace_picks_single_rays_for_random_hits_and_packets_for_camera_rays() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    let scene = scenes_dir().join("teapot.toml");
+    let scene = scene.to_str().unwrap();
+    let trace = |rays: &str, out: &str, extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["trace", scene, "--steps", "24", "--rays", rays, "-o", out];
+        args.extend_from_slice(&["--json", "--threads", "1"]);
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    for (kind, n) in [("random-hit", 70_000usize), ("primary", 0)] {
+        let rays = p(&format!("{kind}.npy"));
+        let mut args = vec!["rays", kind, scene, "--steps", "24", "-o", &rays, "-q"];
+        let count = n.to_string();
+        if n > 0 {
+            args.extend_from_slice(&["-n", &count]);
+        }
+        assert!(run(&args).status.success());
+        let auto = trace(&rays, &p("auto.npy"), &[]);
+        let total = auto["rays"].as_u64().unwrap();
+        let expect = if kind == "random-hit" { total } else { 0 };
+        assert_eq!(auto["single_rays"].as_u64(), Some(expect), "{kind}");
+        let single = trace(&rays, &p("single.npy"), &["--single"]);
+        assert_eq!(single["single_rays"].as_u64(), Some(total));
+        let packets = trace(&rays, &p("packets.npy"), &["--packets"]);
+        assert_eq!(packets["single_rays"].as_u64(), Some(0));
+        let same = if kind == "random-hit" {
+            "single.npy"
+        } else {
+            "packets.npy"
+        };
+        assert_eq!(
+            std::fs::read(p("auto.npy")).unwrap(),
+            std::fs::read(p(same)).unwrap(),
+            "{kind}: the default path's hits are {same}'s"
+        );
+    }
+    let o = run(&[
+        "trace",
+        scene,
+        "--rays",
+        "x.npy",
+        "-o",
+        "y.npy",
+        "--single",
+        "--packets",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
 #[test]
 fn trace_writes_hits_in_input_order_for_given_and_sorted() {
     let dir = tempfile::tempdir().unwrap();

@@ -8,8 +8,8 @@
 
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use packtrace::accel::build::bvh::BuildQuality;
-use packtrace::accel::{Intersector, NativeIntersector, Ray, RayBatch, TraceMode};
-use packtrace::cli::{occlude_parallel, trace_parallel};
+use packtrace::accel::{Intersector, NativeIntersector, Ray, RayBatch};
+use packtrace::cli::{occlude_parallel, trace_parallel, RayPath};
 use packtrace::geometry::TriMesh;
 use packtrace::render::{render, RenderOptions};
 use pyo3::exceptions::PyValueError;
@@ -141,7 +141,8 @@ impl Scene {
         // coherence hint from its own rays, so the hits are the command's bit for bit.
         // Objects with `refine = true` get their refined t, as in `packtrace trace`.
         let h = py.allow_threads(|| {
-            let mut h = trace_parallel(&self.accel, &b, TraceMode::Packets, threads, false);
+            let (mut h, _) =
+                trace_parallel(&self.accel, &b, RayPath::Auto(&self.accel), threads, false);
             let _ = self.scene.refine_hits(&b, &mut h);
             h
         });
@@ -164,7 +165,7 @@ impl Scene {
     ) -> PyResult<Bound<'py, PyArray1<u8>>> {
         let b = ray_batch(&rays)?;
         let occ = py.allow_threads(|| {
-            occlude_parallel(&self.accel, &b, TraceMode::Packets, threads, false)
+            occlude_parallel(&self.accel, &b, RayPath::Auto(&self.accel), threads, false).0
         });
         let occ: Vec<u8> = occ.into_iter().map(u8::from).collect();
         Ok(PyArray1::from_vec_bound(py, occ))

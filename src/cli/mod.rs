@@ -7,7 +7,9 @@ pub mod bench;
 pub mod check;
 pub mod trace;
 
-pub use trace::{occlude_parallel, read_rays_file, trace_parallel, Order, TraceArgs, TraceStats};
+pub use trace::{
+    occlude_parallel, read_rays_file, trace_parallel, Order, RayPath, TraceArgs, TraceStats,
+};
 
 use crate::accel::build::bvh::BuildQuality;
 use crate::accel::{Intersector, NativeIntersector, RayBatch, TraceMode};

@@ -41,9 +41,14 @@ pub struct TraceArgs {
     /// Worker threads (0: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// Trace rays singly instead of as packets.
+    /// Trace every ray singly (the default picks, per 64 k-ray block of the native
+    /// backend, single rays or packets: whichever visits fewer nodes on a sample of 64
+    /// packets of the block; the Embree backend traces packets).
     #[arg(long)]
     pub single: bool,
+    /// Trace every ray in packets (see --single for the default).
+    #[arg(long, conflicts_with = "single")]
+    pub packets: bool,
     /// Any-hit instead of the nearest hit: write OCC.npy, dtype |u1, shape (N,), 1 where
     /// something lies in [tnear, tfar] (Embree: rtcOccluded1/16).
     #[arg(long)]
@@ -54,8 +59,8 @@ pub struct TraceArgs {
     #[arg(long)]
     pub refine: bool,
     /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
-    /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s, with
-    /// --stats the counters, and with refinement refined (hits moved) and refine_seconds.
+    /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s,
+    /// single_rays (rays traced singly, not in packets), with --stats the counters, and with refinement refined (hits moved) and refine_seconds.
     #[arg(long)]
     pub json: bool,
     /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active
@@ -124,15 +129,57 @@ fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
     }
 }
 
+/// Rays per block of the per-block path choice of [`RayPath::Auto`]: one sorted chunk, or
+/// sixteen chunks in the given order.
+const BLOCK: usize = 1 << 16;
+
+/// How [`trace_parallel`] and [`occlude_parallel`] pick the path of each chunk.
+#[derive(Clone, Copy)]
+pub enum RayPath<'a> {
+    /// The same path for every chunk.
+    Fixed(TraceMode),
+    /// Per block of [`BLOCK`] rays, in the order they are traced, the path
+    /// [`NativeIntersector::preferred_mode`] finds cheaper on a sample of the block
+    /// (the native backend's kernels; deterministic, from counts, not timings).
+    Auto(&'a NativeIntersector),
+}
+
+impl RayPath<'_> {
+    /// The path of `rays` traced in the order `order`.
+    fn pick(&self, rays: &RayBatch, order: Option<&[u32]>, coh: Coherence, occ: bool) -> TraceMode {
+        match *self {
+            RayPath::Fixed(m) => m,
+            RayPath::Auto(n) => n.preferred_mode(rays, order, coh, occ),
+        }
+    }
+
+    /// Each block's path up front, for chunks in the given order (several per block); in
+    /// sorted order a chunk is a block, and its path is picked once its order is known.
+    fn given_blocks(&self, rays: &RayBatch, sorted: bool, occ: bool) -> Vec<TraceMode> {
+        if sorted {
+            return Vec::new();
+        }
+        (0..rays.len().div_ceil(BLOCK))
+            .into_par_iter()
+            .map(|b| {
+                let part = rays.range(b * BLOCK, ((b + 1) * BLOCK).min(rays.len()));
+                self.pick(&part, None, Coherence::detect(&part), occ)
+            })
+            .collect()
+    }
+}
+
 /// Chunk `k` of the batch (rays `k · chunk ..`, `len` of them): its rays, its
 /// [`queue_order`](crate::render::wavefront::queue_order) when `sorted` (the wavefront's:
-/// sorted unless coherent already), and its coherence hint, decided from its own rays.
+/// sorted unless coherent already), its coherence hint, decided from its own rays, and its
+/// path: its block's in `blocks` (given order), else picked from the chunk as ordered.
 fn chunk_of(
     rays: &RayBatch,
     k: usize,
     len: usize,
     sorted: bool,
-) -> (RayBatch, Option<Vec<u32>>, Coherence) {
+    (path, blocks, occ): (RayPath, &[TraceMode], bool),
+) -> (RayBatch, Option<Vec<u32>>, Coherence, TraceMode) {
     let s = k * chunk_size(sorted);
     let part = rays.range(s, s + len);
     let order = if sorted {
@@ -141,7 +188,23 @@ fn chunk_of(
         None
     };
     let coh = Coherence::detect(&part);
-    (part, order, coh)
+    let mode = match blocks.get(s / BLOCK) {
+        Some(&m) => m,
+        None => path.pick(&part, order.as_deref(), coh, occ),
+    };
+    (part, order, coh, mode)
+}
+
+/// Rays traced singly among the chunks whose paths are `modes` (chunk `k` holds rays
+/// `k · chunk ..` of `n`).
+fn single_rays(modes: &[TraceMode], n: usize, sorted: bool) -> usize {
+    let chunk = chunk_size(sorted);
+    modes
+        .iter()
+        .enumerate()
+        .filter(|(_, &m)| m == TraceMode::Single)
+        .map(|(k, _)| chunk.min(n - k * chunk))
+        .sum()
 }
 
 /// Nearest hits of a batch on `threads` threads, in chunks of [`chunk_size`]; `hits[i]` is
@@ -149,26 +212,29 @@ fn chunk_of(
 /// are copied into their place from a buffer each thread keeps: collecting the chunks' own
 /// batches and concatenating them touched twice the output's memory in fresh pages, which
 /// the kernel zeroes (10 M camera rays, 1 thread: 9.4-10.2 Mrays/s before, 22.2-23.6 after).
+/// Also returns each chunk's path.
 pub fn trace_parallel(
     accel: &dyn Intersector,
     rays: &RayBatch,
-    mode: TraceMode,
+    path: RayPath,
     threads: usize,
     sorted: bool,
-) -> HitBatch {
+) -> (HitBatch, Vec<TraceMode>) {
     let chunk = chunk_size(sorted);
     let mut out = HitBatch::default();
     out.reset(rays.len());
     let HitBatch { t, u, v, prim } = &mut out;
-    on_threads(threads, || {
+    let modes = on_threads(threads, || {
+        let blocks = path.given_blocks(rays, sorted, false);
         t.par_chunks_mut(chunk)
             .zip(u.par_chunks_mut(chunk))
             .zip(v.par_chunks_mut(chunk))
             .zip(prim.par_chunks_mut(chunk))
             .enumerate()
             .with_max_len(1) // one task per chunk (see `jobs::Job::run`)
-            .for_each_init(HitBatch::default, |h, (k, (((t, u), v), prim))| {
-                let (part, order, coh) = chunk_of(rays, k, t.len(), sorted);
+            .map_init(HitBatch::default, |h, (k, (((t, u), v), prim))| {
+                let (part, order, coh, mode) =
+                    chunk_of(rays, k, t.len(), sorted, (path, &blocks, false));
                 match order {
                     Some(o) => accel.intersect_ordered(&part, &o, h, mode, coh),
                     None => accel.intersect(&part, h, mode, coh),
@@ -177,35 +243,41 @@ pub fn trace_parallel(
                 u.copy_from_slice(&h.u);
                 v.copy_from_slice(&h.v);
                 prim.copy_from_slice(&h.prim);
+                mode
             })
+            .collect()
     });
-    out
+    (out, modes)
 }
 
 /// Occlusion of a batch on `threads` threads, in chunks as [`trace_parallel`] cuts them,
-/// into one output allocated at its full size.
+/// into one output allocated at its full size; also returns each chunk's path.
 pub fn occlude_parallel(
     accel: &dyn Intersector,
     rays: &RayBatch,
-    mode: TraceMode,
+    path: RayPath,
     threads: usize,
     sorted: bool,
-) -> Vec<bool> {
+) -> (Vec<bool>, Vec<TraceMode>) {
     let mut out = vec![false; rays.len()];
-    on_threads(threads, || {
+    let modes = on_threads(threads, || {
+        let blocks = path.given_blocks(rays, sorted, true);
         out.par_chunks_mut(chunk_size(sorted))
             .enumerate()
             .with_max_len(1) // one task per chunk (see `jobs::Job::run`)
-            .for_each_init(Vec::new, |o, (k, dst)| {
-                let (part, order, coh) = chunk_of(rays, k, dst.len(), sorted);
+            .map_init(Vec::new, |o, (k, dst)| {
+                let (part, order, coh, mode) =
+                    chunk_of(rays, k, dst.len(), sorted, (path, &blocks, true));
                 match order {
                     Some(ord) => accel.occluded_ordered(&part, &ord, o, mode, coh),
                     None => accel.occluded(&part, o, mode, coh),
                 }
                 dst.copy_from_slice(o);
+                mode
             })
+            .collect()
     });
-    out
+    (out, modes)
 }
 
 /// Per-ray traversal counters of a trace (`--stats`): pbrt's `--stats` for our kernels.
@@ -249,16 +321,18 @@ impl TraceStats {
 }
 
 /// The counting pass of `--stats`: the native kernels' counting instantiation over the
-/// same rays, in 4 k-ray chunks with their own coherence hints, as the timed pass.
+/// same rays, in 4 k-ray chunks with their own coherence hints and each on the path the
+/// timed pass took there (`modes`, per chunk of `chunk` rays), in file order.
 fn trace_stats(
     native: &NativeIntersector,
     rays: &RayBatch,
-    mode: TraceMode,
+    (modes, chunk): (&[TraceMode], usize),
     occluded: bool,
 ) -> TraceStats {
     let mut c = crate::accel::stats::Counters::default();
     for s in (0..rays.len()).step_by(4096) {
         let part = rays.range(s, (s + 4096).min(rays.len()));
+        let mode = modes.get(s / chunk).copied().unwrap_or_default();
         c.add(&native.count(&part, mode, Coherence::detect(&part), occluded));
     }
     TraceStats::of(c, rays.len())
@@ -288,34 +362,43 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
     let built = super::build(a.backend, &tris)?;
     let accel = built.get();
     let build = tb.elapsed().as_secs_f64();
-    let mode = if a.single {
-        TraceMode::Single
-    } else {
-        TraceMode::Packets
+    let path = match (a.single, a.packets, built.native()) {
+        (true, _, _) => RayPath::Fixed(TraceMode::Single),
+        (false, false, Some(n)) => RayPath::Auto(n),
+        _ => RayPath::Fixed(TraceMode::Packets),
     };
     let tt = Instant::now();
     let sorted = matches!(a.order, Order::Sorted);
     let (mut refined, mut refine_seconds) = (0usize, 0.0f64);
-    let hit_count = if a.occluded {
-        let occ = occlude_parallel(accel, &rays, mode, a.threads, sorted);
+    let (hit_count, modes) = if a.occluded {
+        let (occ, modes) = occlude_parallel(accel, &rays, path, a.threads, sorted);
         let trace = tt.elapsed();
         write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
-        (occ.iter().filter(|&&o| o).count(), trace)
+        ((occ.iter().filter(|&&o| o).count(), trace), modes)
     } else {
-        let mut hits = trace_parallel(accel, &rays, mode, a.threads, sorted);
+        let (mut hits, modes) = trace_parallel(accel, &rays, path, a.threads, sorted);
         let trace = tt.elapsed();
         let tr = Instant::now();
         refined = scene.refine_hits(&rays, &mut hits);
         refine_seconds = tr.elapsed().as_secs_f64();
         write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
-        (hits.prim.iter().filter(|&&p| p >= 0).count(), trace)
+        (
+            (hits.prim.iter().filter(|&&p| p >= 0).count(), trace),
+            modes,
+        )
     };
     let (hit_count, trace) = (hit_count.0, hit_count.1.as_secs_f64());
     // --stats is refused up front for other backends, so the native BVH is at hand.
     let stats = built
         .native()
         .filter(|_| a.stats)
-        .map(|n| trace_stats(n, &rays, mode, a.occluded));
+        .map(|n| trace_stats(n, &rays, (&modes, chunk_size(sorted)), a.occluded));
+    let single = single_rays(&modes, rays.len(), sorted);
+    let path_name = match single {
+        0 => "packets".to_string(),
+        n if n == rays.len() => "single rays".to_string(),
+        n => format!("single rays for {n} of {}", rays.len()),
+    };
     let query = if a.occluded { "occluded" } else { "nearest" };
     if a.json {
         let mut j = serde_json::json!({
@@ -327,6 +410,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
             "build_seconds": build,
             "trace_seconds": trace,
             "mrays_per_s": rays.len() as f64 / trace.max(1e-12) / 1e6,
+            "single_rays": single,
         });
         if let Some(s) = &stats {
             j["stats"] = serde_json::to_value(s).expect("plain numbers");
@@ -338,7 +422,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
         println!("{j}");
     } else if !a.quiet {
         eprintln!(
-            "{}: {} rays, {} {}, {} triangles [{}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
+            "{}: {} rays, {} {}, {} triangles [{}, {path_name}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
             a.output.display(),
             rays.len(),
             hit_count,

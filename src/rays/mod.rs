@@ -443,4 +443,31 @@ mod tests {
             "{off} of 20 000 rays first hit away from their target point"
         );
     }
+
+    /// `trace`'s default path: single rays for random rays that hit (their packets split at
+    /// once and visit more nodes per ray than single rays), packets for camera rays, their
+    /// shadow rays and the uniform random set, decided from counts on a sample. A rule that
+    /// picked by coherence alone would send shadow rays (spread origins) to single rays.
+    #[test]
+    fn the_default_path_is_single_rays_for_random_hits_and_packets_for_the_rest() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/teapot.toml");
+        let limits = crate::scene::Limits {
+            steps_override: Some(32),
+            ..Default::default()
+        };
+        let scene = crate::scene::load(&path, &limits).unwrap();
+        let native = NativeIntersector::new(&scene.triangles(), BuildQuality::default()).unwrap();
+        let pick = |rays: &RayBatch, occ: bool| {
+            native.preferred_mode(rays, None, Coherence::detect(rays), occ)
+        };
+        let hit = random_hit(&scene, 1 << 14, 5).unwrap();
+        assert_eq!(pick(&hit, false), TraceMode::Single);
+        let cam = primary(&scene, 160, 120, 1);
+        assert_eq!(pick(&cam, false), TraceMode::Packets);
+        let shadow = make_rays(&scene, RayKind::Shadow, 0, 0, (160, 120), 1).unwrap();
+        assert!(shadow.len() > 1000);
+        assert_eq!(pick(&shadow, true), TraceMode::Packets);
+        let uniform = random(&scene, 1 << 14, 5);
+        assert_eq!(pick(&uniform, false), TraceMode::Packets);
+    }
 }
