@@ -122,6 +122,25 @@ impl NativeIntersector {
         // Hits whose barycentrics are refined at the end, eight at a time: (ray, SoA row).
         let mut pending: Vec<(u32, u32)> = Vec::new();
         match mode {
+            TraceMode::Single if self.tree_bytes() >= single::STREAM_MIN_BYTES => {
+                let ray = |j: usize| rays.get(order.ray(j));
+                let out = |j: usize, h: Hit, row: i64| {
+                    if row >= 0 {
+                        let i = order.ray(j);
+                        hits.set(i, h);
+                        pending.push((i as u32, row as u32));
+                    }
+                };
+                let (bvh, wide) = (&self.bvh, &self.wide);
+                single::nearest_stream::<{ single::STREAM }, _>(
+                    bvh,
+                    wide,
+                    rays.len(),
+                    ray,
+                    out,
+                    stats,
+                );
+            }
             TraceMode::Single => {
                 for j in 0..rays.len() {
                     let i = order.ray(j);
@@ -304,6 +323,11 @@ impl NativeIntersector {
                 }
             }
         }
+    }
+
+    /// Bytes of the single-ray walk's tree: its wide nodes and triangle blocks.
+    pub fn tree_bytes(&self) -> usize {
+        std::mem::size_of_val(&self.wide[..]) + std::mem::size_of_val(&self.bvh.tris.blocks[..])
     }
 
     /// Packets sampled by [`NativeIntersector::preferred_mode`].

@@ -119,6 +119,76 @@ fn a_handed_over_lane_walks_as_the_same_ray_alone() {
     assert!(hits > 400, "the set must hit: {hits}");
 }
 
+/// Single rays walked several at a time (`single::nearest_stream`, each walk one step in
+/// turn, a finished one taking the next ray) find each ray's hit bit for bit as its walk
+/// alone does, invalid rays (misses at once) and short tfar included, for any number of
+/// walks in flight; and `intersect` takes that path on a tree past the stream threshold.
+#[test]
+fn streamed_single_rays_find_the_hits_of_rays_walked_alone() {
+    use crate::accel::traverse::single;
+    let tris = soup(3000, 21);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let mut rays = random_rays(2000, 22);
+    let mut r = SplitMix(23);
+    for k in 0..600 {
+        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 6.0 - 1.0;
+        let d = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
+        rays.push(match k % 3 {
+            0 => Ray::new(o, Vec3::ZERO, 0.0, f32::INFINITY), // invalid: no direction
+            1 => Ray::new(o, d, 0.0, 0.5 + r.next_f32()),     // short tfar
+            _ => Ray::new(Vec3::splat(f32::NAN), d, 0.0, 1.0), // invalid: NaN origin
+        });
+    }
+    let alone: Vec<(Hit, i64)> = (0..rays.len())
+        .map(|i| single::nearest(&acc.bvh, &acc.wide, &rays.get(i), &mut NoStats))
+        .collect();
+    let key = |(h, row): (Hit, i64)| ([h.t, h.u, h.v].map(f32::to_bits), h.prim, row);
+    let check = |got: Vec<Option<(Hit, i64)>>, w: usize| {
+        for (i, g) in got.into_iter().enumerate() {
+            let g = g.unwrap_or_else(|| panic!("{w} walks: ray {i} never answered"));
+            assert_eq!(key(g), key(alone[i]), "{w} walks: ray {i}");
+        }
+    };
+    macro_rules! streamed {
+        ($w:literal) => {{
+            let mut got = vec![None; rays.len()];
+            let ray = |j: usize| rays.get(j);
+            let out = |j: usize, h: Hit, row: i64| {
+                assert!(got[j].replace((h, row)).is_none(), "ray {j} answered twice");
+            };
+            single::nearest_stream::<$w, _>(
+                &acc.bvh,
+                &acc.wide,
+                rays.len(),
+                ray,
+                out,
+                &mut NoStats,
+            );
+            check(got, $w);
+        }};
+    }
+    streamed!(1);
+    streamed!(2);
+    streamed!(3);
+    streamed!(5);
+    assert!(
+        alone.iter().filter(|a| a.1 >= 0).count() > 500,
+        "the set must hit"
+    );
+    // Through the backend: a soup past the threshold, traced singly, equals brute force.
+    let big = soup(40_000, 24);
+    let acc = NativeIntersector::new(&big, BuildQuality::Medium).unwrap();
+    assert!(acc.tree_bytes() >= single::STREAM_MIN_BYTES);
+    let rays = random_rays(300, 25);
+    let mut hits = HitBatch::default();
+    acc.intersect(&rays, &mut hits, TraceMode::Single, Coherence::Incoherent);
+    for i in 0..rays.len() {
+        let want = brute(&big, &rays.get(i));
+        assert_eq!(hits.prim[i], want.prim, "ray {i}");
+        assert!((hits.t[i] - want.t).abs() <= 1e-5 * want.t.max(1.0) || want.prim < 0);
+    }
+}
+
 /// Handing lanes over to the wide tree (at the root, at 4 lanes, at 1) finds the same
 /// nearest hits as packets that never hand over.
 #[test]

@@ -1,6 +1,8 @@
 //! Single-ray traversal of the 8-wide BVH ([`crate::accel::build::wide`]): ordered (nearest child first),
 //! with each pending child's entry distance kept on the stack to skip it once a nearer hit
 //! is known. Leaves are tested eight triangles at a time straight from the SoA columns.
+//! On a tree bigger than the caches, batches of single rays go [`STREAM`] walks at a time
+//! ([`nearest_stream`]), so that their cache misses overlap.
 //!
 //! [`intersect_lanes`]: crate::accel::traverse::triangle::intersect_lanes
 
@@ -335,11 +337,7 @@ impl<const ANY: bool> LeafVisit for RowHits<'_, ANY> {
 /// entries, and the 8 slots a block push writes above them).
 const STACK: usize = 1024;
 
-/// Ordered traversal of the wide BVH. The walk holds one current entry (a node, or a leaf's
-/// rows) in registers: at an inner node the nearest child the ray meets becomes the current
-/// entry and only the others go on the stack, each with its entry distance, to be skipped
-/// when popped behind the nearest hit; with no child met the walk pops. Leaves are tested
-/// as they become current, by `leaf` ([`LeafVisit`]).
+/// Ordered traversal of the wide BVH: [`step`] until the walk is over.
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
@@ -350,44 +348,187 @@ fn walk<S: Stats>(
     stats: &mut S,
     leaf: &mut impl LeafVisit,
 ) {
-    // (node or first row, leaf row count (0: inner node), entry distance)
     let mut stack = ChildStack::<STACK>::new();
-    let (mut e, mut count) = (root, 0u32);
-    loop {
-        if count > 0 {
-            // A leaf's rows, one 8-wide test.
-            stats.tris(count, 1);
-            if leaf.visit(e as usize, count as usize, tfar) {
-                return;
+    let mut cur = (root, 0u32);
+    while step(&mut cur, &mut stack, (wide, tris), p, tfar, stats, leaf) {}
+}
+
+/// One step of an ordered walk of the wide BVH. The walk holds one current entry `cur`
+/// (a wide node `(node, 0)`, or a leaf's `(first row, row count)`): at an inner node the
+/// nearest child the ray meets becomes the current entry and only the others go on the
+/// stack, each with its entry distance, to be skipped when popped behind the nearest hit;
+/// with no child met the walk pops. Leaves are tested as they become current, by `leaf`
+/// ([`LeafVisit`]). Visits the current entry and, where that leads nowhere, pops the next
+/// one that does not lie beyond the nearest hit so far; false once the walk is over.
+#[inline(always)]
+fn step<S: Stats>(
+    cur: &mut (u32, u32),
+    stack: &mut ChildStack<STACK>,
+    (wide, tris): (&[WideNode], &TriangleSoa),
+    p: &Prepared,
+    tfar: &mut f32,
+    stats: &mut S,
+    leaf: &mut impl LeafVisit,
+) -> bool {
+    let (e, count) = *cur;
+    if count > 0 {
+        // A leaf's rows, one 8-wide test.
+        stats.tris(count, 1);
+        if leaf.visit(e as usize, count as usize, tfar) {
+            return false;
+        }
+    } else {
+        // An inner node's eight boxes in one test. An empty slot's inverted box still
+        // passes: mask it out.
+        let n = &wide[e as usize];
+        stats.node(1);
+        let (tmin, hits) = p.slab8(n, *tfar);
+        let hits = hits & n.filled();
+        if hits != 0 {
+            let ts = tmin.to_array();
+            if hits & (hits - 1) == 0 {
+                let s = hits.trailing_zeros() as usize;
+                *cur = (n.child[s], n.count[s]);
+                return true;
             }
-        } else {
-            // An inner node's eight boxes in one test. An empty slot's inverted box still
-            // passes: mask it out.
-            let n = &wide[e as usize];
-            stats.node(1);
-            let (tmin, hits) = p.slab8(n, *tfar);
-            let hits = hits & n.filled();
-            if hits != 0 {
-                let ts = tmin.to_array();
-                if hits & (hits - 1) == 0 {
-                    let s = hits.trailing_zeros() as usize;
-                    (e, count) = (n.child[s], n.count[s]);
-                    continue;
-                }
-                prefetch_children(wide, tris, n, hits);
-                (e, count) = stack.push_sorted_all_but_nearest(&n.child, &n.count, &ts, hits);
+            prefetch_children(wide, tris, n, hits);
+            *cur = stack.push_sorted_all_but_nearest(&n.child, &n.count, &ts, hits);
+            return true;
+        }
+    }
+    loop {
+        match stack.pop() {
+            None => return false,
+            Some((x, c, t)) if t <= *tfar => {
+                *cur = (x, c);
+                return true;
+            }
+            Some(_) => {}
+        }
+    }
+}
+
+/// One ray of [`nearest_stream`]: its setup, its walk and its leaf results.
+struct Lane<'a> {
+    /// The ray's index; `usize::MAX`: the lane is idle.
+    ray: usize,
+    p: Prepared,
+    leaf: RowHits<'a, false>,
+    tfar: f32,
+    /// The walk's current entry and stack ([`step`]).
+    cur: (u32, u32),
+    stack: ChildStack<STACK>,
+}
+
+impl<'a> Lane<'a> {
+    fn idle(tris: &'a TriangleSoa) -> Self {
+        let r = Ray::new(Vec3::ZERO, Vec3::X, 0.0, 0.0);
+        let p = Prepared::new(&r);
+        Self {
+            ray: usize::MAX,
+            leaf: RowHits::new(tris, Sheared1::new(p.o, p.d), p.tnear),
+            p,
+            tfar: 0.0,
+            cur: (0, 0),
+            stack: ChildStack::new(),
+        }
+    }
+
+    /// Starts ray `i` (a valid ray) at the root, in place (the stack is not moved).
+    #[inline(always)]
+    fn start(&mut self, i: usize, r: &Ray) {
+        self.ray = i;
+        self.p = Prepared::new(r);
+        self.leaf.sr = Sheared1::new(self.p.o, self.p.d);
+        self.leaf.tnear = self.p.tnear;
+        self.leaf.row = -1;
+        self.tfar = r.tfar;
+        self.cur = (0, 0);
+        self.stack.clear();
+    }
+
+    /// The finished walk's hit and SoA row, as [`nearest`] returns them.
+    #[inline(always)]
+    fn result(&self, tris: &TriangleSoa) -> (Hit, i64) {
+        if self.leaf.row < 0 {
+            return (Hit::MISS, -1);
+        }
+        let hit = Hit {
+            t: self.tfar,
+            u: self.leaf.u,
+            v: self.leaf.v,
+            prim: tris.prim[self.leaf.row as usize],
+        };
+        (hit, self.leaf.row)
+    }
+}
+
+/// Starts the next valid ray of `0 .. n` from `next` in lane `l` (invalid rays are misses
+/// at once); false, and the lane idle, when none is left.
+#[inline(always)]
+fn feed(
+    l: &mut Lane,
+    (next, n): (&mut usize, usize),
+    ray: &impl Fn(usize) -> Ray,
+    out: &mut impl FnMut(usize, Hit, i64),
+) -> bool {
+    while *next < n {
+        let (j, r) = (*next, ray(*next));
+        *next += 1;
+        if r.is_valid() {
+            l.start(j, &r);
+            return true;
+        }
+        out(j, Hit::MISS, -1);
+    }
+    l.ray = usize::MAX;
+    false
+}
+
+/// Rays in flight at once in [`nearest_stream`] on a tree that does not fit the cache.
+/// Random rays that hit, one thread, kernel loops of 3-4 s in turn, against one ray at a
+/// time (three rounds): 2 rays 1.08-1.17× at 262 k triangles and 1.05-1.45× at 1 M, 3
+/// rays 1.07-1.24× and 1.15-1.40×, 4 rays 1.09-1.22× and 1.16-1.36×; on a 9 k-triangle
+/// tree, in the caches, they cost 3-7 %, 5-12 % and 7-16 % (see [`STREAM_MIN_BYTES`]).
+pub const STREAM: usize = 3;
+
+/// Trees of at least this many bytes (wide nodes and triangle blocks) are walked
+/// [`STREAM`] rays at a time, smaller ones one at a time: twice this machine's 1 MiB L2.
+pub const STREAM_MIN_BYTES: usize = 2 << 20;
+
+/// Nearest hits of rays `0 .. n` (ray `j` is `ray(j)`), each as [`nearest`] finds it, bit
+/// for bit; `out(j, hit, row)` receives them, in the order the walks finish. `W` walks
+/// advance in turn, one step each, and a finished one takes the next ray: on a big tree a
+/// single ray's walk is a chain of dependent cache misses (a node's children are known
+/// only once it arrives), and the steps of independent rays give the core several such
+/// chains to overlap.
+pub fn nearest_stream<const W: usize, S: Stats>(
+    bvh: &Bvh,
+    wide: &[WideNode],
+    n: usize,
+    ray: impl Fn(usize) -> Ray,
+    mut out: impl FnMut(usize, Hit, i64),
+    stats: &mut S,
+) {
+    let tris = &bvh.tris;
+    let mut lanes: [Lane; W] = std::array::from_fn(|_| Lane::idle(tris));
+    let mut next = 0;
+    let mut live = 0;
+    for l in lanes.iter_mut() {
+        live += feed(l, (&mut next, n), &ray, &mut out) as usize;
+    }
+    while live > 0 {
+        for l in lanes.iter_mut() {
+            if l.ray == usize::MAX {
                 continue;
             }
-        }
-        // Next: the top entry that does not lie beyond the nearest hit so far.
-        loop {
-            match stack.pop() {
-                None => return,
-                Some((x, c, t)) if t <= *tfar => {
-                    (e, count) = (x, c);
-                    break;
+            let (p, tfar, leaf) = (&l.p, &mut l.tfar, &mut l.leaf);
+            if !step(&mut l.cur, &mut l.stack, (wide, tris), p, tfar, stats, leaf) {
+                let (h, row) = l.result(tris);
+                out(l.ray, h, row);
+                if !feed(l, (&mut next, n), &ray, &mut out) {
+                    live -= 1;
                 }
-                Some(_) => {}
             }
         }
     }

@@ -148,6 +148,12 @@ impl<const N: usize> ChildStack<N> {
         self.len
     }
 
+    /// Empties the stack (in place: nothing is moved or written but the length).
+    #[inline(always)]
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+
     #[inline(always)]
     pub fn is_empty(&self) -> bool {
         self.len == 0
