@@ -355,6 +355,22 @@ impl EmbreeIntersector {
     }
 }
 
+/// A batch's packet struct with room after it. A lib test of the 16-wide calls on this
+/// AVX2 machine (`packet_calls_work_at_any_stack_depth`) once died of a read fault inside a
+/// shared library at the first byte of a page of its thread's heap (once in about 60 runs;
+/// the kernel log's fault address, page-aligned, 215 MB below the stack): a vector read
+/// past the end of a heap block. Our structs are the one heap memory those calls read, so
+/// each is allocated with [`ROOM`] bytes to spare, which Embree may read and never writes
+/// (the write test, `embree_writes_nothing_past_our_rayhit_structs`, stands).
+#[repr(C)]
+struct Padded<T> {
+    v: T,
+    _room: [u8; ROOM],
+}
+
+/// Bytes after a packet struct: four 64-byte vectors.
+const ROOM: usize = 256;
+
 /// The packet calls of one width K: loading K rays, `rtcIntersectK` and `rtcOccludedK`.
 /// One body for both widths (8: Embree's native width with AVX2, 16: with AVX-512).
 macro_rules! packet_calls {
@@ -371,11 +387,11 @@ macro_rules! packet_calls {
                 hits: &mut HitBatch,
                 args: &mut sys::RTCIntersectArguments,
             ) {
-                // SAFETY: all-zero is a valid ray-hit bit pattern (plain floats and ints);
-                // Box honours the type's alignment.
-                let mut rh: Box<$RayHit> = Box::new(unsafe { std::mem::zeroed() });
+                // SAFETY: all-zero is a valid ray-hit bit pattern (plain floats and ints,
+                // and the padding bytes); Box honours the type's alignment.
+                let mut rh: Box<Padded<$RayHit>> = Box::new(unsafe { std::mem::zeroed() });
                 for start in (0..rays.len()).step_by($k) {
-                    self.$intersect(rays, start, hits, &mut rh, args);
+                    self.$intersect(rays, start, hits, &mut rh.v, args);
                 }
             }
 
@@ -386,11 +402,11 @@ macro_rules! packet_calls {
                 out: &mut [bool],
                 args: &mut sys::RTCOccludedArguments,
             ) {
-                // SAFETY: all-zero is a valid ray (plain floats and ints); Box honours the
-                // type's alignment.
-                let mut r: Box<$Ray> = Box::new(unsafe { std::mem::zeroed() });
+                // SAFETY: all-zero is a valid ray (plain floats and ints, and the padding
+                // bytes); Box honours the type's alignment.
+                let mut r: Box<Padded<$Ray>> = Box::new(unsafe { std::mem::zeroed() });
                 for start in (0..rays.len()).step_by($k) {
-                    self.$occluded(rays, start, out, &mut r, args);
+                    self.$occluded(rays, start, out, &mut r.v, args);
                 }
             }
 
