@@ -60,7 +60,8 @@ pub struct TraceArgs {
     pub refine: bool,
     /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
     /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s,
-    /// single_rays (rays traced singly, not in packets), with --stats the counters, and with refinement refined (hits moved) and refine_seconds.
+    /// single_rays (rays traced singly, not in packets), with --stats the counters, and
+    /// with refinement refined (hits moved) and refine_seconds.
     #[arg(long)]
     pub json: bool,
     /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active

@@ -403,18 +403,23 @@ mod tests {
     use crate::accel::build::bvh::BuildQuality;
     use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, TraceMode};
 
+    /// The shipped teapot scene tessellated at `steps`.
+    fn teapot(steps: u32) -> Scene {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/teapot.toml");
+        let limits = crate::scene::Limits {
+            steps_override: Some(steps),
+            ..Default::default()
+        };
+        crate::scene::load(&path, &limits).unwrap()
+    }
+
     /// On the shipped teapot scene (teapot and a two-triangle floor), random-hit rays are
     /// traversal work: under 1 % end on the floor (area weighting sent 94.8 % there, and
     /// unchecked origins below the floor another 42 % of the rest), and every ray sees its
     /// target: its first hit is at `t = 1` (within rounding; 0.1 % of grazing rays allowed).
     #[test]
     fn random_hit_rays_aim_at_triangles_not_at_area() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/teapot.toml");
-        let limits = crate::scene::Limits {
-            steps_override: Some(16),
-            ..Default::default()
-        };
-        let scene = crate::scene::load(&path, &limits).unwrap();
+        let scene = teapot(16);
         let tris = scene.triangles();
         // The floor: the object whose triangles are the fewest (two).
         let per_object = |o: u32| scene.tri_object.iter().filter(|&&x| x == o).count();
@@ -450,12 +455,7 @@ mod tests {
     /// picked by coherence alone would send shadow rays (spread origins) to single rays.
     #[test]
     fn the_default_path_is_single_rays_for_random_hits_and_packets_for_the_rest() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/teapot.toml");
-        let limits = crate::scene::Limits {
-            steps_override: Some(32),
-            ..Default::default()
-        };
-        let scene = crate::scene::load(&path, &limits).unwrap();
+        let scene = teapot(32);
         let native = NativeIntersector::new(&scene.triangles(), BuildQuality::default()).unwrap();
         let pick = |rays: &RayBatch, occ: bool| {
             native.preferred_mode(rays, None, Coherence::detect(rays), occ)

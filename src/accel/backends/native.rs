@@ -339,7 +339,7 @@ impl NativeIntersector {
     /// kernels on [`Self::MODE_SAMPLES`] packets of consecutive rays spread over the batch,
     /// so the choice depends on the rays only. On the teapot at 262 k triangles the rule
     /// picks packets for camera, shadow, mirror, refraction, gens 2-4 and uniform random
-    /// rays (packets 0.57-2.7 nodes/ray against single 1.2-5.9) and single rays for random
+    /// rays (packets 0.57-4.7 nodes/ray against single 1.2-5.9) and single rays for random
     /// rays that hit (11.5 against 9.2), where single rays ran 1.34× faster.
     pub fn preferred_mode(
         &self,

@@ -246,16 +246,7 @@ fn nearest_prepared<S: Stats>(
     let mut tfar = tfar;
     let mut leaf = RowHits::<false>::new(&bvh.tris, sr, p.tnear);
     walk(wide, &bvh.tris, root, p, &mut tfar, stats, &mut leaf);
-    if leaf.row < 0 {
-        return (Hit::MISS, -1);
-    }
-    let hit = Hit {
-        t: tfar,
-        u: leaf.u,
-        v: leaf.v,
-        prim: bvh.tris.prim[leaf.row as usize],
-    };
-    (hit, leaf.row)
+    leaf.hit(tfar)
 }
 
 /// Whether anything lies within `[tnear, tfar]` along the ray.
@@ -300,6 +291,21 @@ impl<'a, const ANY: bool> RowHits<'a, ANY> {
             v: 0.0,
             row: -1,
         }
+    }
+
+    /// The finished walk's hit (at `tfar`, the walk's last one) and SoA row, or a miss.
+    #[inline(always)]
+    fn hit(&self, tfar: f32) -> (Hit, i64) {
+        if self.row < 0 {
+            return (Hit::MISS, -1);
+        }
+        let hit = Hit {
+            t: tfar,
+            u: self.u,
+            v: self.v,
+            prim: self.tris.prim[self.row as usize],
+        };
+        (hit, self.row)
     }
 }
 
@@ -446,21 +452,6 @@ impl<'a> Lane<'a> {
         self.cur = (0, 0);
         self.stack.clear();
     }
-
-    /// The finished walk's hit and SoA row, as [`nearest`] returns them.
-    #[inline(always)]
-    fn result(&self, tris: &TriangleSoa) -> (Hit, i64) {
-        if self.leaf.row < 0 {
-            return (Hit::MISS, -1);
-        }
-        let hit = Hit {
-            t: self.tfar,
-            u: self.leaf.u,
-            v: self.leaf.v,
-            prim: tris.prim[self.leaf.row as usize],
-        };
-        (hit, self.leaf.row)
-    }
 }
 
 /// Starts the next valid ray of `0 .. n` from `next` in lane `l` (invalid rays are misses
@@ -524,7 +515,7 @@ pub fn nearest_stream<const W: usize, S: Stats>(
             }
             let (p, tfar, leaf) = (&l.p, &mut l.tfar, &mut l.leaf);
             if !step(&mut l.cur, &mut l.stack, (wide, tris), p, tfar, stats, leaf) {
-                let (h, row) = l.result(tris);
+                let (h, row) = l.leaf.hit(l.tfar);
                 out(l.ray, h, row);
                 if !feed(l, (&mut next, n), &ray, &mut out) {
                     live -= 1;
