@@ -23,6 +23,19 @@ pub struct WideNode {
 
 pub const EMPTY: u32 = u32::MAX;
 
+/// One of a node's six box planes ([`WideNode::plane`]): the min of an axis or its max.
+/// Invariant: the index is below 6 (0-2 the mins, 3-5 the maxes of x, y, z).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Plane(u8);
+
+impl Plane {
+    /// The min plane of axis `axis % 3` if `!max`, else its max plane.
+    #[inline(always)]
+    pub fn new(axis: usize, max: bool) -> Self {
+        Plane((axis % 3) as u8 + 3 * max as u8)
+    }
+}
+
 impl WideNode {
     fn empty() -> Self {
         Self {
@@ -38,6 +51,16 @@ impl WideNode {
     pub fn filled(&self) -> u32 {
         let c = wide::u32x8::new(self.child);
         (!c.simd_eq(wide::u32x8::splat(EMPTY))).to_bitmask()
+    }
+
+    /// Plane `k` of the eight boxes ([`Plane`]), with no bounds check.
+    #[inline(always)]
+    pub fn plane(&self, k: Plane) -> f32x8 {
+        // SAFETY: `min` and `max` are adjacent `[[f32; WIDTH]; 3]` fields of a `repr(C)`
+        // struct (no padding: `min` starts at offset 0 and both are whole 32-byte rows), so
+        // the six rows from `min` are the node's first 192 bytes, and `k.0 < 6` (the
+        // invariant of `Plane`).
+        f32x8::new(unsafe { *(self.min.as_ptr().add(k.0 as usize)) })
     }
 
     #[inline(always)]

@@ -10,7 +10,7 @@ use glam::Vec3;
 
 use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::Bvh;
-use crate::accel::build::wide::WideNode;
+use crate::accel::build::wide::{Plane, WideNode};
 use crate::accel::stats::Stats;
 use crate::accel::traverse::packet::Packet;
 use crate::accel::traverse::stack::ChildStack;
@@ -35,8 +35,19 @@ pub fn safe_inv(d: f32) -> f32 {
     }
 }
 
+/// The factor on the reciprocal direction of the far planes: with it, a far distance
+/// `fl(fl(p − o) · fl(fl(1/d) · FAR_SCALE))` bounds the exact `(p − o)/d` from above by at
+/// least the relative error of a near distance `fl(fl(p − o) · fl(1/d))` (each at most
+/// three roundings of `u = 2⁻²⁴` away), so a box the exact ray meets is never missed:
+/// `(1 + u)³ ≤ FAR_SCALE · (1 − u)⁴` needs `1 + 7u`, and `1 + 16u` is exact in f32.
+/// [`ROBUST_SCALE`] does the same with one multiplication of the far distance per node
+/// (Ize 2013); folding it into the reciprocal takes that multiplication off every node's
+/// dependency chain.
+pub const FAR_SCALE: f32 = 1.0 + 16.0 * (f32::EPSILON * 0.5);
+
 /// Ray prepared for traversal: origin and reciprocal direction splatted over the eight
-/// child slots of a wide node.
+/// child slots of a wide node, and per axis the box plane ([`WideNode::plane`]) the ray
+/// enters by and the one it leaves by, chosen by the direction's sign once per ray.
 struct Prepared {
     o: Vec3,
     d: Vec3,
@@ -44,9 +55,17 @@ struct Prepared {
     ox: f32x8,
     oy: f32x8,
     oz: f32x8,
+    /// `fl(1/d)` of the near planes.
     ix: f32x8,
     iy: f32x8,
     iz: f32x8,
+    /// `fl(fl(1/d) · FAR_SCALE)` of the far planes.
+    fx: f32x8,
+    fy: f32x8,
+    fz: f32x8,
+    /// The plane each axis is entered by, and the one it is left by.
+    near: [Plane; 3],
+    far: [Plane; 3],
 }
 
 impl Prepared {
@@ -56,10 +75,14 @@ impl Prepared {
     }
 
     /// The ray of origin `o`, direction `d` and reciprocal direction `inv` (as
-    /// [`safe_inv`] computes it).
+    /// [`safe_inv`] computes it: finite, non-zero, with the sign bit of `d`).
     #[inline(always)]
     fn with_inv(o: Vec3, d: Vec3, inv: Vec3, tnear: f32) -> Self {
         let s = f32x8::splat;
+        let far_inv = inv * FAR_SCALE;
+        // Entering by the min plane when the component is positive, by the max plane
+        // when it is negative.
+        let neg = [inv.x, inv.y, inv.z].map(f32::is_sign_negative);
         Self {
             o,
             d,
@@ -70,30 +93,35 @@ impl Prepared {
             ix: s(inv.x),
             iy: s(inv.y),
             iz: s(inv.z),
+            fx: s(far_inv.x),
+            fy: s(far_inv.y),
+            fz: s(far_inv.z),
+            near: [0, 1, 2].map(|a| Plane::new(a, neg[a])),
+            far: [0, 1, 2].map(|a| Plane::new(a, !neg[a])),
         }
     }
 
     /// Entry distances into the eight child boxes within `[tnear, tfar]`, and the bit set of
     /// children the ray meets. No operand can be NaN (finite origin, finite reciprocal), so
-    /// the plain min/max instructions serve.
+    /// the plain min/max instructions serve. An empty slot's inverted box (min +∞, max −∞)
+    /// gives +∞ by its near plane and −∞ by its far plane on every axis: never met.
+    ///
+    /// Limit: a ray parallel to an axis (a zero component, reciprocal ±1e30) that lies
+    /// exactly in a box's far plane of that axis gets the far distance 0 there, and misses
+    /// the box unless it starts in it. Embree's robust kernels share it (their reciprocal
+    /// is clamped the same way).
     #[inline(always)]
     fn slab8(&self, n: &WideNode, tfar: f32) -> (f32x8, u32) {
-        let tx0 = (n.lo(0) - self.ox) * self.ix;
-        let tx1 = (n.hi(0) - self.ox) * self.ix;
-        let ty0 = (n.lo(1) - self.oy) * self.iy;
-        let ty1 = (n.hi(1) - self.oy) * self.iy;
-        let tz0 = (n.lo(2) - self.oz) * self.iz;
-        let tz1 = (n.hi(2) - self.oz) * self.iz;
+        let tx0 = (n.plane(self.near[0]) - self.ox) * self.ix;
+        let ty0 = (n.plane(self.near[1]) - self.oy) * self.iy;
+        let tz0 = (n.plane(self.near[2]) - self.oz) * self.iz;
+        let tx1 = (n.plane(self.far[0]) - self.ox) * self.fx;
+        let ty1 = (n.plane(self.far[1]) - self.oy) * self.fy;
+        let tz1 = (n.plane(self.far[2]) - self.oz) * self.fz;
         let tmin = tx0
-            .fast_min(tx1)
-            .fast_max(ty0.fast_min(ty1))
-            .fast_max(tz0.fast_min(tz1).fast_max(f32x8::splat(self.tnear)));
-        let tmax = (tx0
-            .fast_max(tx1)
-            .fast_min(ty0.fast_max(ty1))
-            .fast_min(tz0.fast_max(tz1))
-            * f32x8::splat(ROBUST_SCALE))
-        .fast_min(f32x8::splat(tfar));
+            .fast_max(ty0)
+            .fast_max(tz0.fast_max(f32x8::splat(self.tnear)));
+        let tmax = tx1.fast_min(ty1).fast_min(tz1.fast_min(f32x8::splat(tfar)));
         (tmin, tmin.simd_le(tmax).to_bitmask())
     }
 }
@@ -384,12 +412,10 @@ fn step<S: Stats>(
             return false;
         }
     } else {
-        // An inner node's eight boxes in one test. An empty slot's inverted box still
-        // passes: mask it out.
+        // An inner node's eight boxes in one test (empty slots never pass).
         let n = &wide[e as usize];
         stats.node(1);
         let (tmin, hits) = p.slab8(n, *tfar);
-        let hits = hits & n.filled();
         if hits != 0 {
             let ts = tmin.to_array();
             if hits & (hits - 1) == 0 {
@@ -566,5 +592,145 @@ pub(super) fn prefetch_lines<const LINES: usize>(ptr: *const u8) {
         // SAFETY: a prefetch never faults and reads nothing the program sees; the address
         // is inside (or one line past) a live allocation.
         unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.wrapping_add(64 * k) as *const i8) };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accel::build::wide::{EMPTY, WIDTH};
+    use crate::math::rng::SplitMix;
+
+    /// A node whose slot 0 holds the box `lo..hi` and whose other slots are empty, as the
+    /// collapse leaves them (inverted boxes).
+    fn one_box(lo: Vec3, hi: Vec3) -> WideNode {
+        let mut n = WideNode {
+            min: [[f32::INFINITY; WIDTH]; 3],
+            max: [[f32::NEG_INFINITY; WIDTH]; 3],
+            child: [EMPTY; WIDTH],
+            count: [0; WIDTH],
+        };
+        for a in 0..3 {
+            n.min[a][0] = lo[a];
+            n.max[a][0] = hi[a];
+        }
+        n.child[0] = 1;
+        n
+    }
+
+    /// The slab interval of the exact ray in f64 (inputs widened exactly, one rounding per
+    /// operation, about 1e-16 relative), `[tnear, tfar]` included: whether it is non-empty.
+    fn meets_f64(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3, tnear: f32, tfar: f32) -> bool {
+        let (mut t0, mut t1) = (tnear as f64, tfar as f64);
+        for a in 0..3 {
+            let (o, d, lo, hi) = (o[a] as f64, d[a] as f64, lo[a] as f64, hi[a] as f64);
+            if d == 0.0 {
+                if o < lo || o > hi {
+                    return false;
+                }
+                continue;
+            }
+            let (u, v) = ((lo - o) / d, (hi - o) / d);
+            t0 = t0.max(u.min(v));
+            t1 = t1.min(u.max(v));
+        }
+        t0 <= t1
+    }
+
+    /// A coordinate of a point on the box's surface: often exactly a min or max (corners
+    /// and edges, where f32 rounding decides), otherwise inside the slab.
+    fn surface(r: &mut SplitMix, lo: f32, hi: f32) -> f32 {
+        match r.next_f32() {
+            x if x < 0.35 => lo,
+            x if x < 0.7 => hi,
+            x => lo + (hi - lo) * x,
+        }
+    }
+
+    /// Whenever the exact ray meets a box (by the f64 slab test), the f32 test with the
+    /// scaled far reciprocal meets it too: rays from outside aimed at corners, edges and
+    /// faces of boxes of many sizes and places, flat boxes, rays parallel to an axis. The
+    /// f32 slab errs by about 3 ulps per distance, f64 by 1e-16, so f64 decides every
+    /// case but those within 1e-16 of grazing, where the f32 test has 9 ulps to spare.
+    #[test]
+    fn box_test_never_misses_a_box_the_exact_ray_meets() {
+        let mut r = SplitMix(17);
+        let (mut met, mut grazing) = (0, 0);
+        for round in 0..200_000 {
+            let scale = 10f32.powi((r.next_f32() * 8.0) as i32 - 4);
+            let centre = (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5)
+                * 10f32.powi((r.next_f32() * 6.0) as i32 - 2);
+            let half = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * scale;
+            let (lo, mut hi) = (centre - half, centre + half);
+            if r.next_f32() < 0.2 {
+                let a = (r.next_f32() * 3.0) as usize % 3;
+                hi[a] = lo[a]; // a flat box, as an axis-aligned triangle has
+            }
+            let target = Vec3::new(
+                surface(&mut r, lo.x, hi.x),
+                surface(&mut r, lo.y, hi.y),
+                surface(&mut r, lo.z, hi.z),
+            );
+            let mut o = centre
+                + (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5)
+                    * (scale * 10f32.powi((r.next_f32() * 4.0) as i32));
+            if r.next_f32() < 0.15 {
+                let a = (r.next_f32() * 3.0) as usize % 3;
+                o[a] = target[a]; // parallel to that axis
+            }
+            let d = (target - o) * if r.next_f32() < 0.5 { 1.0 } else { 0.37 };
+            let tfar = if r.next_f32() < 0.5 {
+                f32::INFINITY
+            } else {
+                1e6
+            };
+            let ray = Ray::new(o, d, 0.0, tfar);
+            if !ray.is_valid() {
+                continue;
+            }
+            if (0..3).any(|a| d[a] == 0.0 && o[a] == hi[a]) {
+                // In a max plane and parallel to it: (max − o)·1e30 = 0 closes the slab at
+                // t = 0 (a documented limit of `slab8`, Embree's `rcp_safe` alike).
+                continue;
+            }
+            let exact = meets_f64(o, d, lo, hi, 0.0, tfar);
+            let (_, hits) = Prepared::new(&ray).slab8(&one_box(lo, hi), tfar);
+            assert_eq!(hits & !1, 0, "round {round}: an empty slot passed");
+            if exact {
+                met += 1;
+                assert_eq!(hits, 1, "round {round}: o {o:?} d {d:?} box {lo:?}..{hi:?}");
+            }
+            grazing += (exact && target.cmpeq(lo).any() && target.cmpeq(hi).any()) as u32;
+        }
+        assert!(
+            met > 100_000 && grazing > 1000,
+            "met {met}, grazing {grazing}"
+        );
+    }
+
+    /// Empty slots are never met, whatever the direction's signs: zero, negative zero,
+    /// tiny and huge components, and a far distance of infinity.
+    #[test]
+    fn empty_slots_are_never_met() {
+        let n = one_box(Vec3::splat(-1.0), Vec3::splat(1.0));
+        let comps = [0.0, -0.0, 1e-38, -1e-38, 1e-45, 1.0, -1.0, 3e38, -3e38];
+        for &x in &comps {
+            for &y in &comps {
+                for &z in &comps {
+                    let d = Vec3::new(x, y, z);
+                    for o in [Vec3::ZERO, Vec3::new(5.0, -7.0, 2.0), Vec3::splat(-1.0)] {
+                        let ray = Ray::new(o, d, 0.0, f32::INFINITY);
+                        if !ray.is_valid() {
+                            continue;
+                        }
+                        let (_, hits) = Prepared::new(&ray).slab8(&n, f32::INFINITY);
+                        assert_eq!(hits & !1, 0, "o {o:?} d {d:?}");
+                        if o == Vec3::ZERO {
+                            assert_eq!(hits, 1, "from inside the box, d {d:?}");
+                        }
+                    }
+                }
+            }
+        }
     }
 }
