@@ -147,18 +147,16 @@ impl Sheared1 {
     // single ray picks the axes its packet lane would.
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
     fn new(o: Vec3, d: Vec3) -> Self {
+        // Branch-free: random directions make every branch here a coin toss. `c0` and `c1`
+        // exclude each other, so `kz = 2 − 2·c0 − c1`.
         let a = d.abs();
-        let kz = if a.x > a.y && a.x > a.z {
-            0
-        } else if !(a.x > a.y) && a.y > a.z {
-            1
-        } else {
-            2
-        };
-        let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
-        if d[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
+        let c0 = (a.x > a.y) & (a.x > a.z);
+        let c1 = !(a.x > a.y) & (a.y > a.z);
+        let kz = 2 - 2 * c0 as usize - c1 as usize;
+        let d = d.to_array();
+        let neg = (d[kz] < 0.0) as usize;
+        // `[kz + 1, kz + 2] mod 3`, swapped when `d[kz] < 0`.
+        let (kx, ky) = ((kz + 1 + neg) % 3, (kz + 2 - neg) % 3);
         let dz = if d[kz] == 0.0 { 1.0 } else { d[kz] };
         Self {
             o: o.to_array(),
