@@ -29,7 +29,7 @@ pub struct Packet {
 
 impl Packet {
     /// Loads rays `start .. start + n` of the batch (`n <= LANES`), straight from its SoA
-    /// columns. Invalid rays (see [`Ray::is_valid`]) become empty lanes.
+    /// columns. Invalid rays (see [`Ray::is_valid`](crate::accel::Ray::is_valid)) become empty lanes.
     #[inline(always)]
     pub fn load(rays: &RayBatch, start: usize, n: usize) -> Packet {
         let col = |c: &[f32], fill: f32| -> F32s {
