@@ -852,6 +852,53 @@ fn trace_occluded_writes_the_any_hit_answers() {
     }
 }
 
+/// `trace --stats --order sorted` counts the rays in the order the timed pass traced them:
+/// the same counters as the rays sorted beforehand by the same queue order and traced as
+/// given, and not those of the file order (sorted random packets visit fewer nodes).
+#[test]
+fn trace_stats_count_the_order_that_was_traced() {
+    let dir = tempfile::tempdir().unwrap();
+    let teapot = scenes_dir().join("teapot.toml");
+    let t = teapot.to_str().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    let rays = p("r.npy");
+    // One sorted queue: at most 64 k rays, a multiple of the lane widths.
+    let o = run(&["rays", "random-hit", t, "-n", "16384", "-o", &rays]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let batch = packtrace::io::npy::read_rays(&std::fs::read(&rays).unwrap()).unwrap();
+    let order = packtrace::render::wavefront::queue_order(&batch).expect("random rays sort");
+    let pre = p("pre.npy");
+    std::fs::write(
+        &pre,
+        packtrace::io::npy::write_rays(&batch.permuted(&order)),
+    )
+    .unwrap();
+    let stats = |file: &str, extra: &[&str]| {
+        let out = p("h.npy");
+        let mut args = vec!["trace", t, "--rays", file, "--packets", "--json", "--stats"];
+        args.extend(["-o", &out]);
+        args.extend(extra);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        j["stats"].clone()
+    };
+    let sorted = stats(&rays, &["--order", "sorted"]);
+    let presorted = stats(&pre, &[]);
+    let given = stats(&rays, &[]);
+    for key in ["nodes_per_ray", "tris_per_ray", "packets"] {
+        assert_eq!(
+            sorted[key], presorted[key],
+            "{key}: {sorted} against {presorted}"
+        );
+    }
+    let nodes = |s: &serde_json::Value| s["nodes_per_ray"].as_f64().unwrap();
+    assert!(
+        nodes(&sorted) < nodes(&given),
+        "sorted {sorted} against file order {given}"
+    );
+}
+
 /// `render --stats` counts the same rays the render traced, in a second, counted pass.
 #[test]
 fn render_stats_count_every_traced_ray() {

@@ -300,11 +300,13 @@ pub fn bench_kind(
         .collect();
     let coh = Coherence::detect(&rays);
     report.packet_counters = PerRay::of(
-        native.count(&rays, TraceMode::Packets, coh, occ),
+        native.count(&rays, None, TraceMode::Packets, coh, occ),
         rays.len(),
     );
-    report.single_counters =
-        PerRay::of(native.count(&rays, TraceMode::Single, coh, occ), rays.len());
+    report.single_counters = PerRay::of(
+        native.count(&rays, None, TraceMode::Single, coh, occ),
+        rays.len(),
+    );
     report.target = target_for(kind, &report.rows);
     report.embree_coherent_speedup = coherent_speedup(&report.rows);
     Ok(report)

@@ -322,19 +322,25 @@ impl TraceStats {
 }
 
 /// The counting pass of `--stats`: the native kernels' counting instantiation over the
-/// same rays, in 4 k-ray chunks with their own coherence hints and each on the path the
-/// timed pass took there (`modes`, per chunk of `chunk` rays), in file order.
+/// same rays, in the timed pass's chunks (of `chunk` rays), each with its coherence hint,
+/// in its order (`--order sorted`: the chunk's queue order) and on the path the timed pass
+/// took there (`modes`).
 fn trace_stats(
     native: &NativeIntersector,
     rays: &RayBatch,
-    (modes, chunk): (&[TraceMode], usize),
+    (modes, sorted): (&[TraceMode], bool),
     occluded: bool,
 ) -> TraceStats {
+    let chunk = chunk_size(sorted);
     let mut c = crate::accel::stats::Counters::default();
-    for s in (0..rays.len()).step_by(4096) {
-        let part = rays.range(s, (s + 4096).min(rays.len()));
-        let mode = modes.get(s / chunk).copied().unwrap_or_default();
-        c.add(&native.count(&part, mode, Coherence::detect(&part), occluded));
+    for (k, s) in (0..rays.len()).step_by(chunk).enumerate() {
+        let part = rays.range(s, (s + chunk).min(rays.len()));
+        let mode = modes.get(k).copied().unwrap_or_default();
+        let coh = Coherence::detect(&part);
+        let order = sorted
+            .then(|| crate::render::wavefront::queue_order(&part))
+            .flatten();
+        c.add(&native.count(&part, order.as_deref(), mode, coh, occluded));
     }
     TraceStats::of(c, rays.len())
 }
@@ -393,7 +399,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
     let stats = built
         .native()
         .filter(|_| a.stats)
-        .map(|n| trace_stats(n, &rays, (&modes, chunk_size(sorted)), a.occluded));
+        .map(|n| trace_stats(n, &rays, (&modes, sorted), a.occluded));
     let single = single_rays(&modes, rays.len(), sorted);
     let path_name = match single {
         0 => "packets".to_string(),

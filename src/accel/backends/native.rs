@@ -359,8 +359,8 @@ impl NativeIntersector {
                 sample.push(rays.get(order.map_or(j, |o| o[j] as usize)));
             }
         }
-        let packet = self.count(&sample, TraceMode::Packets, coh, occlusion);
-        let single = self.count(&sample, TraceMode::Single, coh, occlusion);
+        let packet = self.count(&sample, None, TraceMode::Packets, coh, occlusion);
+        let single = self.count(&sample, None, TraceMode::Single, coh, occlusion);
         if single.nodes < packet.nodes {
             TraceMode::Single
         } else {
@@ -368,19 +368,27 @@ impl NativeIntersector {
         }
     }
 
-    /// Counters of tracing a batch (a separate, counting instantiation of the kernels).
+    /// Counters of tracing a batch (a separate, counting instantiation of the kernels), in
+    /// the order `order` if given (`order[j]`: the `j`-th ray traced, as
+    /// [`Intersector::intersect_ordered`] traces it).
     pub fn count(
         &self,
         rays: &RayBatch,
+        order: Option<&[u32]>,
         mode: TraceMode,
         coh: Coherence,
         occlusion: bool,
     ) -> Counters {
         let mut c = Counters::default();
-        if occlusion {
-            self.occluded_with(rays, &mut Vec::new(), mode, coh, &mut c);
-        } else {
-            self.intersect_with(rays, &mut HitBatch::default(), mode, coh, &mut c);
+        match (order, occlusion) {
+            (None, true) => self.occluded_with(rays, &mut Vec::new(), mode, coh, &mut c),
+            (None, false) => self.intersect_with(rays, &mut HitBatch::default(), mode, coh, &mut c),
+            (Some(o), true) => {
+                self.ordered::<Occlusion, _>(rays, o, &mut Vec::new(), mode, coh, &mut c)
+            }
+            (Some(o), false) => {
+                self.ordered::<Nearest, _>(rays, o, &mut HitBatch::default(), mode, coh, &mut c)
+            }
         }
         c
     }
