@@ -139,7 +139,7 @@ const BLOCK: usize = 1 << 16;
 pub enum RayPath<'a> {
     /// The same path for every chunk.
     Fixed(TraceMode),
-    /// Per block of [`BLOCK`] rays, in the order they are traced, the path
+    /// Per block of `BLOCK` rays, in the order they are traced, the path
     /// [`NativeIntersector::preferred_mode`] finds cheaper on a sample of the block
     /// (the native backend's kernels; deterministic, from counts, not timings).
     Auto(&'a NativeIntersector),
@@ -208,7 +208,7 @@ fn single_rays(modes: &[TraceMode], n: usize, sorted: bool) -> usize {
         .sum()
 }
 
-/// Nearest hits of a batch on `threads` threads, in chunks of [`chunk_size`]; `hits[i]` is
+/// Nearest hits of a batch on `threads` threads, in chunks of `chunk_size`; `hits[i]` is
 /// ray `i`'s hit. The output is allocated once, at its full size, and each chunk's hits
 /// are copied into their place from a buffer each thread keeps: collecting the chunks' own
 /// batches and concatenating them touched twice the output's memory in fresh pages, which

@@ -3,10 +3,10 @@
 //! k's along its path (its weight) and adds `weight · I_local` of whatever it hits.
 //!
 //! Per tile, one bounce is five stages, each a function of its own:
-//! [`generate`] (camera rays) → [`queue_order`] (coherence, bounces ≥ 1: the order in which
+//! `generate` (camera rays) → [`queue_order`] (coherence, bounces ≥ 1: the order in which
 //! the queue is traced, sorted unless it is coherent already; the queue itself stays put)
-//! → trace (the [`Intersector`], one call per queue, through that order) → [`shade`] (local
-//! terms into a shadow queue, secondary rays into the next queue) → [`trace_shadows`] (the
+//! → trace (the [`Intersector`], one call per queue, through that order) → `shade` (local
+//! terms into a shadow queue, secondary rays into the next queue) → `trace_shadows` (the
 //! shadow queue's occlusion, and the lit terms into the pixels). Tiles are independent, so
 //! images are bit-identical for any thread count.
 
@@ -84,12 +84,12 @@ impl RenderStats {
 }
 
 /// Path segments waiting to be traced: rays plus, per ray, its tile-local pixel and weight.
-/// Rays are queued whole into `staged` and moved into the SoA `rays` by [`PathQueue::seal`]
+/// Rays are queued whole into `staged` and moved into the SoA `rays` by `PathQueue::seal`
 /// before they are traced: one pass per column instead of eight capacity checks per ray
 /// (640×480 recursive render: about 100 instructions per queued path before).
 #[derive(Default)]
 pub struct PathQueue {
-    /// The sealed rays, parallel to `pixel` and `weight` once [`PathQueue::seal`] ran.
+    /// The sealed rays, parallel to `pixel` and `weight` once `PathQueue::seal` ran.
     pub rays: RayBatch,
     staged: Vec<Ray>,
     pub pixel: Vec<u32>,

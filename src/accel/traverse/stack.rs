@@ -192,7 +192,7 @@ impl<const N: usize> ChildStack<N> {
     /// `child`, row counts `count` and entry distances `ts`: pushes every one but the
     /// nearest, the farthest deepest (the walk then pops them nearest first, as Embree's
     /// single-ray kernels do), and returns the nearest's (child, count): two children by one
-    /// comparison, more by one sort of eight keys ([`sorted_desc`]). Distances within
+    /// comparison, more by one sort of eight keys (`sorted_desc`). Distances within
     /// 8 ulps of each other may come in either order (the sort key drops their 3 low
     /// bits for the slot); the order only steers the walk, the hits do not depend on it.
     /// More than `N - 8` entries before the push is a bug of the walk and panics.

@@ -152,7 +152,7 @@ pub fn edge_f64(bx: f32, by: f32, ax: f32, ay: f32) -> f32 {
 }
 
 /// The sheared vertices of a triangle per lane: `(x, y, z)` of A, B and C in the ray's
-/// frame, where the ray is the +z axis ([`ShearedRays::transform`], or the single-ray setup
+/// frame, where the ray is the +z axis (`ShearedRays::transform`, or the single-ray setup
 /// in `traverse::single`).
 pub type ShearedTri<T> = [(T, T, T); 3];
 
