@@ -181,6 +181,21 @@ fn chunk_of(
     sorted: bool,
     (path, blocks, occ): (RayPath, &[TraceMode], bool),
 ) -> (RayBatch, Option<Vec<u32>>, Coherence, TraceMode) {
+    let (part, order, coh) = chunk_rays(rays, k, len, sorted);
+    let mode = match blocks.get(k * chunk_size(sorted) / BLOCK) {
+        Some(&m) => m,
+        None => path.pick(&part, order.as_deref(), coh, occ),
+    };
+    (part, order, coh, mode)
+}
+
+/// Chunk `k`'s rays, order and coherence hint, as [`chunk_of`] gives them.
+fn chunk_rays(
+    rays: &RayBatch,
+    k: usize,
+    len: usize,
+    sorted: bool,
+) -> (RayBatch, Option<Vec<u32>>, Coherence) {
     let s = k * chunk_size(sorted);
     let part = rays.range(s, s + len);
     let order = if sorted {
@@ -189,11 +204,7 @@ fn chunk_of(
         None
     };
     let coh = Coherence::detect(&part);
-    let mode = match blocks.get(s / BLOCK) {
-        Some(&m) => m,
-        None => path.pick(&part, order.as_deref(), coh, occ),
-    };
-    (part, order, coh, mode)
+    (part, order, coh)
 }
 
 /// Rays traced singly among the chunks whose paths are `modes` (chunk `k` holds rays
@@ -322,7 +333,7 @@ impl TraceStats {
 }
 
 /// The counting pass of `--stats`: the native kernels' counting instantiation over the
-/// same rays, in the timed pass's chunks (of `chunk` rays), each with its coherence hint,
+/// same rays, in the timed pass's chunks ([`chunk_rays`]), each with its coherence hint,
 /// in its order (`--order sorted`: the chunk's queue order) and on the path the timed pass
 /// took there (`modes`).
 fn trace_stats(
@@ -334,12 +345,8 @@ fn trace_stats(
     let chunk = chunk_size(sorted);
     let mut c = crate::accel::stats::Counters::default();
     for (k, s) in (0..rays.len()).step_by(chunk).enumerate() {
-        let part = rays.range(s, (s + chunk).min(rays.len()));
+        let (part, order, coh) = chunk_rays(rays, k, chunk.min(rays.len() - s), sorted);
         let mode = modes.get(k).copied().unwrap_or_default();
-        let coh = Coherence::detect(&part);
-        let order = sorted
-            .then(|| crate::render::wavefront::queue_order(&part))
-            .flatten();
         c.add(&native.count(&part, order.as_deref(), mode, coh, occluded));
     }
     TraceStats::of(c, rays.len())
