@@ -224,9 +224,13 @@ impl NativeIntersector {
     /// f64 lanes straight from scalar stores made every vector load wait on a failed
     /// store-to-load forwarding: 12.5 % of the primary packet kernel sat on one such load.
     fn refine(&self, rays: &RayBatch, pending: &[(u32, u32)], hits: &mut HitBatch) {
+        // Columns o.xyz, d.xyz, p0.xyz, p1.xyz, p2.xyz, and the f32 fallback: zeroed once
+        // per call, not per block (a 4 KiB memset per 64 hits was a third of the stage's
+        // instructions). Lanes past a block's last hit hold an earlier block's values (or
+        // zeros); their results are computed and never read.
+        let mut col = [[0.0f32; REFINE_BLOCK]; 17];
         for block in pending.chunks(REFINE_BLOCK) {
-            // Pass 1: columns o.xyz, d.xyz, p0.xyz, p1.xyz, p2.xyz, and the f32 fallback.
-            let mut col = [[0.0f32; REFINE_BLOCK]; 17];
+            // Pass 1: the block's rays, triangles and fallbacks into the columns.
             for (k, &(i, row)) in block.iter().enumerate() {
                 let i = i as usize;
                 let tri = self.bvh.tris.row(row as usize);
