@@ -538,7 +538,9 @@ pub fn nearest_stream<const W: usize, S: Stats>(
                 continue;
             }
             let (p, tfar, leaf) = (&l.p, &mut l.tfar, &mut l.leaf);
-            if !step(&mut l.cur, &mut l.stack, (wide, tris), p, tfar, stats, leaf) {
+            if step(&mut l.cur, &mut l.stack, (wide, tris), p, tfar, stats, leaf) {
+                prefetch_entry(wide, tris, l.cur);
+            } else {
                 let (h, row) = l.leaf.hit(l.tfar);
                 out(l.ray, h, row);
                 if !feed(l, (&mut next, n), &ray, &mut out) {
@@ -570,6 +572,19 @@ fn prefetch_children(wide: &[WideNode], tris: &TriangleSoa, n: &WideNode, mut hi
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (wide, tris, n, hits);
+}
+
+/// Prefetches the memory of a walk's entry `(node, 0)` or `(first row, count)`: in
+/// [`nearest_stream`] a lane's next step comes after the other lanes' steps, time for the
+/// lines to arrive (a lone hit child and a popped entry are not prefetched by [`step`]).
+#[inline(always)]
+fn prefetch_entry(wide: &[WideNode], tris: &TriangleSoa, (e, count): (u32, u32)) {
+    if count > 0 {
+        prefetch_block(tris, e as usize);
+    } else {
+        let w = wide.as_ptr().wrapping_add(e as usize) as *const u8;
+        prefetch_lines::<{ std::mem::size_of::<WideNode>().div_ceil(64) }>(w);
+    }
 }
 
 /// Prefetches the triangle block holding row `first` (a leaf's rows).
