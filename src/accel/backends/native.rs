@@ -224,6 +224,9 @@ impl NativeIntersector {
     /// f64 lanes straight from scalar stores made every vector load wait on a failed
     /// store-to-load forwarding: 12.5 % of the primary packet kernel sat on one such load.
     fn refine(&self, rays: &RayBatch, pending: &[(u32, u32)], hits: &mut HitBatch) {
+        if pending.is_empty() {
+            return; // packets refine their own hits (`refine_packet`)
+        }
         // Columns o.xyz, d.xyz, p0.xyz, p1.xyz, p2.xyz, and the f32 fallback: zeroed once
         // per call, not per block (a 4 KiB memset per 64 hits was a third of the stage's
         // instructions). Lanes past a block's last hit hold an earlier block's values (or
