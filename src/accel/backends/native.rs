@@ -324,8 +324,18 @@ impl NativeIntersector {
                     // light from their ends; the bound only saves box tests.
                     let bound = Frustum::for_packet(&p, coh).or_else(|| Frustum::converging(&p));
                     let b = wide_packet::occluded(&self.bvh, &self.wide, &p, bound.as_ref(), stats);
-                    for l in 0..n {
-                        out[order.ray(start + l)] = b >> l & 1 == 1;
+                    match order {
+                        // One bounds check for the packet, not one per lane.
+                        Order::Given => {
+                            for (l, o) in out[start..start + n].iter_mut().enumerate() {
+                                *o = b >> l & 1 == 1;
+                            }
+                        }
+                        Order::By(_) => {
+                            for l in 0..n {
+                                out[order.ray(start + l)] = b >> l & 1 == 1;
+                            }
+                        }
                     }
                 }
             }

@@ -234,7 +234,7 @@ pub fn intersect_hybrid<S: Stats>(
 }
 
 /// Tests the `active` lanes against the leaf's rows `first .. first + count`, shortening
-/// `h` where they hit nearer: rows across the lanes, or, with fewer lanes than rows, each
+/// `h` where they hit nearer: rows across the lanes, or, with no more lanes than rows, each
 /// lane against the whole leaf in one 8-wide test. Of equal distances the later row wins.
 #[inline(always)]
 pub(super) fn nearest_leaf(
@@ -245,7 +245,7 @@ pub(super) fn nearest_leaf(
     active: u32,
     h: &mut PacketHits,
 ) {
-    if active.count_ones() < count as u32 {
+    if active.count_ones() <= count as u32 {
         let (mut ta, mut ua, mut va) = (h.t.to_array(), h.u.to_array(), h.v.to_array());
         let mut b = active;
         while b != 0 {
@@ -307,12 +307,12 @@ fn nearest_in_leaf(
 }
 
 /// The lanes of `am` that a triangle of the leaf (rows `first .. first + count`) blocks.
-/// Rows are tested one at a time across the lanes, or, with fewer lanes than rows, each
+/// Rows are tested one at a time across the lanes, or, with no more lanes than rows, each
 /// lane against all rows at once (the single-ray leaf kernel: same arithmetic, same
 /// watertightness).
 #[inline(always)]
 pub(super) fn occlude_leaf(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
-    if am.count_ones() < count as u32 {
+    if am.count_ones() <= count as u32 {
         occlude_by_lane(bvh, p, first, count, am)
     } else {
         occlude_by_row(bvh, p, first, count, am)

@@ -106,7 +106,12 @@ impl ShearedRays {
             }
         };
         let o = self.o.lane(l).to_array();
-        let s = [self.sx, self.sy, self.sz].map(|c| c.as_array()[l]);
+        // Read in place: an array of the three registers would copy them first.
+        let s = [
+            self.sx.as_array()[l],
+            self.sy.as_array()[l],
+            self.sz.as_array()[l],
+        ];
         (o, [axis(&self.kx), axis(&self.ky), axis(&self.kz)], s)
     }
 
