@@ -233,9 +233,18 @@ pub fn intersect_hybrid<S: Stats>(
     h
 }
 
+/// Whether the `active` lanes meet a leaf of `count` rows lane by lane (each lane against
+/// the whole leaf in one 8-wide test) rather than row by row across the lanes: when no more
+/// lanes than rows reach it. At one lane more it counts the same; always by lane costs
+/// camera packets +30 %, only up to half as many lanes as rows +3-5 % (docs/PERFORMANCE.md).
+#[inline(always)]
+fn by_lanes(active: u32, count: usize) -> bool {
+    active.count_ones() <= count as u32
+}
+
 /// Tests the `active` lanes against the leaf's rows `first .. first + count`, shortening
-/// `h` where they hit nearer: rows across the lanes, or, with no more lanes than rows, each
-/// lane against the whole leaf in one 8-wide test. Of equal distances the later row wins.
+/// `h` where they hit nearer: rows across the lanes, or lane by lane ([`by_lanes`]). Of
+/// equal distances the later row wins.
 #[inline(always)]
 pub(super) fn nearest_leaf(
     bvh: &Bvh,
@@ -245,7 +254,7 @@ pub(super) fn nearest_leaf(
     active: u32,
     h: &mut PacketHits,
 ) {
-    if active.count_ones() <= count as u32 {
+    if by_lanes(active, count) {
         let (mut ta, mut ua, mut va) = (h.t.to_array(), h.u.to_array(), h.v.to_array());
         let mut b = active;
         while b != 0 {
@@ -307,12 +316,11 @@ fn nearest_in_leaf(
 }
 
 /// The lanes of `am` that a triangle of the leaf (rows `first .. first + count`) blocks.
-/// Rows are tested one at a time across the lanes, or, with no more lanes than rows, each
-/// lane against all rows at once (the single-ray leaf kernel: same arithmetic, same
-/// watertightness).
+/// Rows are tested one at a time across the lanes, or lane by lane ([`by_lanes`]: the
+/// single-ray leaf kernel, same arithmetic, same watertightness).
 #[inline(always)]
 pub(super) fn occlude_leaf(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
-    if am.count_ones() <= count as u32 {
+    if by_lanes(am, count) {
         occlude_by_lane(bvh, p, first, count, am)
     } else {
         occlude_by_row(bvh, p, first, count, am)
