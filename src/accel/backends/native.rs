@@ -324,19 +324,7 @@ impl NativeIntersector {
                     // light from their ends; the bound only saves box tests.
                     let bound = Frustum::for_packet(&p, coh).or_else(|| Frustum::converging(&p));
                     let b = wide_packet::occluded(&self.bvh, &self.wide, &p, bound.as_ref(), stats);
-                    match order {
-                        // One bounds check for the packet, not one per lane.
-                        Order::Given => {
-                            for (l, o) in out[start..start + n].iter_mut().enumerate() {
-                                *o = b >> l & 1 == 1;
-                            }
-                        }
-                        Order::By(_) => {
-                            for l in 0..n {
-                                out[order.ray(start + l)] = b >> l & 1 == 1;
-                            }
-                        }
-                    }
+                    order.store_bits(out, start, n, b);
                 }
             }
         }
@@ -482,6 +470,23 @@ impl Order<'_> {
         match self {
             Order::Given => j,
             Order::By(o) => o[j] as usize,
+        }
+    }
+    /// Bit `l` of `bits` into the slot of traced ray `start + l`, for `l < n`. In the given
+    /// order the packet's slots are one slice: one bounds check, not one a lane.
+    #[inline(always)]
+    fn store_bits(self, out: &mut [bool], start: usize, n: usize, bits: u32) {
+        match self {
+            Order::Given => {
+                for (l, o) in out[start..start + n].iter_mut().enumerate() {
+                    *o = bits >> l & 1 == 1;
+                }
+            }
+            Order::By(o) => {
+                for (l, &i) in o[start..start + n].iter().enumerate() {
+                    out[i as usize] = bits >> l & 1 == 1;
+                }
+            }
         }
     }
     /// The packet of the traced rays `start .. start + n`.
