@@ -170,7 +170,7 @@ fn streamed_single_rays_find_the_hits_of_rays_walked_alone() {
     streamed!(1);
     streamed!(2);
     streamed!(3);
-    streamed!(5);
+    streamed!(4);
     assert!(
         alone.iter().filter(|a| a.1 >= 0).count() > 500,
         "the set must hit"

@@ -532,21 +532,46 @@ pub fn nearest_stream<const W: usize, S: Stats>(
     for l in lanes.iter_mut() {
         live += feed(l, (&mut next, n), &ray, &mut out) as usize;
     }
-    while live > 0 {
-        for l in lanes.iter_mut() {
-            if l.ray == usize::MAX {
-                continue;
-            }
-            let (p, tfar, leaf) = (&l.p, &mut l.tfar, &mut l.leaf);
-            if step(&mut l.cur, &mut l.stack, (wide, tris), p, tfar, stats, leaf) {
-                prefetch_entry(wide, tris, l.cur);
-            } else {
-                let (h, row) = l.leaf.hit(l.tfar);
-                out(l.ray, h, row);
-                if !feed(l, (&mut next, n), &ray, &mut out) {
-                    live -= 1;
+    const {
+        assert!(
+            W >= 1 && W <= 4,
+            "nearest_stream unrolls at most four walks"
+        )
+    };
+    // One turn of lane `l`: its next step, or its hit out and the next ray in. A macro, so
+    // that each lane gets its own copy of the walk (a closure stayed one out-of-line copy,
+    // called three times: +10 % instructions).
+    macro_rules! turn {
+        ($l:expr) => {{
+            let l: &mut Lane = $l;
+            if l.ray != usize::MAX {
+                let (p, tfar, leaf) = (&l.p, &mut l.tfar, &mut l.leaf);
+                if step(&mut l.cur, &mut l.stack, (wide, tris), p, tfar, stats, leaf) {
+                    prefetch_entry(wide, tris, l.cur);
+                } else {
+                    let (h, row) = l.leaf.hit(l.tfar);
+                    out(l.ray, h, row);
+                    if !feed(l, (&mut next, n), &ray, &mut out) {
+                        live -= 1;
+                    }
                 }
             }
+        }};
+    }
+    // The turns are written out, not looped over: each lane's copy of the walk's branches
+    // sees only that lane's walk, and there is no loop-exit branch, which the walks'
+    // data-dependent branches in between made unpredictable (callgrind: 2.9 mispredicts a
+    // gens 2-4 ray).
+    while live > 0 {
+        turn!(&mut lanes[0]);
+        if W > 1 {
+            turn!(&mut lanes[1 % W]);
+        }
+        if W > 2 {
+            turn!(&mut lanes[2 % W]);
+        }
+        if W > 3 {
+            turn!(&mut lanes[3 % W]);
         }
     }
 }
