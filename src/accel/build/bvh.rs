@@ -313,8 +313,8 @@ fn obvhs_tree(tris: &[[Vec3; 3]], keep: &[u32], quality: BuildQuality) -> Bvh2 {
 
 fn node_of(n: &obvhs::bvh2::node::Bvh2Node) -> Node {
     Node {
-        min: n.aabb.min.to_array(),
-        max: n.aabb.max.to_array(),
+        min: n.aabb().min.to_array(),
+        max: n.aabb().max.to_array(),
         first: n.first_index,
         count: n.prim_count,
     }
