@@ -48,6 +48,15 @@ fn every_shipped_scene_renders_small_without_nan() {
             .and_then(|p| p.parse::<f64>().ok())
             .unwrap_or_else(|| panic!("no tracing share in the summary: {e}"));
         assert!((0.0..=100.0).contains(&share), "tracing share {share} %");
+        let shading = e
+            .split_once(" % shading")
+            .and_then(|(before, _)| before.rsplit(", ").next())
+            .and_then(|p| p.parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("no shading share in the summary: {e}"));
+        assert!(
+            shading > 0.0 && share + shading <= 100.5,
+            "shading share {shading} % beside tracing {share} %"
+        );
     }
 }
 
@@ -881,6 +890,14 @@ fn trace_stats_count_the_order_that_was_traced() {
         let o = run(&args);
         assert!(o.status.success(), "{}", stderr(&o));
         let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        // With --stats the build's phases come along, and sum to no more than the build.
+        let phases = j["build_phases"]
+            .as_object()
+            .expect("build_phases with --stats");
+        let sum: f64 = phases.values().map(|v| v.as_f64().unwrap()).sum();
+        assert_eq!(phases.len(), 7, "{j}");
+        assert!(phases["ploc"].as_f64().unwrap() > 0.0, "{j}");
+        assert!(sum <= j["build_seconds"].as_f64().unwrap(), "{j}");
         j["stats"].clone()
     };
     let sorted = stats(&rays, &["--order", "sorted"]);

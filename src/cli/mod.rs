@@ -252,14 +252,14 @@ pub fn load_scene_refined(path: &Path, load: &LoadArgs, refine: bool) -> Result<
 /// A built backend: the native one kept as itself, so `--stats` counts through the very
 /// BVH that was traced instead of building a second one.
 pub enum Built {
-    Native(NativeIntersector),
+    Native(Box<NativeIntersector>),
     Other(Box<dyn Intersector>),
 }
 
 impl Built {
     pub fn get(&self) -> &dyn Intersector {
         match self {
-            Built::Native(n) => n,
+            Built::Native(n) => n.as_ref(),
             Built::Other(b) => b.as_ref(),
         }
     }
@@ -274,9 +274,9 @@ impl Built {
 /// Builds the chosen backend over the scene's triangles.
 pub fn build(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Built> {
     match backend {
-        Backend::Native => Ok(Built::Native(
+        Backend::Native => Ok(Built::Native(Box::new(
             NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?,
-        )),
+        ))),
         _ => build_backend(backend, tris).map(Built::Other),
     }
 }
@@ -378,7 +378,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     }
     if !a.quiet {
         eprintln!(
-            "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles; render {:.2} s, {:.0} % of it tracing); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",
+            "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles; render {:.2} s, {:.0} % of it tracing, {:.0} % shading); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",
             a.output.display(),
             o.width,
             o.height,
@@ -391,6 +391,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             tris.len(),
             st.seconds,
             100.0 * st.trace_seconds / st.tile_seconds.max(1e-9),
+            100.0 * st.shade_seconds / st.tile_seconds.max(1e-9),
             st.primary,
             st.shadow,
             st.secondary,

@@ -60,13 +60,15 @@ pub struct TraceArgs {
     pub refine: bool,
     /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
     /// hit, or occluded), triangles, build_seconds, trace_seconds, mrays_per_s,
-    /// single_rays (rays traced singly, not in packets), with --stats the counters, and
-    /// with refinement refined (hits moved) and refine_seconds.
+    /// single_rays (rays traced singly, not in packets), with --stats the counters (stats)
+    /// and the build's phase times (build_phases), and with refinement refined (hits moved)
+    /// and refine_seconds.
     #[arg(long)]
     pub json: bool,
     /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active
     /// lanes per node visit (native backend; a separate counting pass over the same rays
-    /// after the timed one, so the timing pays nothing).
+    /// after the timed one, so the timing pays nothing), and print the build's time per
+    /// phase: filter, ploc, reinsertion, leaf_collapse, layout, blocks, wide (seconds).
     #[arg(long)]
     pub stats: bool,
     /// No summary line.
@@ -407,6 +409,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
         .native()
         .filter(|_| a.stats)
         .map(|n| trace_stats(n, &rays, (&modes, sorted), a.occluded));
+    let phases = built.native().filter(|_| a.stats).map(|n| n.bvh.phases);
     let single = single_rays(&modes, rays.len(), sorted);
     let path_name = match single {
         0 => "packets".to_string(),
@@ -428,6 +431,14 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
         });
         if let Some(s) = &stats {
             j["stats"] = serde_json::to_value(s).expect("plain numbers");
+        }
+        if let Some(p) = &phases {
+            j["build_phases"] = p
+                .seconds()
+                .into_iter()
+                .map(|(k, s)| (k.to_string(), s.into()))
+                .collect::<serde_json::Map<_, _>>()
+                .into();
         }
         if scene.refines() {
             j["refined"] = refined.into();
@@ -452,6 +463,9 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
                 "refine: {refined} of {hit_count} hits moved onto the bicubic surface in {refine_seconds:.3} s ({:.0} ns per hit)",
                 refine_seconds * 1e9 / hit_count.max(1) as f64
             );
+        }
+        if let Some(p) = &phases {
+            eprintln!("{}", p.line());
         }
         if let Some(s) = &stats {
             eprintln!("{}", s.line());

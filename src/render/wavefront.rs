@@ -63,10 +63,13 @@ pub struct RenderStats {
     pub nonfinite: u64,
     /// Wall time of the render.
     pub seconds: f64,
-    /// Time the tiles spent, summed over the threads, and the part of it inside the
-    /// intersector's calls (the rest is ray generation, shading and the queues).
+    /// Time the tiles spent, summed over the threads; the part of it inside the
+    /// intersector's calls; and the part in the shading stage (`shade`: surface frames,
+    /// local terms, secondary directions). The rest is ray generation, the queues' sealing
+    /// and sorting, and the shadow rays' accumulation.
     pub tile_seconds: f64,
     pub trace_seconds: f64,
+    pub shade_seconds: f64,
 }
 
 impl RenderStats {
@@ -80,6 +83,7 @@ impl RenderStats {
         self.nonfinite += o.nonfinite;
         self.tile_seconds += o.tile_seconds;
         self.trace_seconds += o.trace_seconds;
+        self.shade_seconds += o.shade_seconds;
     }
 }
 
@@ -282,7 +286,7 @@ fn render_tile(
     w: &mut TileQueues,
 ) -> (Vec<Vec3>, RenderStats) {
     let start = Instant::now();
-    let mut traced = std::time::Duration::ZERO;
+    let (mut traced, mut shaded) = (std::time::Duration::ZERO, std::time::Duration::ZERO);
     let mut acc = vec![Vec3::ZERO; (t.w * t.h) as usize];
     let mut st = RenderStats::default();
     let TileQueues {
@@ -317,7 +321,9 @@ fn render_tile(
         }
         traced += t0.elapsed();
         next.clear();
+        let ts = Instant::now();
         st.nonfinite += shade(scene, q, hits, depth < o.max_depth, &mut acc, shadow, next);
+        shaded += ts.elapsed();
         st.shadow += shadow.len() as u64;
         traced += trace_shadows(accel, shadow, o.mode, &mut acc);
         // Guard: a non-finite value never reaches the framebuffer.
@@ -334,6 +340,7 @@ fn render_tile(
         *p *= inv;
     }
     st.trace_seconds = traced.as_secs_f64();
+    st.shade_seconds = shaded.as_secs_f64();
     st.tile_seconds = start.elapsed().as_secs_f64();
     (acc, st)
 }

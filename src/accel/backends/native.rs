@@ -40,8 +40,10 @@ impl NativeIntersector {
 
     /// The intersector over a built BVH of `count` input triangles (with the wide tree
     /// collapsed from it).
-    pub fn from_bvh(bvh: Bvh, count: usize) -> Self {
+    pub fn from_bvh(mut bvh: Bvh, count: usize) -> Self {
+        let start = std::time::Instant::now();
         let (wide, wide_of) = collapse_mapped(&bvh);
+        bvh.phases.wide = start.elapsed();
         Self {
             bvh,
             wide,

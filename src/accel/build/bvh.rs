@@ -132,8 +132,73 @@ pub struct Bvh {
     pub nodes: Nodes,
     pub tris: TriangleSoa,
     pub depth: usize,
-    /// Wall time of the obvhs build proper.
+    /// Wall time of the whole [`Bvh::build`].
     pub build_time: Duration,
+    /// Where that time went, phase by phase.
+    pub phases: BuildPhases,
+}
+
+/// Wall time of each phase of a build, in the order they run; summed over the parts of a
+/// build cut into parts ([`MAX_PART`]). For the presets without a leaf collapse of ours
+/// ([`BuildQuality::collapse_cost`] is `None`) obvhs runs its whole pipeline inside `ploc`;
+/// `reinsertion` and `leaf_collapse` stay zero, and its tree's conversion counts to
+/// `layout`. The phases account for all of [`Bvh::build_time`] but the joins of a cut
+/// build's parts (a few median nodes) and the moves between phases.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BuildPhases {
+    /// Dropping the triangles that can never be hit ([`has_area`], non-finite vertices).
+    pub filter: Duration,
+    /// obvhs' PLOC build over the triangles' boxes, and the median cuts of a large input.
+    pub ploc: Duration,
+    /// obvhs' reinsertion optimiser.
+    pub reinsertion: Duration,
+    /// Our SAH leaf collapse into leaves of whole blocks ([`collapse_leaves`]).
+    pub leaf_collapse: Duration,
+    /// The depth check and the depth-first node order.
+    pub layout: Duration,
+    /// The triangles copied into SoA blocks in leaf order.
+    pub blocks: Duration,
+    /// The 8-wide tree of the single-ray kernels, collapsed from the BVH2; filled in by
+    /// the native intersector, zero for a bare [`Bvh`].
+    pub wide: Duration,
+}
+
+impl BuildPhases {
+    /// The phases as (name, seconds), in build order.
+    pub fn seconds(&self) -> [(&'static str, f64); 7] {
+        [
+            ("filter", self.filter),
+            ("ploc", self.ploc),
+            ("reinsertion", self.reinsertion),
+            ("leaf_collapse", self.leaf_collapse),
+            ("layout", self.layout),
+            ("blocks", self.blocks),
+            ("wide", self.wide),
+        ]
+        .map(|(k, d)| (k, d.as_secs_f64()))
+    }
+
+    /// Sum of the phases.
+    pub fn total(&self) -> Duration {
+        self.filter
+            + self.ploc
+            + self.reinsertion
+            + self.leaf_collapse
+            + self.layout
+            + self.blocks
+            + self.wide
+    }
+
+    /// One line for people who profile: each phase's time and share of the sum.
+    pub fn line(&self) -> String {
+        let total = self.total().as_secs_f64().max(1e-12);
+        let parts: Vec<String> = self
+            .seconds()
+            .iter()
+            .map(|(k, s)| format!("{k} {s:.3} s ({:.0} %)", 100.0 * s / total))
+            .collect();
+        format!("build phases: {}", parts.join(", "))
+    }
 }
 
 /// Errors of the build.
@@ -182,6 +247,7 @@ impl Bvh {
         max_part: usize,
     ) -> Result<Bvh, BuildError> {
         let start = Instant::now();
+        let mut phases = BuildPhases::default();
         let mut keep: Vec<u32> = (0..tris.len() as u32)
             .into_par_iter()
             .filter(|&i| {
@@ -189,6 +255,7 @@ impl Bvh {
                 t.iter().all(|p| p.is_finite()) && has_area(t)
             })
             .collect();
+        phases.filter = start.elapsed();
         if keep.is_empty() {
             return Ok(Bvh {
                 nodes: Nodes::pair_aligned(vec![Node {
@@ -200,6 +267,7 @@ impl Bvh {
                 tris: TriangleSoa::default(),
                 depth: 1,
                 build_time: start.elapsed(),
+                phases,
             });
         }
         let (nodes, mut order) = match quality.collapse_cost() {
@@ -210,21 +278,25 @@ impl Bvh {
                     tris,
                     &mut keep,
                     (quality, cost, max_part),
-                    &mut nodes,
-                    &mut order,
+                    (&mut nodes, &mut order),
+                    &mut phases,
                 );
                 (nodes, order)
             }
             None => {
-                let b = obvhs_tree(tris, &keep, quality);
+                let b = obvhs_tree(tris, &keep, quality, &mut phases);
+                let tc = Instant::now();
                 let order = b
                     .primitive_indices
                     .iter()
                     .map(|&p| keep[p as usize])
                     .collect();
-                (b.nodes.iter().map(node_of).collect(), order)
+                let nodes = b.nodes.iter().map(node_of).collect();
+                phases.layout += tc.elapsed();
+                (nodes, order)
             }
         };
+        let tl = Instant::now();
         let mut depth = tree_depth(&nodes);
         let (mut nodes, mut leaves) = depth_first_leaves(depth_first(&nodes));
         if depth > MAX_DEPTH {
@@ -237,17 +309,21 @@ impl Bvh {
             }
             (nodes, leaves) = depth_first_leaves(depth_first(&median));
         }
+        let nodes = Nodes::pair_aligned(nodes);
+        phases.layout += tl.elapsed();
+        let tb = Instant::now();
         let leaves: Vec<&[u32]> = leaves
             .iter()
             .map(|&(first, count)| &order[first as usize..(first + count) as usize])
             .collect();
         let soa = TriangleSoa::from_leaves(tris, &leaves);
-        let nodes = Nodes::pair_aligned(nodes);
+        phases.blocks = tb.elapsed();
         Ok(Bvh {
             nodes,
             tris: soa,
             depth,
             build_time: start.elapsed(),
+            phases,
         })
     }
 
@@ -280,7 +356,13 @@ impl Bvh {
 /// PLOC over the triangles' boxes and reinsertion, leaves of one triangle, left for
 /// [`collapse_leaves`]; otherwise obvhs' whole pipeline (pre-splits, collapse, reinsertion).
 /// Primitive indices count into `keep`.
-fn obvhs_tree(tris: &[[Vec3; 3]], keep: &[u32], quality: BuildQuality) -> Bvh2 {
+fn obvhs_tree(
+    tris: &[[Vec3; 3]],
+    keep: &[u32],
+    quality: BuildQuality,
+    phases: &mut BuildPhases,
+) -> Bvh2 {
+    let start = Instant::now();
     let p = quality.params();
     let corner = |i: u32| tris[i as usize].map(Vec3A::from);
     if quality.collapse_cost().is_none() {
@@ -292,7 +374,9 @@ fn obvhs_tree(tris: &[[Vec3; 3]], keep: &[u32], quality: BuildQuality) -> Bvh2 {
             })
             .collect();
         let mut core = Duration::ZERO;
-        return build_bvh2_from_tris(&input, p, &mut core);
+        let b = build_bvh2_from_tris(&input, p, &mut core);
+        phases.ploc += start.elapsed();
+        return b;
     }
     // Boxes, not triangles: PLOC reads nothing else, and they take 32 bytes, not 48.
     let boxes: Vec<Aabb> = keep
@@ -307,7 +391,10 @@ fn obvhs_tree(tris: &[[Vec3; 3]], keep: &[u32], quality: BuildQuality) -> Bvh2 {
         p.search_depth_threshold,
     );
     drop(boxes);
+    phases.ploc += start.elapsed();
+    let tr = Instant::now();
     ReinsertionOptimizer::default().run(&mut b, p.reinsertion_batch_ratio, None);
+    phases.reinsertion += tr.elapsed();
     b
 }
 
@@ -337,12 +424,16 @@ fn part_tree(
     tris: &[[Vec3; 3]],
     keep: &mut [u32],
     preset: (BuildQuality, f32, usize),
-    out: &mut Vec<Node>,
-    order: &mut Vec<u32>,
+    (out, order): (&mut Vec<Node>, &mut Vec<u32>),
+    phases: &mut BuildPhases,
 ) -> Node {
     let (quality, cost, max_part) = preset;
     if keep.len() <= max_part {
-        let (nodes, part) = collapse_leaves(&obvhs_tree(tris, keep, quality), keep, cost);
+        let tree = obvhs_tree(tris, keep, quality, phases);
+        let tc = Instant::now();
+        let (nodes, part) = collapse_leaves(&tree, keep, cost);
+        drop(tree);
+        phases.leaf_collapse += tc.elapsed();
         // The part's pairs from its index 1 go to out.len() on, its rows after order's.
         let (node_base, row_base) = (out.len() as u32 - 1, order.len() as u32);
         let shift = |mut n: Node| {
@@ -353,12 +444,14 @@ fn part_tree(
         out.extend(nodes[1..].iter().map(|&n| shift(n)));
         return shift(nodes[0]);
     }
+    let ts = Instant::now();
     let mid = split_part(tris, keep);
+    phases.ploc += ts.elapsed();
     let (left, right) = keep.split_at_mut(mid);
     let pair = out.len();
     out.extend([Node::default(); 2]);
-    let l = part_tree(tris, left, preset, out, order);
-    let r = part_tree(tris, right, preset, out, order);
+    let l = part_tree(tris, left, preset, (&mut *out, &mut *order), phases);
+    let r = part_tree(tris, right, preset, (&mut *out, &mut *order), phases);
     (out[pair], out[pair + 1]) = (l, r);
     Node {
         min: Vec3::from(l.min).min(Vec3::from(r.min)).to_array(),
@@ -678,6 +771,47 @@ mod tests {
         assert!(leaves.iter().enumerate().all(|(k, &f)| f == k * BLOCK));
     }
 
+    /// The phases are disjoint stretches of the build, so they sum to at most its wall
+    /// time; each preset's pipeline fills the phases it runs and leaves the others zero.
+    #[test]
+    fn build_phases_partition_the_build_time() {
+        let tris = soup(20_000);
+        for quality in [BuildQuality::Fast, BuildQuality::Medium, BuildQuality::High] {
+            let b = Bvh::build(&tris, quality).unwrap();
+            let p = b.phases;
+            assert!(
+                p.total() <= b.build_time,
+                "{quality:?}: {p:?} > {:?}",
+                b.build_time
+            );
+            assert!(
+                p.ploc > Duration::ZERO && p.blocks > Duration::ZERO,
+                "{p:?}"
+            );
+            assert_eq!(p.wide, Duration::ZERO, "a bare Bvh has no wide tree");
+            let ours = quality.collapse_cost().is_some();
+            assert_eq!(p.leaf_collapse > Duration::ZERO, ours, "{quality:?}: {p:?}");
+            assert_eq!(p.reinsertion > Duration::ZERO, ours, "{quality:?}: {p:?}");
+        }
+        // A build cut into parts sums its parts' phases.
+        let cut = Bvh::build_in_parts(&tris, BuildQuality::Fast, 4096).unwrap();
+        assert!(cut.phases.total() <= cut.build_time, "{:?}", cut.phases);
+        let names: Vec<&str> = cut.phases.seconds().iter().map(|(k, _)| *k).collect();
+        assert_eq!(
+            names,
+            [
+                "filter",
+                "ploc",
+                "reinsertion",
+                "leaf_collapse",
+                "layout",
+                "blocks",
+                "wide"
+            ]
+        );
+        assert!(cut.phases.line().starts_with("build phases: filter "));
+    }
+
     /// Our one-pass leaf collapse gives the tree obvhs' own collapser gives: the same
     /// leaves (as sets of triangles) and the same number of inner nodes.
     #[test]
@@ -686,7 +820,11 @@ mod tests {
         let keep: Vec<u32> = (0..tris.len() as u32).collect();
         for quality in [BuildQuality::Fast, BuildQuality::Medium] {
             let cost = quality.collapse_cost().unwrap();
-            let (ours, order) = collapse_leaves(&obvhs_tree(&tris, &keep, quality), &keep, cost);
+            let (ours, order) = collapse_leaves(
+                &obvhs_tree(&tris, &keep, quality, &mut BuildPhases::default()),
+                &keep,
+                cost,
+            );
             let input: Vec<Triangle> = tris
                 .iter()
                 .map(|t| {
