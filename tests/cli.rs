@@ -745,6 +745,27 @@ fn bench_runs_from_anywhere_and_reports_every_sample() {
         .unwrap()
         .iter()
         .all(|b| b["threads"].is_u64()));
+    // Native build rows carry the phases of their median sample, which sum to no more
+    // than that sample; Embree's have none.
+    for b in scene["build"].as_array().unwrap() {
+        let p = &b["phases"];
+        if b["backend"] == "native" {
+            let sum: f64 = p
+                .as_object()
+                .unwrap()
+                .values()
+                .map(|v| v.as_f64().unwrap())
+                .sum();
+            let longest = b["samples"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap());
+            assert!(sum > 0.0 && sum <= longest.fold(0.0, f64::max), "{b}");
+        } else {
+            assert!(p.is_null(), "{b}");
+        }
+    }
     let rows = scene["kinds"][0]["rows"].as_array().unwrap();
     assert!(!rows.is_empty());
     // Native runs on both inputs Embree gets: the rays as given and pre-sorted.

@@ -13,7 +13,7 @@
 
 pub mod jobs;
 
-use crate::accel::build::bvh::BuildQuality;
+use crate::accel::build::bvh::{BuildPhases, BuildQuality};
 use crate::accel::stats::Counters;
 use crate::accel::{Coherence, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::rays::{make_rays, RayKind};
@@ -183,6 +183,10 @@ pub struct BuildRow {
     /// Median build time, and every sample.
     pub seconds: f64,
     pub samples: Vec<f64>,
+    /// Native only: the phases of the sample nearest the median (`trace --stats` gives
+    /// the same for one build).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub phases: Option<BuildPhases>,
 }
 
 #[derive(Debug, Serialize)]
@@ -386,6 +390,7 @@ fn embree_scenes(
                 threads: t,
                 seconds: Spread::of(&s).median,
                 samples: s,
+                phases: None,
             });
         }
     }
@@ -425,19 +430,27 @@ pub fn bench_scene(
     // The whole native structure is timed: the BVH2 with its blocks and the 8-wide tree.
     for &t in &cfg.threads {
         let workers = pool(t);
+        let mut phases = Vec::new();
         let s = samples(cfg.warmup, cfg.reps, || {
             let t0 = Instant::now();
             let b = workers.install(|| NativeIntersector::new(&tris, BuildQuality::default()));
             let d = t0.elapsed();
+            phases.push(b.as_ref().map(|b| b.bvh.phases).unwrap_or_default());
             drop(b);
             d
         });
+        // The timed calls are the last ones, after the warm-up.
+        let timed = &phases[phases.len() - s.len()..];
+        let median = Spread::of(&s).median;
+        let nearest =
+            (0..s.len()).min_by(|&i, &j| (s[i] - median).abs().total_cmp(&(s[j] - median).abs()));
         build.push(BuildRow {
             backend: "native",
             flags: "-",
             threads: t,
-            seconds: Spread::of(&s).median,
+            seconds: median,
             samples: s,
+            phases: nearest.map(|i| timed[i]),
         });
     }
     let native = NativeIntersector::new(&tris, BuildQuality::default())

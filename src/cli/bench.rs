@@ -234,6 +234,9 @@ fn print_table(r: &SceneReport) {
             "  build {:7} {:8} {:>2} thr  {:8.3} s [{lo:.3}-{hi:.3}]",
             b.backend, b.flags, b.threads, b.seconds
         );
+        if let Some(p) = &b.phases {
+            println!("    {} (the median sample)", p.line());
+        }
     }
     if let Some(t) = &r.build_target {
         println!(

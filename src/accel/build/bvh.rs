@@ -163,6 +163,19 @@ pub struct BuildPhases {
     pub wide: Duration,
 }
 
+/// As an object of seconds per phase, in build order (`{"filter": 0.008, "ploc": …}`).
+impl serde::Serialize for BuildPhases {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let phases = self.seconds();
+        let mut m = s.serialize_map(Some(phases.len()))?;
+        for (k, v) in phases {
+            m.serialize_entry(k, &v)?;
+        }
+        m.end()
+    }
+}
+
 impl BuildPhases {
     /// The phases as (name, seconds), in build order.
     pub fn seconds(&self) -> [(&'static str, f64); 7] {
