@@ -937,6 +937,66 @@ fn trace_stats_count_the_order_that_was_traced() {
     );
 }
 
+/// `render --json` prints one object on standard output and no summary line; its parts
+/// add up: the trace and the shading within the tiles' time, the rays by kind those the
+/// counting pass of --stats counted, and both backends render the same camera rays.
+#[test]
+fn render_json_is_one_object_whose_parts_add_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("j.png");
+    let scene = scenes_dir().join("recursive.toml");
+    let render = |extra: &[&str]| {
+        let mut args = vec![
+            "render",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--width",
+            "40",
+            "--height",
+            "30",
+            "--json",
+        ];
+        args.extend(extra);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            !stderr(&o).contains("Mrays/s"),
+            "no summary line: {}",
+            stderr(&o)
+        );
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        j
+    };
+    let j = render(&["--stats"]);
+    let f = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("{k} in {j}"));
+    assert_eq!(
+        (j["width"].as_u64(), j["height"].as_u64()),
+        (Some(40), Some(30))
+    );
+    assert_eq!(j["backend"], "native");
+    assert!(
+        f("trace_seconds") + f("shade_seconds") <= f("tile_seconds"),
+        "{j}"
+    );
+    assert!(f("render_seconds") <= f("seconds"), "{j}");
+    let rays = &j["rays"];
+    let total: u64 = ["primary", "shadow", "secondary"]
+        .iter()
+        .map(|k| rays[k].as_u64().unwrap())
+        .sum();
+    assert_eq!(rays["primary"].as_u64(), Some(40 * 30 * 4), "{j}");
+    assert_eq!(j["stats"]["rays"].as_u64(), Some(total), "{j}");
+    assert!(image::open(&out).is_ok(), "the image is written too");
+    #[cfg(feature = "embree")]
+    {
+        let e = render(&["--backend", "embree"]);
+        assert_eq!(e["backend"], "embree");
+        assert_eq!(e["rays"]["primary"], j["rays"]["primary"]);
+        assert!(e["stats"].is_null(), "{e}");
+    }
+}
+
 /// `render --stats` counts the same rays the render traced, in a second, counted pass.
 #[test]
 fn render_stats_count_every_traced_ray() {

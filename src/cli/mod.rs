@@ -147,6 +147,13 @@ pub struct RenderArgs {
     /// active lanes per node visit (native backend; the timed render pays nothing).
     #[arg(long)]
     pub stats: bool,
+    /// Print one JSON object on standard output instead of the summary line: output,
+    /// backend, width, height, spp, depth, triangles, seconds (the whole command),
+    /// load_seconds, build_seconds, render_seconds, tile_seconds (summed over the
+    /// threads) with its parts trace_seconds and shade_seconds, rays {primary, shadow,
+    /// secondary}, mrays_per_s, nonfinite, and with --stats the counters (stats).
+    #[arg(long)]
+    pub json: bool,
     #[command(flatten)]
     pub load: LoadArgs,
 }
@@ -360,6 +367,8 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     let build = tb.elapsed().as_secs_f64();
     let (film, st) = render(&scene, accel, &o);
     film.save(&a.output).map_err(CliError::runtime)?;
+    // The whole command's time, before the counting pass of --stats.
+    let whole = t0.elapsed().as_secs_f64();
     let stats = if let (true, Some(native)) = (a.stats, built.native()) {
         let counting = crate::accel::backends::native::Counting::new(native);
         let quiet = RenderOptions {
@@ -376,6 +385,32 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     if st.nonfinite > 0 {
         eprintln!("warning: {} NaN or infinite contributions were kept out of the image (a bug: please report the scene)", st.nonfinite);
     }
+    if a.json {
+        let mut j = serde_json::json!({
+            "output": a.output.display().to_string(),
+            "backend": accel.name(),
+            "width": o.width,
+            "height": o.height,
+            "spp": o.spp,
+            "depth": o.max_depth,
+            "triangles": tris.len(),
+            "seconds": whole,
+            "load_seconds": tb.duration_since(t0).as_secs_f64(),
+            "build_seconds": build,
+            "render_seconds": st.seconds,
+            "tile_seconds": st.tile_seconds,
+            "trace_seconds": st.trace_seconds,
+            "shade_seconds": st.shade_seconds,
+            "rays": {"primary": st.primary, "shadow": st.shadow, "secondary": st.secondary},
+            "mrays_per_s": st.total() as f64 / st.seconds.max(1e-12) / 1e6,
+            "nonfinite": st.nonfinite,
+        });
+        if let Some(s) = &stats {
+            j["stats"] = serde_json::to_value(s).expect("plain numbers");
+        }
+        println!("{j}");
+        return Ok(());
+    }
     if !a.quiet {
         eprintln!(
             "{}: {}x{} spp {} depth {} [{}] in {:.2} s (load {:.2} s, build {:.3} s, {} triangles; render {:.2} s, {:.0} % of it tracing, {:.0} % shading); rays: {} primary, {} shadow, {} secondary; {:.2} Mrays/s",
@@ -385,7 +420,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             o.spp,
             o.max_depth,
             accel.name(),
-            t0.elapsed().as_secs_f64(),
+            whole,
             tb.duration_since(t0).as_secs_f64(),
             build,
             tris.len(),
