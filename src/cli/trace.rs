@@ -433,12 +433,7 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
             j["stats"] = serde_json::to_value(s).expect("plain numbers");
         }
         if let Some(p) = &phases {
-            j["build_phases"] = p
-                .seconds()
-                .into_iter()
-                .map(|(k, s)| (k.to_string(), s.into()))
-                .collect::<serde_json::Map<_, _>>()
-                .into();
+            j["build_phases"] = serde_json::to_value(p).expect("plain numbers");
         }
         if scene.refines() {
             j["refined"] = refined.into();
