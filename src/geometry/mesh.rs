@@ -96,8 +96,8 @@ impl TriMesh {
     /// Area-weighted average of face normals at each vertex, welding by exact position so
     /// that patch seams share their normals.
     pub fn average_normals(&mut self) {
-        // Fx hashing and one allocation: SipHash and the table's regrowth were 0.79 s of
-        // the 4.2 M-triangle teapot OBJ's 2.6-3.5 s parse (0.2 s now).
+        // Fx hashing and one allocation: with SipHash and the table's regrowth the weld
+        // took 0.65-0.79 s of the 4.2 M-triangle teapot OBJ's parse, 0.45-0.62 s now.
         let mut weld: FxHashMap<[u32; 3], usize> = FxHashMap::default();
         weld.reserve(self.positions.len());
         let key = |p: Vec3| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
