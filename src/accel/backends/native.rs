@@ -154,6 +154,7 @@ impl NativeIntersector {
                 }
             }
             TraceMode::Packets => {
+                let switch = packet::switch_for(self.tree_bytes());
                 for start in (0..rays.len()).step_by(LANES) {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
@@ -165,7 +166,7 @@ impl NativeIntersector {
                             wide: &self.wide,
                             wide_of: &self.wide_of,
                         };
-                        packet::intersect_hybrid(&self.bvh, Some((hand, packet::SWITCH)), &p, stats)
+                        packet::intersect_hybrid(&self.bvh, Some((hand, switch)), &p, stats)
                     };
                     let (u, v) = self.refine_packet(&p, &h);
                     for l in 0..n {

@@ -205,7 +205,7 @@ fn hybrid_packets_find_the_hits_of_plain_packets() {
         let n = (rays.len() - start).min(LANES);
         let p = Packet::load(&rays, start, n);
         let plain = packet::intersect(&acc.bvh, &p, &mut NoStats);
-        for switch in [LANES as u32, 4, 1] {
+        for switch in [LANES as u32, 4, 2, 1] {
             let h = packet::intersect_hybrid(&acc.bvh, Some((hand, switch)), &p, &mut NoStats);
             for l in 0..n {
                 assert_eq!(

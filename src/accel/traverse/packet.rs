@@ -175,6 +175,26 @@ pub struct Handover<'a> {
 /// (figures: docs/PERFORMANCE.md, "Packet hand-over").
 pub const SWITCH: u32 = 1;
 
+/// On trees of at least this many bytes (wide nodes and triangle blocks: more than this
+/// machine's 32 MiB L3) a packet hands over at [`SWITCH_LARGE`] lanes instead.
+pub const SWITCH_LARGE_MIN_BYTES: usize = 32 << 20;
+
+/// The hand-over on large trees: two lanes. AVX2, one thread, kernel loops of both at once
+/// (cores swapped), teapot at 1 M triangles (58 MB of tree): gens 2-4 wavefront
+/// 0.98-1.06× (median 1.04 of six), reflection packets 0.92-1.07× (1.05); refraction
+/// level. At 262 k (14.6 MB, in the L3) two lanes cost reflection 0.95-1.00× and gens 2-4
+/// 0.93-1.05×, so smaller trees keep [`SWITCH`].
+pub const SWITCH_LARGE: u32 = 2;
+
+/// The hand-over threshold for a tree of `tree_bytes` (wide nodes and triangle blocks).
+pub fn switch_for(tree_bytes: usize) -> u32 {
+    if tree_bytes >= SWITCH_LARGE_MIN_BYTES {
+        SWITCH_LARGE
+    } else {
+        SWITCH
+    }
+}
+
 /// Nearest hits of the packet.
 pub fn intersect<S: Stats>(bvh: &Bvh, p: &Packet, stats: &mut S) -> PacketHits {
     intersect_hybrid(bvh, None, p, stats)
