@@ -110,54 +110,83 @@ const ONE: u8 = 0;
 
 impl Plan {
     fn new(nodes: &[Node]) -> Self {
+        match Self::descending(nodes) {
+            Some(pad) => Self::sweep(nodes, (0..nodes.len()).rev().filter(|&i| Some(i) != pad)),
+            None => Self::sweep(nodes, preorder(nodes).into_iter().rev()),
+        }
+    }
+
+    /// Whether every inner node's children lie after it, so that a sweep from the last
+    /// index down visits children before parents: true of a depth-first tree
+    /// (`bvh::depth_first`, the layout every build ends with), whose node 1 is the pad of
+    /// the pair alignment, which no node points to. `Some(pad)` then (`None` inside: a lone
+    /// root), `None` for any other tree, which takes an explicit post-order. On the 1 M
+    /// teapot the sweep took the plan from 22-42 ms to 6-12 ms: the post-order's stack walk
+    /// and its 2.7 MB list are gone, and the costs of a node's children are read once.
+    fn descending(nodes: &[Node]) -> Option<Option<usize>> {
+        let pad = (nodes.len() > 1).then_some(1);
+        let ok = nodes
+            .iter()
+            .enumerate()
+            .all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || Some(i) == pad);
+        ok.then_some(pad)
+    }
+
+    /// The plan from the nodes' costs, children before parents (`order`).
+    fn sweep(nodes: &[Node], order: impl Iterator<Item = usize>) -> Self {
         let n = nodes.len();
         let mut p = Plan {
             best: vec![[f32::INFINITY; WIDTH + 1]; n],
             split: vec![[ONE; WIDTH + 1]; n],
             inner: vec![0; n],
         };
-        // Post-order without recursion: children before parents.
-        let mut order = Vec::with_capacity(n);
-        let mut stack = vec![0usize];
-        while let Some(i) = stack.pop() {
-            order.push(i);
-            if !nodes[i].is_leaf() {
-                stack.push(nodes[i].first as usize);
-                stack.push(nodes[i].first as usize + 1);
-            }
-        }
-        for &i in order.iter().rev() {
-            let node = &nodes[i];
-            let area = half_area(node).max(0.0);
-            if node.is_leaf() {
-                p.best[i] = [area * C_LEAF; WIDTH + 1];
-                continue;
-            }
-            let (l, r) = (node.first as usize, node.first as usize + 1);
-            // Children spread over at most j slots: the cheapest division of j.
-            let spread = |p: &Plan, j: usize| -> (f32, u8) {
-                (1..j)
-                    .map(|k| (p.best[l][k] + p.best[r][j - k], k as u8))
-                    .fold((f32::INFINITY, 1), |a, b| if b.0 < a.0 { b } else { a })
-            };
-            let (c8, k8) = spread(&p, WIDTH);
-            p.inner[i] = k8;
-            let one = area * C_NODE + c8;
-            p.best[i][1] = one;
-            for j in 2..=WIDTH {
-                let (c, k) = spread(&p, j);
-                (p.best[i][j], p.split[i][j]) = if c < one { (c, k) } else { (one, ONE) };
-            }
+        for i in order {
+            p.visit(nodes, i);
         }
         p
     }
 
+    /// The costs of node `i` once its children's are known.
+    #[inline(always)]
+    fn visit(&mut self, nodes: &[Node], i: usize) {
+        let node = &nodes[i];
+        let area = half_area(node).max(0.0);
+        if node.is_leaf() {
+            self.best[i] = [area * C_LEAF; WIDTH + 1];
+            return;
+        }
+        let (l, r) = (node.first as usize, node.first as usize + 1);
+        let (bl, br) = (self.best[l], self.best[r]);
+        // Children spread over at most j slots: the cheapest division of j.
+        let spread = |j: usize| -> (f32, u8) {
+            let mut m = (f32::INFINITY, 1u8);
+            for k in 1..j {
+                let c = bl[k] + br[j - k];
+                if c < m.0 {
+                    m = (c, k as u8);
+                }
+            }
+            m
+        };
+        let (c8, k8) = spread(WIDTH);
+        self.inner[i] = k8;
+        let one = area * C_NODE + c8;
+        let (best, split) = (&mut self.best[i], &mut self.split[i]);
+        best[1] = one;
+        for j in 2..WIDTH {
+            let (c, k) = spread(j);
+            (best[j], split[j]) = if c < one { (c, k) } else { (one, ONE) };
+        }
+        (best[WIDTH], split[WIDTH]) = if c8 < one { (c8, k8) } else { (one, ONE) };
+    }
+
     /// The BVH2 nodes that fill the slots of node `i`'s subtree held in at most `j` slots:
     /// leaves, and inner nodes that become wide nodes of their own.
-    fn slots(&self, nodes: &[Node], i: usize, j: usize, out: &mut Vec<usize>) {
+    fn slots(&self, nodes: &[Node], i: usize, j: usize, out: &mut Slots) {
         let k = self.split[i][j] as usize;
         if nodes[i].is_leaf() || j == 1 || k == ONE as usize {
-            out.push(i);
+            out.0[out.1] = i;
+            out.1 += 1;
             return;
         }
         let f = nodes[i].first as usize;
@@ -166,10 +195,11 @@ impl Plan {
     }
 
     /// The slots of inner node `i` as a wide node.
-    fn children(&self, nodes: &[Node], i: usize) -> Vec<usize> {
-        let mut out = Vec::with_capacity(WIDTH);
+    fn children(&self, nodes: &[Node], i: usize) -> Slots {
+        let mut out = ([0; WIDTH], 0);
         if nodes[i].is_leaf() {
-            out.push(i);
+            out.0[0] = i;
+            out.1 = 1;
             return out;
         }
         let (f, k) = (nodes[i].first as usize, self.inner[i] as usize);
@@ -178,6 +208,23 @@ impl Plan {
         out
     }
 }
+
+/// The nodes reachable from the root in preorder (a parent before its children).
+fn preorder(nodes: &[Node]) -> Vec<usize> {
+    let mut order = Vec::with_capacity(nodes.len());
+    let mut stack = vec![0usize];
+    while let Some(i) = stack.pop() {
+        order.push(i);
+        if !nodes[i].is_leaf() {
+            stack.push(nodes[i].first as usize);
+            stack.push(nodes[i].first as usize + 1);
+        }
+    }
+    order
+}
+
+/// A wide node's children as BVH2 nodes: the first `.1` of `.0`.
+type Slots = ([usize; WIDTH], usize);
 
 /// [`collapse`], and for every BVH2 node the wide node that covers exactly its subtree
 /// ([`EMPTY`] for the BVH2 nodes folded into a wide node's interior): where a packet may
@@ -197,10 +244,9 @@ pub fn collapse_mapped(bvh: &Bvh) -> (Vec<WideNode>, Vec<u32>) {
     let mut out = vec![WideNode::empty()];
     let mut work = vec![(0usize, 0usize)]; // (wide index, bvh2 node)
     while let Some((wi, ni)) = work.pop() {
-        let kids = plan.children(nodes, ni);
-        debug_assert!(kids.len() <= WIDTH);
+        let (kids, len) = plan.children(nodes, ni);
         let mut w = WideNode::empty();
-        for (s, &k) in kids.iter().enumerate() {
+        for (s, &k) in kids[..len].iter().enumerate() {
             let c = &nodes[k];
             if c.min[0] > c.max[0] {
                 continue; // an empty tree
@@ -230,6 +276,37 @@ mod tests {
     use super::*;
     use crate::accel::build::bvh::BuildQuality;
     use glam::Vec3;
+
+    /// The sweep down the indices of a depth-first tree plans exactly what the explicit
+    /// order does, and such a tree is what a build leaves.
+    #[test]
+    fn descending_sweep_plans_as_the_explicit_order() {
+        let mut r = crate::math::rng::SplitMix(21);
+        for n in [1usize, 2, 9, 700, 6000] {
+            let tris: Vec<[Vec3; 3]> = (0..n)
+                .map(|_| {
+                    let c = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 30.0;
+                    [c, c + Vec3::X * 0.2, c + Vec3::Z * 0.3]
+                })
+                .collect();
+            let bvh = Bvh::build(&tris, BuildQuality::Fast).unwrap();
+            let pad = Plan::descending(&bvh.nodes).expect("a build leaves a depth-first tree");
+            let a = Plan::sweep(
+                &bvh.nodes,
+                (0..bvh.nodes.len()).rev().filter(|&i| Some(i) != pad),
+            );
+            let b = Plan::sweep(&bvh.nodes, preorder(&bvh.nodes).into_iter().rev());
+            for i in preorder(&bvh.nodes) {
+                assert_eq!(
+                    a.best[i].map(f32::to_bits),
+                    b.best[i].map(f32::to_bits),
+                    "n {n} node {i}"
+                );
+                assert_eq!(a.split[i], b.split[i], "n {n} node {i}");
+                assert_eq!(a.inner[i], b.inner[i], "n {n} node {i}");
+            }
+        }
+    }
 
     #[test]
     fn collapse_keeps_every_leaf_once() {
