@@ -310,19 +310,16 @@ impl Bvh {
             }
         };
         let tl = Instant::now();
-        let mut depth = tree_depth(&nodes);
-        let (mut nodes, mut leaves) = depth_first_leaves(depth_first(&nodes));
-        if depth > MAX_DEPTH {
-            // PLOC chains coincident primitives; a median split bounds the depth by log2 n.
-            order = keep.clone();
-            let median = median_build(tris, &mut order);
-            depth = tree_depth(&median);
-            if depth > MAX_DEPTH {
-                return Err(BuildError::TooDeep(depth));
+        let (nodes, leaves, depth) = match laid_out(&nodes) {
+            Ok(laid) => laid,
+            Err(_) => {
+                // PLOC chains coincident primitives; a median split bounds the depth by
+                // log2 n.
+                order = keep.clone();
+                let median = median_build(tris, &mut order);
+                laid_out(&median).map_err(BuildError::TooDeep)?
             }
-            (nodes, leaves) = depth_first_leaves(depth_first(&median));
-        }
-        let nodes = Nodes::pair_aligned(nodes);
+        };
         phases.layout += tl.elapsed();
         let tb = Instant::now();
         let leaves: Vec<&[u32]> = leaves
@@ -702,41 +699,53 @@ fn append_part(out: &mut Vec<Node>, order: &mut Vec<u32>, nodes: &[Node], part: 
     shift(nodes[0])
 }
 
-/// The leaves of a depth-first tree ([`depth_first`]) in left-first preorder, each given
-/// its block's first row; returns the tree and each leaf's former `(first, count)`.
-fn depth_first_leaves(mut nodes: Vec<Node>) -> (Vec<Node>, Vec<(u32, u32)>) {
-    let mut leaves = Vec::new();
-    let (mut stack, lone_root) = (vec![0usize], nodes.len() == 1);
-    while let Some(i) = stack.pop() {
-        let n = &mut nodes[i];
-        if n.is_leaf() {
-            leaves.push((n.first, n.count));
-            n.first = ((leaves.len() - 1) * BLOCK) as u32;
-        } else if !lone_root {
-            stack.push(n.first as usize + 1);
-            stack.push(n.first as usize);
-        }
-    }
-    (nodes, leaves)
-}
+/// A laid-out tree, its leaves' former `(first, count)` and its depth ([`laid_out`]).
+type LaidOut = (Nodes, Vec<(u32, u32)>, usize);
 
-/// The tree re-laid in depth-first order (left subtree first), sibling pairs kept together
-/// from index 1 on: a subtree's nodes lie together in memory. Leaves keep their `first`.
-fn depth_first(nodes: &[Node]) -> Vec<Node> {
-    let mut out = Vec::with_capacity(nodes.len());
-    out.push(nodes[0]);
-    let mut stack = vec![(0usize, 0usize)]; // (old index, new index)
-    while let Some((o, n)) = stack.pop() {
-        if nodes[o].is_leaf() || nodes.len() == 1 {
-            continue;
+/// The tree re-laid in depth-first order (left subtree first) straight into pair-aligned
+/// storage ([`Nodes`]: the root, the pad, then each sibling pair in the order the walk
+/// meets it, so a subtree's nodes lie together in memory and every inner node's pair lies
+/// after it), each leaf given its block's first row in the same left-first preorder; with
+/// each leaf's former `(first, count)` and the tree's depth (the root is level 1). One walk
+/// instead of four (depth, layout, leaf numbering, pair alignment): 1 M teapot, the layout
+/// phase 10-16 ms → 5-9 ms (four rounds). `Err(depth)` past [`MAX_DEPTH`] levels, where
+/// the walk stops.
+fn laid_out(nodes: &[Node]) -> Result<LaidOut, usize> {
+    let pad = Node {
+        min: [f32::INFINITY; 3],
+        max: [f32::NEG_INFINITY; 3],
+        first: 0,
+        count: 0,
+    };
+    let mut pairs = Vec::with_capacity(nodes.len() / 2 + 1);
+    pairs.push(NodePair([nodes[0], pad]));
+    let mut leaves = Vec::new();
+    let mut depth = 0;
+    // A lone root (a leaf, or the empty tree's empty box) has no child pair to follow.
+    let lone_root = nodes.len() == 1;
+    let mut stack = vec![(0usize, 0usize, 1usize)]; // (old index, new index, level)
+    while let Some((o, n, d)) = stack.pop() {
+        if d > MAX_DEPTH {
+            return Err(d);
         }
-        let (f, nf) = (nodes[o].first as usize, out.len());
-        out.extend_from_slice(&nodes[f..f + 2]);
-        out[n].first = nf as u32;
-        stack.push((f + 1, nf + 1));
-        stack.push((f, nf));
+        depth = depth.max(d);
+        let node = &nodes[o];
+        let first = if node.is_leaf() {
+            leaves.push((node.first, node.count));
+            ((leaves.len() - 1) * BLOCK) as u32
+        } else if !lone_root {
+            let (f, nf) = (node.first as usize, 2 * pairs.len());
+            pairs.push(NodePair([nodes[f], nodes[f + 1]]));
+            stack.push((f + 1, nf + 1, d + 1));
+            stack.push((f, nf, d + 1));
+            nf as u32
+        } else {
+            continue;
+        };
+        pairs[n / 2].0[n % 2].first = first;
     }
-    out
+    let len = 2 * pairs.len();
+    Ok((Nodes { pairs, len }, leaves, depth))
 }
 
 /// Top-down build splitting at the centroid median of the widest axis (ties broken by
@@ -791,20 +800,6 @@ fn median_build(tris: &[[Vec3; 3]], order: &mut [u32]) -> Vec<Node> {
         work.push((first + 1, mid, hi));
     }
     nodes
-}
-
-fn tree_depth(nodes: &[Node]) -> usize {
-    let mut max = 0;
-    let mut stack = vec![(0usize, 1usize)];
-    while let Some((i, d)) = stack.pop() {
-        max = max.max(d);
-        let n = &nodes[i];
-        if !n.is_leaf() && d <= MAX_DEPTH {
-            stack.push((n.first as usize, d + 1));
-            stack.push((n.first as usize + 1, d + 1));
-        }
-    }
-    max
 }
 
 #[cfg(test)]
@@ -1126,6 +1121,72 @@ mod tests {
                     && x.first == y.first
                     && x.count == y.count));
         }
+    }
+
+    /// `laid_out` of a tree whose sibling pairs are shuffled in memory gives back the
+    /// build's own layout node for node, its leaves numbered as the build numbered them;
+    /// past `MAX_DEPTH` levels it stops with the depth.
+    #[test]
+    fn laid_out_restores_the_depth_first_layout_of_any_pair_order() {
+        let bvh = Bvh::build(&soup(3000), BuildQuality::Fast).unwrap();
+        let flat: Vec<Node> = bvh.nodes.to_vec();
+        // Pairs from index 2 on, moved to a pseudo-random order (the pad stays at 1).
+        let pairs = (flat.len() - 2) / 2;
+        let mut perm: Vec<usize> = (0..pairs).collect();
+        let mut r = crate::math::rng::SplitMix(77);
+        for i in (1..pairs).rev() {
+            perm.swap(i, (r.next_f32() * (i + 1) as f32) as usize % (i + 1));
+        }
+        let at = |old: u32| (2 + 2 * perm[(old as usize - 2) / 2]) as u32 + (old % 2);
+        let mut shuffled = flat.clone();
+        for (old, n) in flat.iter().enumerate().skip(2) {
+            shuffled[at(old as u32) as usize] = *n;
+        }
+        for n in shuffled.iter_mut().filter(|n| !n.is_leaf()) {
+            if n.first >= 2 {
+                n.first = at(n.first);
+            }
+        }
+        assert_ne!(
+            shuffled.iter().map(|n| n.first).collect::<Vec<_>>(),
+            flat.iter().map(|n| n.first).collect::<Vec<_>>()
+        );
+        let (nodes, leaves, depth) = laid_out(&shuffled).unwrap();
+        assert_eq!(depth, bvh.depth);
+        assert_eq!(nodes.len(), flat.len());
+        let key = |n: &Node| {
+            (
+                n.min.map(f32::to_bits),
+                n.max.map(f32::to_bits),
+                n.first,
+                n.count,
+            )
+        };
+        for (i, (a, b)) in nodes.iter().zip(&flat).enumerate().filter(|&(i, _)| i != 1) {
+            assert_eq!(key(a), key(b), "node {i}");
+        }
+        for (k, &(first, count)) in leaves.iter().enumerate() {
+            assert_eq!(first as usize, k * BLOCK, "leaf {k}");
+            assert!((1..=BLOCK as u32).contains(&count));
+        }
+        // A chain one level deeper than the walks allow.
+        let chain: Vec<Node> = (0..2 * MAX_DEPTH + 1)
+            .map(|i| Node {
+                min: [0.0; 3],
+                max: [1.0; 3],
+                first: if i % 2 == 0 && i + 2 < 2 * MAX_DEPTH + 1 {
+                    i as u32 + 1
+                } else {
+                    0
+                },
+                count: if i % 2 == 0 && i + 2 < 2 * MAX_DEPTH + 1 {
+                    0
+                } else {
+                    1
+                },
+            })
+            .collect();
+        assert_eq!(laid_out(&chain).err(), Some(MAX_DEPTH + 1));
     }
 
     #[test]
