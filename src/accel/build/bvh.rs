@@ -38,41 +38,24 @@ struct NodePair([Node; 2]);
 /// The BVH2 nodes in 64-byte-aligned storage, read as a `[Node]` slice.
 ///
 /// Invariant: node 0 is the root and node 1 an unused pad, so that every sibling pair
-/// `(first, first + 1)` starts at an even index and shares one cache line. (obvhs puts
-/// pairs at odd indices: every child-box fetch of a walk then touched two lines.)
+/// `(first, first + 1)` starts at an even index and shares one cache line (obvhs puts
+/// pairs at odd indices: every child-box fetch of a walk then touched two lines); and the
+/// layout is depth first, every inner node's pair after it, so a sweep down the indices
+/// meets children before parents. [`laid_out`] is the one constructor.
 #[derive(Clone, Debug, Default)]
 pub struct Nodes {
     pairs: Vec<NodePair>,
     len: usize,
 }
 
-impl Nodes {
-    /// Stores a tree whose root is node 0 and whose sibling pairs start at odd indices
-    /// (obvhs' layout, and [`median_build`]'s): a pad goes in after the root, and every
-    /// inner node's `first` moves up by one.
-    fn pair_aligned(mut nodes: Vec<Node>) -> Nodes {
-        // A lone root (a leaf, or the empty tree's empty box) has no children to move.
-        if nodes.len() > 1 {
-            for n in nodes.iter_mut().filter(|n| !n.is_leaf()) {
-                debug_assert!(n.first % 2 == 1, "sibling pairs start at odd indices");
-                n.first += 1;
-            }
-        }
-        let pad = Node {
-            min: [f32::INFINITY; 3],
-            max: [f32::NEG_INFINITY; 3],
-            first: 0,
-            count: 0,
-        };
-        nodes.insert(1.min(nodes.len()), pad);
-        let len = nodes.len();
-        let pairs = nodes
-            .chunks(2)
-            .map(|c| NodePair([c[0], c.get(1).copied().unwrap_or_default()]))
-            .collect();
-        Nodes { pairs, len }
-    }
-}
+/// An inverted box that no ray meets and no node points to: the pad after the root, and
+/// the root of the empty tree.
+const EMPTY_BOX: Node = Node {
+    min: [f32::INFINITY; 3],
+    max: [f32::NEG_INFINITY; 3],
+    first: 0,
+    count: 0,
+};
 
 impl std::ops::Deref for Nodes {
     type Target = [Node];
@@ -270,13 +253,9 @@ impl Bvh {
             .collect();
         phases.filter = start.elapsed();
         if keep.is_empty() {
+            let (nodes, _, _) = laid_out(&[EMPTY_BOX]).expect("a lone root is one level");
             return Ok(Bvh {
-                nodes: Nodes::pair_aligned(vec![Node {
-                    min: [f32::INFINITY; 3],
-                    max: [f32::NEG_INFINITY; 3],
-                    first: 0,
-                    count: 0,
-                }]),
+                nodes,
                 tris: TriangleSoa::default(),
                 depth: 1,
                 build_time: start.elapsed(),
@@ -711,14 +690,8 @@ type LaidOut = (Nodes, Vec<(u32, u32)>, usize);
 /// phase 10-16 ms → 5-9 ms (four rounds). `Err(depth)` past [`MAX_DEPTH`] levels, where
 /// the walk stops.
 fn laid_out(nodes: &[Node]) -> Result<LaidOut, usize> {
-    let pad = Node {
-        min: [f32::INFINITY; 3],
-        max: [f32::NEG_INFINITY; 3],
-        first: 0,
-        count: 0,
-    };
     let mut pairs = Vec::with_capacity(nodes.len() / 2 + 1);
-    pairs.push(NodePair([nodes[0], pad]));
+    pairs.push(NodePair([nodes[0], EMPTY_BOX]));
     let mut leaves = Vec::new();
     let mut depth = 0;
     // A lone root (a leaf, or the empty tree's empty box) has no child pair to follow.

@@ -109,27 +109,17 @@ struct Plan {
 const ONE: u8 = 0;
 
 impl Plan {
+    /// The plan of a built tree: a sweep from the last index down visits children before
+    /// parents (the depth-first layout of [`crate::accel::build::bvh::Nodes`]), skipping
+    /// node 1, the pad. On the 1 M teapot the sweep took the plan from 22-42 ms to 6-12
+    /// ms against an explicit post-order: its stack walk and 2.7 MB list are gone, and a
+    /// node reads its children's costs once.
     fn new(nodes: &[Node]) -> Self {
-        match Self::descending(nodes) {
-            Some(pad) => Self::sweep(nodes, (0..nodes.len()).rev().filter(|&i| Some(i) != pad)),
-            None => Self::sweep(nodes, preorder(nodes).into_iter().rev()),
-        }
-    }
-
-    /// Whether every inner node's children lie after it, so that a sweep from the last
-    /// index down visits children before parents: true of a depth-first tree
-    /// (`bvh::depth_first`, the layout every build ends with), whose node 1 is the pad of
-    /// the pair alignment, which no node points to. `Some(pad)` then (`None` inside: a lone
-    /// root), `None` for any other tree, which takes an explicit post-order. On the 1 M
-    /// teapot the sweep took the plan from 22-42 ms to 6-12 ms: the post-order's stack walk
-    /// and its 2.7 MB list are gone, and the costs of a node's children are read once.
-    fn descending(nodes: &[Node]) -> Option<Option<usize>> {
-        let pad = (nodes.len() > 1).then_some(1);
-        let ok = nodes
+        debug_assert!(nodes
             .iter()
             .enumerate()
-            .all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || Some(i) == pad);
-        ok.then_some(pad)
+            .all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || i == 1));
+        Self::sweep(nodes, (0..nodes.len()).rev().filter(|&i| i != 1))
     }
 
     /// The plan from the nodes' costs, children before parents (`order`).
@@ -209,20 +199,6 @@ impl Plan {
     }
 }
 
-/// The nodes reachable from the root in preorder (a parent before its children).
-fn preorder(nodes: &[Node]) -> Vec<usize> {
-    let mut order = Vec::with_capacity(nodes.len());
-    let mut stack = vec![0usize];
-    while let Some(i) = stack.pop() {
-        order.push(i);
-        if !nodes[i].is_leaf() {
-            stack.push(nodes[i].first as usize);
-            stack.push(nodes[i].first as usize + 1);
-        }
-    }
-    order
-}
-
 /// A wide node's children as BVH2 nodes: the first `.1` of `.0`.
 type Slots = ([usize; WIDTH], usize);
 
@@ -277,6 +253,20 @@ mod tests {
     use crate::accel::build::bvh::BuildQuality;
     use glam::Vec3;
 
+    /// The nodes reachable from the root in preorder (a parent before its children).
+    fn preorder(nodes: &[Node]) -> Vec<usize> {
+        let mut order = Vec::with_capacity(nodes.len());
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            order.push(i);
+            if !nodes[i].is_leaf() {
+                stack.push(nodes[i].first as usize);
+                stack.push(nodes[i].first as usize + 1);
+            }
+        }
+        order
+    }
+
     /// The sweep down the indices of a depth-first tree plans exactly what the explicit
     /// order does, and such a tree is what a build leaves.
     #[test]
@@ -290,11 +280,11 @@ mod tests {
                 })
                 .collect();
             let bvh = Bvh::build(&tris, BuildQuality::Fast).unwrap();
-            let pad = Plan::descending(&bvh.nodes).expect("a build leaves a depth-first tree");
-            let a = Plan::sweep(
-                &bvh.nodes,
-                (0..bvh.nodes.len()).rev().filter(|&i| Some(i) != pad),
-            );
+            let mut descending = bvh.nodes.iter().enumerate();
+            let descending =
+                descending.all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || i == 1);
+            assert!(descending, "n {n}: a build leaves a depth-first tree");
+            let a = Plan::new(&bvh.nodes);
             let b = Plan::sweep(&bvh.nodes, preorder(&bvh.nodes).into_iter().rev());
             for i in preorder(&bvh.nodes) {
                 assert_eq!(
