@@ -5,6 +5,7 @@
 //! secondary directions; the wavefront decides which rays to trace.
 
 use crate::accel::{Hit, Ray};
+use crate::math::lanes::{bits, F32s, Vec3s, LANES};
 use crate::math::optics::{reflect, refract, schlick};
 use crate::scene::{Material, Scene};
 use glam::Vec3;
@@ -125,6 +126,205 @@ pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3)
     (m.kd * ndl * color + Vec3::splat(spec)) * light
 }
 
+/// What the direct term of one hit needs, queued by the shading stage for [`direct_lanes`]:
+/// the shadow rays' origin, the frame, the unit direction to the viewer, the surface colour,
+/// the path weight, the material's `kd`, `ks` and `n`, and the pixel.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LitHit {
+    pub origin: Vec3,
+    pub ng: Vec3,
+    pub ns: Vec3,
+    pub v: Vec3,
+    pub color: Vec3,
+    pub weight: Vec3,
+    pub kd: f32,
+    pub ks: f32,
+    pub shininess: f32,
+    pub pixel: u32,
+}
+
+/// Up to [`LANES`] [`LitHit`]s, column by column: pushing a hit is one store a field, and
+/// [`LitBlock::lanes`] one load a field (a block of records gathered lane by lane cost
+/// 46 instructions a hit).
+#[derive(Clone, Debug, Default)]
+pub struct LitBlock {
+    /// Lane `j` of each column is a field of hit `j`, in [`LitHit`]'s order: origin,
+    /// ng, ns, v, color and weight (x, y, z each), then kd, ks and shininess.
+    cols: [[f32; LANES]; 21],
+    pixel: [u32; LANES],
+    len: usize,
+}
+
+impl LitBlock {
+    /// Appends a hit; returns `true` when the block is full.
+    #[inline]
+    pub fn push(&mut self, h: &LitHit) -> bool {
+        let j = self.len;
+        let fields = [
+            h.origin.x,
+            h.origin.y,
+            h.origin.z,
+            h.ng.x,
+            h.ng.y,
+            h.ng.z,
+            h.ns.x,
+            h.ns.y,
+            h.ns.z,
+            h.v.x,
+            h.v.y,
+            h.v.z,
+            h.color.x,
+            h.color.y,
+            h.color.z,
+            h.weight.x,
+            h.weight.y,
+            h.weight.z,
+            h.kd,
+            h.ks,
+            h.shininess,
+        ];
+        for (c, f) in self.cols.iter_mut().zip(fields) {
+            c[j] = f;
+        }
+        self.pixel[j] = h.pixel;
+        self.len += 1;
+        self.len == LANES
+    }
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+    /// Shadow-ray origin of hit `j`.
+    #[inline]
+    pub fn origin(&self, j: usize) -> Vec3 {
+        Vec3::new(self.cols[0][j], self.cols[1][j], self.cols[2][j])
+    }
+    #[inline]
+    pub fn pixel(&self, j: usize) -> u32 {
+        self.pixel[j]
+    }
+    /// The block in lanes; the lanes past its length hold whatever an earlier block left
+    /// there and are not `filled`.
+    #[inline]
+    pub fn lanes(&self) -> LitLanes {
+        let c = |i: usize| F32s::new(self.cols[i]);
+        let v = |i: usize| Vec3s::new(c(i), c(i + 1), c(i + 2));
+        LitLanes {
+            origin: v(0),
+            ng: v(3),
+            ns: v(6),
+            v: v(9),
+            color: v(12),
+            weight: v(15),
+            kd: c(18),
+            ks: c(19),
+            shininess: c(20),
+            filled: ((1u64 << self.len) - 1) as u32,
+        }
+    }
+}
+
+/// A [`LitBlock`] in lanes: lane `j` is its hit `j`.
+pub struct LitLanes {
+    origin: Vec3s,
+    ng: Vec3s,
+    ns: Vec3s,
+    v: Vec3s,
+    color: Vec3s,
+    weight: Vec3s,
+    kd: F32s,
+    ks: F32s,
+    shininess: F32s,
+    /// Bit `j` set for the lanes that hold a hit.
+    filled: u32,
+}
+
+/// The lit terms of one light for a block of hits: `weight · direct` per lane, the lanes
+/// whose shadow ray is to be traced, and the lanes whose term is not finite (dropped).
+pub struct LightLanes {
+    pub radiance: Vec3s,
+    pub queued: u32,
+    pub nonfinite: u32,
+}
+
+/// `glam`'s `Vec3::dot` lane by lane: `(x·x' + y·y') + z·z'`, no fused multiply-add
+/// (`Vec3s::dot` fuses, and would not give the scalar path's bits).
+#[inline(always)]
+fn dot(a: Vec3s, b: Vec3s) -> F32s {
+    a.x * b.x + a.y * b.y + a.z * b.z
+}
+
+#[inline(always)]
+fn mul(a: Vec3s, b: Vec3s) -> Vec3s {
+    Vec3s::new(a.x * b.x, a.y * b.y, a.z * b.z)
+}
+
+#[inline(always)]
+fn finite(a: Vec3s) -> F32s {
+    a.x.is_finite() & a.y.is_finite() & a.z.is_finite()
+}
+
+/// The shading stage's light test and [`direct`] for [`LANES`] hits and one light at
+/// `pos` of colour `light`. Per lane, as the scalar stage does: the light at distance 0
+/// or at a non-finite distance is skipped, and so is a light on the far side of the
+/// geometric normal (`L·Ng ≤ 0`); a term of zero is not queued; a term whose product with
+/// the weight is not finite is dropped and counted. Lane by lane these are the scalar path's
+/// IEEE operations in its order (`direct` with `glam`'s dot, division and `powf`), so the
+/// image is bit for bit the one of the hit-by-hit loop (test); the square root, the three
+/// divisions and the dot products of eight hits run in one register each, where the scalar
+/// loop waited on each hit's chain of them.
+pub fn direct_lanes(h: &LitLanes, pos: Vec3, light: Vec3) -> LightLanes {
+    let zero = F32s::splat(0.0);
+    let to_light = Vec3s::splat(pos) - h.origin;
+    let dist = dot(to_light, to_light).sqrt();
+    let reach = dist.simd_ne(zero) & dist.is_finite();
+    let inv = Vec3s::new(to_light.x / dist, to_light.y / dist, to_light.z / dist);
+    // `!(x <= 0)`, not `x > 0`: a NaN passes on, as it does in the scalar tests.
+    let facing = !dot(inv, h.ng).simd_le(zero);
+    let ndl = dot(h.ns, inv);
+    let lit = !ndl.simd_le(zero);
+    // reflect(−l, n) = −l + 2 cos_a n with cos_a = −(n · −l).
+    let i = -inv;
+    let cos_a = -dot(h.ns, i);
+    let r = i + h.ns * (F32s::splat(2.0) * cos_a);
+    let rv = dot(r, h.v);
+    let considered = bits(reach & facing) & h.filled;
+    let (rv_a, ks_a, sh_a) = (rv.to_array(), h.ks.to_array(), h.shininess.to_array());
+    let ndl_bits = bits(lit) & considered;
+    let spec = F32s::new(std::array::from_fn(|j| {
+        let (rv, ks, n) = (rv_a[j], ks_a[j], sh_a[j]);
+        if ndl_bits >> j & 1 == 1 && ks > 0.0 && (rv > 0.0 || n <= 0.0) {
+            ks * rv.max(0.0).powf(n)
+        } else {
+            0.0
+        }
+    }));
+    let kn = h.kd * ndl;
+    let c = Vec3s::new(
+        (kn * h.color.x + spec) * F32s::splat(light.x),
+        (kn * h.color.y + spec) * F32s::splat(light.y),
+        (kn * h.color.z + spec) * F32s::splat(light.z),
+    );
+    let c = Vec3s::new(
+        lit.select(c.x, zero),
+        lit.select(c.y, zero),
+        lit.select(c.z, zero),
+    );
+    let radiance = mul(h.weight, c);
+    let zero_c = c.x.simd_eq(zero) & c.y.simd_eq(zero) & c.z.simd_eq(zero);
+    let ok = finite(radiance);
+    LightLanes {
+        radiance,
+        queued: bits(ok & !zero_c) & considered,
+        nonfinite: bits(!ok) & considered,
+    }
+}
+
 /// Secondary directions and their coefficients.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Bounce {
@@ -182,16 +382,19 @@ pub fn offset_origin(p: Vec3, n: Vec3, err: Vec3) -> Vec3 {
     // coordinate; one ulp above the plane would leave a tracer a t of ±0.
     let d = n.abs().dot(err).max(GAMMA7 * p.abs().max_element());
     let o = p + n * d;
-    let away = |x: f32, dir: f32| {
-        if dir > 0.0 {
-            x.next_up()
-        } else if dir < 0.0 {
-            x.next_down()
-        } else {
-            x
-        }
-    };
     Vec3::new(away(o.x, n.x), away(o.y, n.y), away(o.z, n.z))
+}
+
+/// `x.next_up()` where `dir > 0`, `x.next_down()` where `dir < 0`, else `x`.
+#[inline]
+fn away(x: f32, dir: f32) -> f32 {
+    if dir > 0.0 {
+        x.next_up()
+    } else if dir < 0.0 {
+        x.next_down()
+    } else {
+        x
+    }
 }
 
 #[cfg(test)]
@@ -268,6 +471,99 @@ mod tests {
         let (t, k) = b.refract.unwrap();
         assert!((k - 0.8).abs() < 1e-6);
         assert!((t.x - 1.5 * a.sin()).abs() < 1e-5);
+    }
+
+    /// The lane form of the light test and the direct term against the scalar path it
+    /// replaced (`wavefront::shade` before `direct_lanes`), bit for bit, on hits that
+    /// reach every branch: lights behind the surface, at the hit point, at infinity, lobes
+    /// facing away, zero and non-finite weights, materials with and without specular terms.
+    #[test]
+    fn direct_lanes_is_the_scalar_light_loop_bit_for_bit() {
+        let mut r = crate::math::rng::SplitMix(5);
+        let unit = |r: &mut crate::math::rng::SplitMix| {
+            Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.5, r.next_f32() - 0.5)
+                .normalize_or(Vec3::Y)
+        };
+        let (mut queued, mut dropped) = (0, 0);
+        for round in 0..4000 {
+            let n = 1 + round % LANES;
+            let block: Vec<LitHit> = (0..n)
+                .map(|_| {
+                    let ng = unit(&mut r);
+                    let ns = (ng + 0.3 * unit(&mut r)).normalize();
+                    let w = match r.next_u64() % 16 {
+                        0 => Vec3::ZERO,
+                        1 => Vec3::splat(f32::INFINITY),
+                        2 => Vec3::splat(f32::MAX),
+                        _ => Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()),
+                    };
+                    LitHit {
+                        origin: Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 4.0,
+                        ng,
+                        ns,
+                        v: unit(&mut r),
+                        color: Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()),
+                        weight: w,
+                        kd: r.next_f32(),
+                        ks: [0.0, 0.5, 1.0][(r.next_u64() % 3) as usize],
+                        shininess: [0.0, 1.0, 20.0, 200.0][(r.next_u64() % 4) as usize],
+                        pixel: 0,
+                    }
+                })
+                .collect();
+            let mut lit = LitBlock::default();
+            for h in &block {
+                lit.push(h);
+            }
+            let lanes = lit.lanes();
+            let pos = match round % 7 {
+                0 => block[0].origin,
+                1 => Vec3::splat(f32::INFINITY),
+                _ => Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 8.0 - 2.0,
+            };
+            let light = Vec3::new(0.8, 0.7, 1.0);
+            let got = direct_lanes(&lanes, pos, light);
+            for (j, h) in block.iter().enumerate() {
+                // The scalar loop of the shading stage, verbatim.
+                let m = Material {
+                    kd: h.kd,
+                    ks: h.ks,
+                    shininess: h.shininess,
+                    ..Material::default()
+                };
+                let (mut q, mut bad, mut rad) = (false, false, Vec3::ZERO);
+                let to_light = pos - h.origin;
+                let dist = to_light.length();
+                if dist != 0.0 && dist.is_finite() {
+                    let ld = to_light / dist;
+                    if ld.dot(h.ng) > 0.0 || ld.dot(h.ng).is_nan() {
+                        let c = direct(&m, h.color, h.ns, h.v, ld, light);
+                        let wc = h.weight * c;
+                        if c == Vec3::ZERO || !wc.is_finite() {
+                            bad = !wc.is_finite();
+                        } else {
+                            (q, rad) = (true, wc);
+                        }
+                    }
+                }
+                assert_eq!(got.queued >> j & 1 == 1, q, "round {round} lane {j}");
+                assert_eq!(got.nonfinite >> j & 1 == 1, bad, "round {round} lane {j}");
+                if q {
+                    assert_eq!(
+                        got.radiance.lane(j).to_array().map(f32::to_bits),
+                        rad.to_array().map(f32::to_bits)
+                    );
+                }
+                queued += q as u32;
+                dropped += bad as u32;
+            }
+            assert_eq!(got.queued >> n, 0);
+            assert_eq!(got.nonfinite >> n, 0);
+        }
+        assert!(
+            queued > 1000 && dropped > 100,
+            "queued {queued}, dropped {dropped}"
+        );
     }
 
     #[test]

@@ -12,9 +12,9 @@
 
 use super::camera::{sample_offset, PinholeCamera};
 use super::film::Film;
-use super::shade::{ambient, bounce, direct, surface};
+use super::shade::{ambient, bounce, direct_lanes, surface, LightLanes, LitBlock, LitHit};
 use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
-use crate::math::lanes::{load, F32s, I32s, LANES};
+use crate::math::lanes::{bits, load, F32s, I32s, LANES};
 use crate::scene::Scene;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -275,6 +275,18 @@ struct TileQueues {
     next: PathQueue,
     shadow: ShadowQueue,
     hits: HitBatch,
+    lit: LitStage,
+}
+
+/// The hits that light can reach, [`LANES`] at a time for [`light`], and the lit terms of
+/// the block, light by light. A block is lit as soon as it is full, while its hits are in
+/// the L1 cache. (480×270 render of the recursive scene: a whole queue of 76-byte records
+/// gathered lane by lane cost 43 M instructions more than these columns, a block of them
+/// 35 M.)
+#[derive(Default)]
+struct LitStage {
+    block: LitBlock,
+    lights: Vec<LightLanes>,
 }
 
 fn render_tile(
@@ -294,6 +306,7 @@ fn render_tile(
         next,
         shadow,
         hits,
+        lit,
     } = w;
     generate(cam, t, o.width, o.spp, q);
     st.primary = q.len() as u64;
@@ -322,17 +335,12 @@ fn render_tile(
         traced += t0.elapsed();
         next.clear();
         let ts = Instant::now();
-        st.nonfinite += shade(scene, q, hits, depth < o.max_depth, &mut acc, shadow, next);
+        let recurse = depth < o.max_depth;
+        st.nonfinite += shade(scene, q, hits, recurse, &mut acc, lit, shadow, next);
         shaded += ts.elapsed();
         st.shadow += shadow.len() as u64;
         traced += trace_shadows(accel, shadow, o.mode, &mut acc);
-        // Guard: a non-finite value never reaches the framebuffer.
-        for p in acc.iter_mut() {
-            if !p.is_finite() {
-                *p = Vec3::ZERO;
-                st.nonfinite += 1;
-            }
-        }
+        st.nonfinite += guard(&mut acc);
         std::mem::swap(q, next);
     }
     let inv = 1.0 / o.spp as f32;
@@ -382,9 +390,10 @@ fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQue
 }
 
 /// Stage 3: shade every hit of the queue. Misses add `weight · background`; hits add
-/// `weight · ambient` at once, queue one shadow ray per light carrying `weight · direct`,
-/// and (when `recurse`) queue reflection/refraction rays whose weight stays above the cut.
-/// Returns the number of non-finite contributions dropped.
+/// `weight · ambient` at once, go by blocks of `lit` to [`light`] (one shadow ray per lit
+/// light into `shadow`), and (when `recurse`) queue reflection/refraction rays whose weight
+/// stays above the cut. Returns the number of non-finite contributions dropped.
+#[allow(clippy::too_many_arguments)] // the stage's queues, each its own
 #[must_use = "the count of dropped non-finite contributions feeds the render's warning"]
 fn shade(
     scene: &Scene,
@@ -392,11 +401,13 @@ fn shade(
     hits: &HitBatch,
     recurse: bool,
     acc: &mut [Vec3],
+    lit: &mut LitStage,
     shadow: &mut ShadowQueue,
     next: &mut PathQueue,
 ) -> u64 {
     let mut dropped = 0u64;
     shadow.clear();
+    lit.block.clear();
     let min_w = scene.settings.min_weight;
     for i in 0..q.len() {
         let (px, w) = (q.pixel[i], q.weight[i]);
@@ -411,23 +422,20 @@ fn shade(
         let m = &scene.materials[s.material];
         dropped += add(acc, px, w * ambient(m, s.color, scene.settings.ambient));
         let lit_origin = s.spawn_point(true);
-        for (li, l) in scene.lights.iter().enumerate() {
-            let to_light = l.position - lit_origin;
-            let dist = to_light.length();
-            if dist == 0.0 || !dist.is_finite() {
-                continue;
-            }
-            let ld = to_light / dist;
-            if ld.dot(s.ng) <= 0.0 {
-                continue;
-            }
-            let c = direct(m, s.color, s.ns, -d, ld, l.color);
-            if c == Vec3::ZERO || !(w * c).is_finite() {
-                dropped += !(w * c).is_finite() as u64;
-                continue;
-            }
-            let ray = Ray::new(lit_origin, to_light, 0.0, 1.0 - 1e-4);
-            shadow.push(li, ray, px, w * c);
+        let h = LitHit {
+            origin: lit_origin,
+            ng: s.ng,
+            ns: s.ns,
+            v: -d,
+            color: s.color,
+            weight: w,
+            kd: m.kd,
+            ks: m.ks,
+            shininess: m.shininess,
+            pixel: px,
+        };
+        if lit.block.push(&h) {
+            dropped += light(scene, lit, shadow);
         }
         if !recurse {
             continue;
@@ -451,6 +459,41 @@ fn shade(
             }
         }
     }
+    if !lit.block.is_empty() {
+        dropped += light(scene, lit, shadow);
+    }
+    dropped
+}
+
+/// Stage 3, second half: the direct light of a block of hits, the whole block at once for
+/// each light ([`direct_lanes`]), and one shadow ray per lit light carrying
+/// `weight · direct`, queued hit by hit and light by light as the hit-by-hit loop queued
+/// them, so the pixels' sums are bit for bit the same (the images of every scene in
+/// `scenes/` are byte-identical to the loop's). Empties the block; returns the number of
+/// non-finite contributions dropped.
+#[must_use = "the count of dropped non-finite contributions feeds the render's warning"]
+fn light(scene: &Scene, lit: &mut LitStage, shadow: &mut ShadowQueue) -> u64 {
+    let LitStage { block, lights } = lit;
+    let lanes = block.lanes();
+    lights.clear();
+    lights.extend(
+        scene
+            .lights
+            .iter()
+            .map(|l| direct_lanes(&lanes, l.position, l.color)),
+    );
+    let mut dropped = 0u64;
+    for j in 0..block.len() {
+        let (o, px) = (block.origin(j), block.pixel(j));
+        for (li, (l, t)) in scene.lights.iter().zip(lights.iter()).enumerate() {
+            dropped += (t.nonfinite >> j & 1) as u64;
+            if t.queued >> j & 1 == 1 {
+                let ray = Ray::new(o, l.position - o, 0.0, 1.0 - 1e-4);
+                shadow.push(li, ray, px, t.radiance.lane(j));
+            }
+        }
+    }
+    block.clear();
     dropped
 }
 
@@ -477,6 +520,28 @@ fn trace_shadows(
         }
     }
     traced
+}
+
+/// Guard: a non-finite value never reaches the framebuffer. Sets such pixels to zero and
+/// returns how many there were; the scan is one `is_finite` a register of lanes, and a
+/// pixel at a time only in a register that holds a non-finite value.
+#[must_use = "the count of dropped non-finite pixels feeds the render's warning"]
+fn guard(acc: &mut [Vec3]) -> u64 {
+    let flat: &[f32] = wide::bytemuck::cast_slice(acc);
+    let mut blocks = flat.chunks_exact(LANES);
+    let clean = blocks.by_ref().all(|c| bits(!load(c, 0).is_finite()) == 0)
+        && blocks.remainder().iter().all(|x| x.is_finite());
+    if clean {
+        return 0;
+    }
+    let mut n = 0;
+    for p in acc.iter_mut() {
+        if !p.is_finite() {
+            *p = Vec3::ZERO;
+            n += 1;
+        }
+    }
+    n
 }
 
 /// Adds a contribution to a pixel unless it is NaN or infinite (returns 1 then).
