@@ -109,7 +109,8 @@ pub fn ambient(m: &Material, color: Vec3, ambient: Vec3) -> Vec3 {
 
 /// Direct term of one light, before its shadow test: `(kd·C·(N·L) + ks·(R·V)ⁿ)·C_light`,
 /// zero where the light is behind the surface. `l` is the unit direction to the light,
-/// `v` the unit direction to the viewer.
+/// `v` the unit direction to the viewer. The renderer evaluates it in lanes
+/// ([`direct_lanes`]); this scalar form is the definition they are tested against.
 pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3) -> Vec3 {
     let ndl = n.dot(l);
     if ndl <= 0.0 {
@@ -283,13 +284,13 @@ pub fn direct_lanes(h: &LitLanes, pos: Vec3, light: Vec3) -> LightLanes {
     let to_light = Vec3s::splat(pos) - h.origin;
     let dist = dot(to_light, to_light).sqrt();
     let reach = dist.simd_ne(zero) & dist.is_finite();
-    let inv = Vec3s::new(to_light.x / dist, to_light.y / dist, to_light.z / dist);
+    let l = Vec3s::new(to_light.x / dist, to_light.y / dist, to_light.z / dist);
     // `!(x <= 0)`, not `x > 0`: a NaN passes on, as it does in the scalar tests.
-    let facing = !dot(inv, h.ng).simd_le(zero);
-    let ndl = dot(h.ns, inv);
+    let facing = !dot(l, h.ng).simd_le(zero);
+    let ndl = dot(h.ns, l);
     let lit = !ndl.simd_le(zero);
     // reflect(−l, n) = −l + 2 cos_a n with cos_a = −(n · −l).
-    let i = -inv;
+    let i = -l;
     let cos_a = -dot(h.ns, i);
     let r = i + h.ns * (F32s::splat(2.0) * cos_a);
     let rv = dot(r, h.v);
