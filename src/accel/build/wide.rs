@@ -115,10 +115,7 @@ impl Plan {
     /// ms against an explicit post-order: its stack walk and 2.7 MB list are gone, and a
     /// node reads its children's costs once.
     fn new(nodes: &[Node]) -> Self {
-        debug_assert!(nodes
-            .iter()
-            .enumerate()
-            .all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || i == 1));
+        debug_assert!(depth_first(nodes));
         Self::sweep(nodes, (0..nodes.len()).rev().filter(|&i| i != 1))
     }
 
@@ -197,6 +194,13 @@ impl Plan {
         self.slots(nodes, f + 1, WIDTH - k, &mut out);
         out
     }
+}
+
+/// Whether every inner node's children lie after it (node 1, the pad, aside): the order
+/// [`Plan::new`]'s sweep relies on.
+fn depth_first(nodes: &[Node]) -> bool {
+    let mut i = nodes.iter().enumerate();
+    i.all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || i == 1)
 }
 
 /// A wide node's children as BVH2 nodes: the first `.1` of `.0`.
@@ -280,10 +284,10 @@ mod tests {
                 })
                 .collect();
             let bvh = Bvh::build(&tris, BuildQuality::Fast).unwrap();
-            let mut descending = bvh.nodes.iter().enumerate();
-            let descending =
-                descending.all(|(i, nd)| nd.is_leaf() || nd.first as usize > i || i == 1);
-            assert!(descending, "n {n}: a build leaves a depth-first tree");
+            assert!(
+                depth_first(&bvh.nodes),
+                "n {n}: a build leaves a depth-first tree"
+            );
             let a = Plan::new(&bvh.nodes);
             let b = Plan::sweep(&bvh.nodes, preorder(&bvh.nodes).into_iter().rev());
             for i in preorder(&bvh.nodes) {
