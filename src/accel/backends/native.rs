@@ -6,13 +6,13 @@ use crate::accel::build::wide::{collapse_mapped, WideNode};
 use crate::accel::stats::{Counters, NoStats, Stats};
 use crate::accel::traverse::frustum::{self, Frustum};
 use crate::accel::traverse::packet::{self, Packet};
-use crate::accel::traverse::triangle::refine_bary8;
+use crate::accel::traverse::triangle::{refine_bary8, refine_bary8_lanes};
 use crate::accel::traverse::wide_packet;
 use crate::accel::{
     check_order, traverse::single, unpermute, unpermute_hits, Coherence, Hit, HitBatch,
     Intersector, Ray, RayBatch, TraceMode,
 };
-use crate::math::lanes::{F32s, Vec3s, LANES};
+use crate::math::lanes::{F32s, I32s, Mask, Vec3s, LANES};
 use glam::Vec3;
 use wide::f64x8;
 
@@ -168,54 +168,86 @@ impl NativeIntersector {
                         };
                         packet::intersect_hybrid(&self.bvh, Some((hand, switch)), &p, stats)
                     };
-                    let (u, v) = self.refine_packet(&p, &h);
-                    for l in 0..n {
-                        let row = h.row[l];
-                        if row >= 0 {
-                            let i = order.ray(start + l);
-                            hits.set(
-                                i,
-                                Hit {
-                                    t: h.t.as_array()[l],
-                                    u: u[l],
-                                    v: v[l],
-                                    prim: self.bvh.tris.prim[row as usize],
-                                },
-                            );
-                        }
-                    }
+                    let uv = self.refine_packet(&p, &h);
+                    self.store_packet(order, start, n, &h, uv, hits);
                 }
             }
         }
         self.refine(rays, &pending, hits);
     }
 
-    /// The f64 barycentrics of a packet's hits, eight lanes per [`refine_bary8`] call,
-    /// straight from the packet's lanes and the hit rows while both are at hand ([`rows_f64`]:
-    /// lanes without a hit are computed on row 0's triangle and their result is ignored, as
-    /// the caller reads only lanes with a hit).
+    /// The f64 barycentrics of a packet's hits, eight lanes per [`refine_bary8_lanes`]
+    /// call, straight from the packet's lanes and the hit rows while both are at hand
+    /// ([`rows_f64`]: lanes without a hit are computed on some row's triangle and their
+    /// result is ignored, as the caller reads only lanes with a hit), narrowed back into
+    /// lanes in registers ([`narrow`]).
     #[inline(always)]
-    fn refine_packet(&self, p: &Packet, h: &packet::PacketHits) -> ([f32; LANES], [f32; LANES]) {
-        let (mut u, mut v) = (h.u.to_array(), h.v.to_array());
-        for g in (0..LANES).step_by(8) {
-            if h.row[g..g + 8].iter().all(|&r| r < 0) {
-                continue;
-            }
+    fn refine_packet(&self, p: &Packet, h: &packet::PacketHits) -> (F32s, F32s) {
+        let zero = f64x8::splat(0.0);
+        let (mut u, mut v) = ([zero; LANES / 8], [zero; LANES / 8]);
+        for k in 0..LANES / 8 {
+            let g = 8 * k;
+            let fallback = (widen(h.u, g), widen(h.v, g));
             let rows: &[i32; 8] = h.row[g..g + 8].try_into().expect("eight lanes");
-            let (oo, dd, pp) = (
-                half_f64(&p.o, g),
-                half_f64(&p.d, g),
-                rows_f64(&self.bvh.tris, rows),
-            );
-            let fallback = (
-                u[g..g + 8].try_into().expect("eight lanes"),
-                v[g..g + 8].try_into().expect("eight lanes"),
-            );
-            let (ru, rv) = refine_bary8(oo, dd, pp, fallback);
-            u[g..g + 8].copy_from_slice(&ru);
-            v[g..g + 8].copy_from_slice(&rv);
+            (u[k], v[k]) = if rows.iter().all(|&r| r < 0) {
+                fallback
+            } else {
+                let (oo, dd, pp) = (
+                    half_f64(&p.o, g),
+                    half_f64(&p.d, g),
+                    rows_f64(&self.bvh.tris, rows),
+                );
+                refine_bary8_lanes(oo, dd, pp, fallback)
+            };
         }
-        (u, v)
+        (narrow(u), narrow(v))
+    }
+
+    /// Stores a packet's hits (`u`, `v` refined) into the slots of traced rays
+    /// `start .. start + n`. A full packet in the given order is three vector stores and
+    /// its hit rows' prim ids (the batch is reset to misses, which the selects restore);
+    /// lane-by-lane stores, each behind a branch, were 10 % of the recursive scene's
+    /// camera-packet kernel on AVX-512.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn store_packet(
+        &self,
+        order: Order,
+        start: usize,
+        n: usize,
+        h: &packet::PacketHits,
+        (u, v): (F32s, F32s),
+        hits: &mut HitBatch,
+    ) {
+        let prim = &self.bvh.tris.prim;
+        if let (Order::Given, LANES) = (order, n) {
+            let hit: Mask = wide::bytemuck::cast(I32s::new(h.row).simd_gt(I32s::splat(-1)));
+            let zero = F32s::splat(0.0);
+            let s = start..start + LANES;
+            hits.t[s.clone()]
+                .copy_from_slice(&hit.select(h.t, F32s::splat(f32::INFINITY)).to_array());
+            hits.u[s.clone()].copy_from_slice(&hit.select(u, zero).to_array());
+            hits.v[s.clone()].copy_from_slice(&hit.select(v, zero).to_array());
+            for (o, &row) in hits.prim[s].iter_mut().zip(&h.row) {
+                if row >= 0 {
+                    *o = prim[row as usize];
+                }
+            }
+            return;
+        }
+        let (t, u, v) = (h.t.to_array(), u.to_array(), v.to_array());
+        for l in 0..n {
+            let row = h.row[l];
+            if row >= 0 {
+                let hit = Hit {
+                    t: t[l],
+                    u: u[l],
+                    v: v[l],
+                    prim: prim[row as usize],
+                };
+                hits.set(order.ray(start + l), hit);
+            }
+        }
     }
 
     /// Stage after traversal: the f64 barycentrics of every hit in `pending` (ray, SoA row),
@@ -715,6 +747,52 @@ fn widen(c: F32s, g: usize) -> f64x8 {
     f64x8::new(std::array::from_fn(|l| a[g + l] as f64))
 }
 
+/// F32 lanes from the f64 halves of a packet's lanes (half `k` holds lanes `8k .. 8k + 8`),
+/// each rounded to nearest as `as f32` rounds: with AVX-512 two conversions and one insert.
+#[cfg(target_feature = "avx512f")]
+#[inline(always)]
+fn narrow(x: [f64x8; LANES / 8]) -> F32s {
+    use std::arch::x86_64::{
+        __m512d, _mm256_castps_pd, _mm512_castpd_ps, _mm512_castps256_ps512, _mm512_castps_pd,
+        _mm512_cvtpd_ps, _mm512_insertf64x4,
+    };
+    // SAFETY: wide's f64x8 is one __m512d with AVX-512 (eight f64 lanes in order), and
+    // F32s (f32x16) one __m512: plain vector data, valid for any bits. The conversions and
+    // the insert need AVX-512F, which this build enables (the cfg above).
+    unsafe {
+        let [lo, hi] = x.map(|h| _mm512_cvtpd_ps(std::mem::transmute::<f64x8, __m512d>(h)));
+        let lo = _mm512_castps_pd(_mm512_castps256_ps512(lo));
+        let both = _mm512_insertf64x4::<1>(lo, _mm256_castps_pd(hi));
+        std::mem::transmute::<std::arch::x86_64::__m512, F32s>(_mm512_castpd_ps(both))
+    }
+}
+
+/// [`narrow`] with AVX2: two conversions of four lanes and one join.
+#[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+#[inline(always)]
+fn narrow(x: [f64x8; LANES / 8]) -> F32s {
+    use std::arch::x86_64::{__m256d, _mm256_cvtpd_ps, _mm256_set_m128};
+    // SAFETY: without AVX-512, f64x8 is two f64x4, each one __m256d (lanes in order), and
+    // F32s (f32x8) one __m256: plain vector data, valid for any bits. The conversions and
+    // the join need AVX, which this build enables (AVX2, the cfg above).
+    unsafe {
+        let [lo, hi] = std::mem::transmute::<f64x8, [__m256d; 2]>(x[0]).map(|q| _mm256_cvtpd_ps(q));
+        std::mem::transmute::<std::arch::x86_64::__m256, F32s>(_mm256_set_m128(hi, lo))
+    }
+}
+
+#[cfg(not(target_feature = "avx2"))]
+#[inline(always)]
+fn narrow(x: [f64x8; LANES / 8]) -> F32s {
+    let mut a = [0.0f32; LANES];
+    for (k, h) in x.iter().enumerate() {
+        for (l, &y) in h.to_array().iter().enumerate() {
+            a[8 * k + l] = y as f32;
+        }
+    }
+    F32s::new(a)
+}
+
 /// The f32 offset of column 0 of each row in the blocks, for the gathers of [`rows_f64`]:
 /// row r's column c lies at 72·(r / 8) + 8·c + r % 8; row −1 (no hit) reads row 0.
 #[cfg(target_feature = "avx2")]
@@ -728,15 +806,65 @@ fn gather_index(rows: &[i32; 8]) -> [i64; 8] {
     })
 }
 
+/// The blocks `(b0, b1)` that hold every hit row of the eight lanes (`b0 == b1` when one
+/// does), or `None` when the rows lie in three blocks or more (or no lane has a hit). A
+/// coherent packet's hits come from a few leaves, and a leaf is one block.
+#[cfg(all(target_feature = "avx512f", target_feature = "avx512vl"))]
+#[inline(always)]
+fn two_blocks(rows: &[i32; 8]) -> Option<(usize, usize)> {
+    use wide::i32x8;
+    let r = i32x8::new(*rows);
+    let hit = r.simd_gt(i32x8::splat(-1)).to_bitmask();
+    if hit == 0 {
+        return None;
+    }
+    let block: i32x8 = r >> 3_u32; // BLOCK rows a block: the row's block, −1 without a hit
+    let b0 = rows[hit.trailing_zeros() as usize] >> 3;
+    let rest = hit & !block.simd_eq(i32x8::splat(b0)).to_bitmask();
+    if rest == 0 {
+        return Some((b0 as usize, b0 as usize));
+    }
+    let b1 = rows[rest.trailing_zeros() as usize] >> 3;
+    (rest & !block.simd_eq(i32x8::splat(b1)).to_bitmask() == 0)
+        .then_some((b0 as usize, b1 as usize))
+}
+
 /// The triangles of eight hit rows as f64 lanes (`[vertex][axis]`); a lane without a hit
-/// (row −1) gets row 0's, and its result is ignored. With AVX-512, nine gathers straight
-/// from the blocks: filling f64 lanes by scalar stores made the vector loads that read
-/// them wait on failed store-to-load forwarding.
+/// (row −1) gets another row's, and its result is ignored. With AVX-512, when the rows lie
+/// in at most two blocks ([`two_blocks`]: almost always on camera rays), each coordinate is
+/// one two-source permute of the two blocks' columns; otherwise nine gathers straight from
+/// the blocks (on this Zen 4 the gathers were 11 % of the recursive scene's camera-packet
+/// kernel). Filling f64 lanes by scalar stores made the vector loads that read them wait on
+/// failed store-to-load forwarding.
 #[cfg(target_feature = "avx512f")]
 #[inline(always)]
 fn rows_f64(tris: &TriangleSoa, rows: &[i32; 8]) -> [[f64x8; 3]; 3] {
     use crate::accel::build::blocks::BLOCK;
     use std::arch::x86_64::{__m512i, _mm512_cvtps_pd, _mm512_i64gather_ps};
+    #[cfg(target_feature = "avx512vl")]
+    if let Some((b0, b1)) = two_blocks(rows) {
+        use std::arch::x86_64::{__m256i, _mm256_loadu_ps, _mm256_permutex2var_ps};
+        // Lane l takes slot r % 8 of block b0's column, or of b1's (index bit 3) when its
+        // row lies there.
+        let sel = rows.map(|r| (r & 7) | if r >> 3 == b1 as i32 { 8 } else { 0 });
+        // SAFETY: [i32; 8] and __m256i are both 32 bytes of plain integer data.
+        let sel = unsafe { std::mem::transmute::<[i32; 8], __m256i>(sel) };
+        let (x, y) = (&tris.blocks[b0].0, &tris.blocks[b1].0);
+        return std::array::from_fn(|v| {
+            std::array::from_fn(|a| {
+                let c = 3 * v + a;
+                // SAFETY: x[c] and y[c] are eight f32 each, the 32 bytes the loads read;
+                // AVX-512F and VL, which the permute and the conversion need, are on (cfg).
+                m512d_lanes(unsafe {
+                    _mm512_cvtps_pd(_mm256_permutex2var_ps(
+                        _mm256_loadu_ps(x[c].as_ptr()),
+                        sel,
+                        _mm256_loadu_ps(y[c].as_ptr()),
+                    ))
+                })
+            })
+        });
+    }
     // SAFETY: [i64; 8] and __m512i are both 64 bytes of plain integer data.
     let idx = unsafe { std::mem::transmute::<[i64; 8], __m512i>(gather_index(rows)) };
     let base = tris.blocks.as_ptr() as *const f32;

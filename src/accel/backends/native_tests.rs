@@ -477,32 +477,40 @@ fn every_path_agrees_with_the_independent_f64_reference() {
     );
 }
 
-/// The f64 lanes of [`rows_f64`] (gathers where the CPU has them) are exactly the rows'
-/// vertices, lane for lane, with a missed lane (row −1) reading row 0; [`widen`] keeps
-/// every lane of a packet's column.
+/// The f64 lanes of [`rows_f64`] are exactly the hit rows' vertices, lane for lane, on
+/// rows from one block, from two, and from anywhere (the permute and the gather paths
+/// where the CPU has them); [`widen`] keeps every lane of a packet's column.
 #[test]
 fn rows_f64_and_widen_read_the_exact_lanes() {
     let n = NativeIntersector::new(&soup(300, 17), BuildQuality::Medium).unwrap();
     let tris = &n.bvh.tris;
-    let rows_n = (8 * tris.blocks.len()) as i32; // every row, padding included
+    let blocks = tris.blocks.len();
+    assert!(
+        blocks >= 3,
+        "the soup needs blocks for the three-block case"
+    );
     let mut r = SplitMix(5);
-    for _ in 0..50 {
+    let mut pick = |k: usize| (r.next_f32() * k as f32) as usize % k;
+    for case in 0..150 {
+        // Case 0: rows of one block, 1: of two, 2: of any (padding rows included).
+        let spread = [1, 2, blocks][case % 3];
+        let base: Vec<usize> = (0..spread).map(|_| pick(blocks)).collect();
         let rows: [i32; 8] = std::array::from_fn(|l| {
-            if l == 3 {
+            if l == 3 || (case % 7 == 0 && l == 0) {
                 -1
             } else {
-                (r.next_f32() * rows_n as f32) as i32 % rows_n
+                (8 * base[pick(spread)] + pick(8)) as i32
             }
         });
         let got = rows_f64(tris, &rows);
-        for (l, &row) in rows.iter().enumerate() {
-            let want = tris.row(row.max(0) as usize);
+        for (l, &row) in rows.iter().enumerate().filter(|(_, &row)| row >= 0) {
+            let want = tris.row(row as usize);
             for v in 0..3 {
                 for a in 0..3 {
                     assert_eq!(
                         got[v][a].to_array()[l],
                         want[v][a] as f64,
-                        "row {row} v{v} a{a}"
+                        "case {case} row {row} v{v} a{a}"
                     );
                 }
             }
@@ -515,4 +523,16 @@ fn rows_f64_and_widen_read_the_exact_lanes() {
             assert_eq!(w[l], c.to_array()[g + l] as f64);
         }
     }
+}
+
+/// [`two_blocks`] names the blocks of the hit rows when there are one or two of them.
+#[cfg(all(target_feature = "avx512f", target_feature = "avx512vl"))]
+#[test]
+fn two_blocks_names_the_blocks_of_the_hit_rows() {
+    let m = -1;
+    assert_eq!(two_blocks(&[m; 8]), None);
+    assert_eq!(two_blocks(&[m, 17, m, 16, 23, m, m, 20]), Some((2, 2)));
+    assert_eq!(two_blocks(&[m, 17, 3, 16, 0, m, 7, 20]), Some((2, 0)));
+    assert_eq!(two_blocks(&[9, 17, 3, 16, 0, m, 7, 20]), None);
+    assert_eq!(two_blocks(&[m, m, m, m, m, m, m, 800]), Some((100, 100)));
 }

@@ -324,6 +324,23 @@ pub fn refine_bary8(
     p: [[f64x8; 3]; 3],
     fallback: ([f32; 8], [f32; 8]),
 ) -> ([f32; 8], [f32; 8]) {
+    let wide = |f: [f32; 8]| f64x8::new(f.map(f64::from));
+    let (u, v) = refine_bary8_lanes(o, d, p, (wide(fallback.0), wide(fallback.1)));
+    let narrow = |x: f64x8| x.to_array().map(|x| x as f32);
+    (narrow(u), narrow(v))
+}
+
+/// [`refine_bary8`] kept in lanes for the packet kernels: the fallback comes as f32 values
+/// widened to f64 (exact), and the result is f64 lanes whose rounding to f32 is the
+/// refined barycentric (or the fallback again, exactly), so the caller narrows in
+/// registers instead of lane by lane through memory.
+#[inline(always)]
+pub fn refine_bary8_lanes(
+    o: [f64x8; 3],
+    d: [f64x8; 3],
+    p: [[f64x8; 3]; 3],
+    fallback: (f64x8, f64x8),
+) -> (f64x8, f64x8) {
     let (nu, nv, det) = mt(o, d, p);
     let (zero, one) = (f64x8::splat(0.0), f64x8::splat(1.0));
     let ok = det.simd_ne(zero) & det.is_finite();
@@ -340,15 +357,7 @@ pub fn refine_bary8(
     } else {
         (u, v)
     };
-    let (u, v, ok) = (u.to_array(), v.to_array(), ok.to_bitmask());
-    let mut out = fallback;
-    for l in 0..8 {
-        if ok >> l & 1 == 1 {
-            out.0[l] = u[l] as f32;
-            out.1[l] = v[l] as f32;
-        }
-    }
-    out
+    (ok.select(u, fallback.0), ok.select(v, fallback.1))
 }
 
 /// Scalar version of [`intersect_lanes`] for one ray and one triangle (tests and tools):
