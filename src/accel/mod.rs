@@ -277,8 +277,13 @@ pub enum Coherence {
 }
 
 impl Coherence {
-    /// Packets sampled by [`Coherence::detect`].
-    const SAMPLES: usize = 64;
+    /// Packets sampled by [`Coherence::detect`]: 16, spread over the batch. The decision is
+    /// timed with every queue, and each sample touches a cold line in each of the batch's
+    /// columns: with 64 the detection took 3.4 % of a camera-ray kernel loop's samples
+    /// (AVX-512 machine, perf), and 16 made camera packets 1.03× (teapot 262 k, median of 8
+    /// pairs) and 1.05× (recursive scene) faster. Camera queues are coherent in every
+    /// packet, surface queues in none, so 14 of 16 decides them as 56 of 64 did.
+    const SAMPLES: usize = 16;
 
     /// Decides a batch's coherence from its rays, as a caller that knows nothing of them
     /// (`trace` on a ray file) must: coherent when at least 7 of 8 sampled packets of
