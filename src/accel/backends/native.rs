@@ -209,7 +209,6 @@ impl NativeIntersector {
     /// lane-by-lane stores, each behind a branch, were 10 % of the recursive scene's
     /// camera-packet kernel on AVX-512.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
     fn store_packet(
         &self,
         order: Order,
