@@ -24,13 +24,14 @@
 //! A lane meets the box iff max(entries) ≤ min(exits) · (1 + 2γ₃), so if the bounds fail
 //! that test no lane can pass it: the frustum never culls a box the per-lane test accepts.
 
+use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::{WideNode, EMPTY};
 #[cfg(test)]
 use crate::accel::stats::NoStats;
 use crate::accel::stats::Stats;
 use crate::accel::traverse::packet::{nearest_leaf, Packet, PacketHits};
-use crate::accel::traverse::single::ROBUST_SCALE;
+use crate::accel::traverse::single::{prefetch_children, ROBUST_SCALE};
 use crate::accel::traverse::stack::Stack;
 use crate::accel::Coherence;
 use crate::math::lanes::{bits, max_in, min_in, F32s};
@@ -247,6 +248,7 @@ pub fn intersect<S: Stats>(
     let mut tfar = p.tfar;
     walk(
         wide,
+        &bvh.tris,
         p,
         f,
         &mut tfar,
@@ -269,6 +271,7 @@ pub fn intersect<S: Stats>(
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],
+    tris: &TriangleSoa,
     p: &Packet,
     f: &Frustum,
     tfar: &mut F32s,
@@ -310,6 +313,7 @@ fn walk<S: Stats>(
                 let s = if hits & (hits - 1) == 0 {
                     hits.trailing_zeros() as usize
                 } else {
+                    prefetch_children(wide, tris, n, hits);
                     stack.push_all_but_nearest(&ts, hits, entry)
                 };
                 (e, slot, _) = entry(s);

@@ -580,7 +580,12 @@ pub fn nearest_stream<const W: usize, S: Stats>(
 /// block) before the walk reaches it, so the loads of the children pushed behind the
 /// nearest overlap with its traversal.
 #[inline(always)]
-fn prefetch_children(wide: &[WideNode], tris: &TriangleSoa, n: &WideNode, mut hits: u32) {
+pub(super) fn prefetch_children(
+    wide: &[WideNode],
+    tris: &TriangleSoa,
+    n: &WideNode,
+    mut hits: u32,
+) {
     #[cfg(target_arch = "x86_64")]
     while hits != 0 {
         use std::mem::size_of;

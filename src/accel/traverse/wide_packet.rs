@@ -11,6 +11,7 @@ use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
 use crate::accel::traverse::frustum::Frustum;
 use crate::accel::traverse::packet::{occlude_leaf, Packet};
+use crate::accel::traverse::single::prefetch_children;
 use crate::accel::traverse::stack::Stack;
 use crate::math::lanes::{bits, mask_from_bits, F32s};
 
@@ -88,6 +89,7 @@ fn walk<S: Stats>(
         // Step 2: each child's box for the live lanes; leaves are tested at once (an
         // early block ends those lanes' walk), inner children pushed with their lanes.
         let mut filled = cull.of(n);
+        prefetch_children(wide, &bvh.tris, n, filled);
         while filled != 0 {
             let s = filled.trailing_zeros() as usize;
             filled &= filled - 1;
