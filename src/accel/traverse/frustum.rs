@@ -310,10 +310,10 @@ fn walk<S: Stats>(
                         (n.child[s], INNER, ts[s])
                     }
                 };
+                prefetch_children(wide, tris, n, hits);
                 let s = if hits & (hits - 1) == 0 {
                     hits.trailing_zeros() as usize
                 } else {
-                    prefetch_children(wide, tris, n, hits);
                     stack.push_all_but_nearest(&ts, hits, entry)
                 };
                 (e, slot, _) = entry(s);
