@@ -267,7 +267,8 @@ pub fn intersect<S: Stats>(
 /// and the others are pushed; a popped entry behind the largest active `tfar` is skipped. At
 /// a leaf, the lanes meet its box one by one; `leaf(first, count, active, &mut tfar)` tests
 /// the rows. Lanes shorten their `tfar` as they hit, so the bound's far end is recomputed
-/// after each leaf.
+/// after each leaf. Every child in the bound (its wide node, or its leaf's block) is
+/// prefetched before the walk moves on (docs/PERFORMANCE.md: camera packets 1.08× at 1 M).
 #[inline(always)]
 fn walk<S: Stats>(
     wide: &[WideNode],

@@ -88,6 +88,8 @@ fn walk<S: Stats>(
         stats.node(active.count_ones());
         // Step 2: each child's box for the live lanes; leaves are tested at once (an
         // early block ends those lanes' walk), inner children pushed with their lanes.
+        // The candidates' memory is asked for first (shadow packets at 1 M 1.10×,
+        // unbounded random-hit occlusion 1.07-1.14×).
         let mut filled = cull.of(n);
         prefetch_children(wide, &bvh.tris, n, filled);
         while filled != 0 {
