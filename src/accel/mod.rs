@@ -134,7 +134,8 @@ impl RayBatch {
             tfar: self.tfar[i],
         }
     }
-    fn columns_mut(&mut self) -> [&mut Vec<f32>; 8] {
+    /// The eight columns in file order: ox oy oz dx dy dz tnear tfar.
+    pub(crate) fn columns_mut(&mut self) -> [&mut Vec<f32>; 8] {
         [
             &mut self.ox,
             &mut self.oy,
@@ -152,7 +153,7 @@ impl RayBatch {
             c.extend_from_slice(o);
         }
     }
-    fn columns(&self) -> [&Vec<f32>; 8] {
+    pub(crate) fn columns(&self) -> [&Vec<f32>; 8] {
         [
             &self.ox,
             &self.oy,

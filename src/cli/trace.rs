@@ -108,9 +108,10 @@ pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
             npy::MAX_RAYS
         )));
     }
-    let bytes = std::fs::read(p)
+    let f = std::fs::File::open(p)
         .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?;
-    npy::read_rays(&bytes).map_err(|e| CliError::input(format!("{}: {e}", p.display())))
+    npy::read_rays_from(std::io::BufReader::new(f), len)
+        .map_err(|e| CliError::input(format!("{}: {e}", p.display())))
 }
 
 /// Rays per chunk of [`trace_parallel`] and [`occlude_parallel`]. Sorted queues are sorted one

@@ -1,8 +1,7 @@
 //! NumPy `.npy` v1.0 files of the ray-file contract (docs/DESIGN.md): rays as `<f4` (N, 8) C-order
 //! arrays, hits as the structured dtype `[('t','<f4'),('u','<f4'),('v','<f4'),('prim','<i4')]`.
 
-use crate::accel::{HitBatch, Ray, RayBatch};
-use glam::Vec3;
+use crate::accel::{HitBatch, RayBatch};
 
 const MAGIC: &[u8] = b"\x93NUMPY";
 /// Most rays a file may hold (32 bytes each, so 8 GiB).
@@ -76,9 +75,69 @@ pub fn parse_header(b: &[u8]) -> Result<Header, String> {
     })
 }
 
-/// Reads a rays file.
+/// Reads a rays file held in memory.
 pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
     let h = parse_header(bytes)?;
+    let n = ray_count(&h, bytes.len() as u64)?;
+    let mut b = RayBatch::with_capacity(n);
+    push_rows(&mut b, &bytes[h.data_offset..]);
+    Ok(b)
+}
+
+/// Rows converted per block by [`read_rays_from`]: 1 MiB of the file.
+const BLOCK_ROWS: usize = 1 << 15;
+
+/// Reads a rays file of `len` bytes from `r`, block by block into the columns, with the
+/// same checks and messages as [`read_rays`]. Reading the whole file first held it twice
+/// (its bytes and the columns): 10 M camera rays took 320 MB more peak memory, and the
+/// fresh pages of the byte buffer were zeroed and filled before the columns were.
+pub fn read_rays_from(mut r: impl std::io::Read, len: u64) -> Result<RayBatch, String> {
+    let read = |r: &mut dyn std::io::Read, buf: &mut [u8]| {
+        r.read_exact(buf).map_err(|e| format!("cannot read: {e}"))
+    };
+    // The fixed part: magic, version and header length (10 bytes, 12 from version 2).
+    let mut head = vec![0u8; len.min(12) as usize];
+    read(&mut r, &mut head)?;
+    // A prefix this function cannot read is one `parse_header` refuses, with its message.
+    let refused = |head: &[u8]| {
+        parse_header(head)
+            .err()
+            .unwrap_or_else(|| "byte 0: not a NumPy .npy file".into())
+    };
+    let hlen = match (head.get(6), head.len()) {
+        (Some(1), 10..) => 10 + u16::from_le_bytes([head[8], head[9]]) as u64,
+        (Some(2 | 3), 12..) => {
+            12 + u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as u64
+        }
+        _ => return Err(refused(&head)),
+    };
+    let header_len = hlen.min(len) as usize;
+    let have = head.len();
+    head.resize(header_len.max(have), 0);
+    read(&mut r, &mut head[have..])?;
+    let h = parse_header(&head)?;
+    let n = ray_count(&h, len)?;
+    // Bytes of a version 1 prefix read past its header are the first data bytes.
+    let mut carry = head.split_off(h.data_offset);
+    let mut b = RayBatch::with_capacity(n);
+    let mut buf = vec![0u8; BLOCK_ROWS.min(n.max(1)) * 32];
+    let mut left = n * 32;
+    while left > 0 {
+        let take = buf.len().min(left);
+        let block = &mut buf[..take];
+        let c = carry.len().min(take);
+        block[..c].copy_from_slice(&carry[..c]);
+        carry.drain(..c);
+        read(&mut r, &mut block[c..])?;
+        push_rows(&mut b, block);
+        left -= take;
+    }
+    Ok(b)
+}
+
+/// The ray count of a rays file of `len` bytes with header `h`, after every check of
+/// [`read_rays`] (dtype, order, shape, limit, data length).
+fn ray_count(h: &Header, len: u64) -> Result<usize, String> {
     if h.descr != "<f4" {
         return Err(format!(
             "dtype is '{}', expected '<f4' (float32, little-endian)",
@@ -101,25 +160,25 @@ pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
         return Err(format!("{n} rays exceed the limit of {MAX_RAYS}"));
     }
     let need = n * 32;
-    let data = &bytes[h.data_offset..];
-    if data.len() != need {
+    let data = len - h.data_offset as u64;
+    if data != need as u64 {
         return Err(format!(
-            "byte {}: {} data bytes for shape ({n}, 8), expected {need}",
+            "byte {}: {data} data bytes for shape ({n}, 8), expected {need}",
             h.data_offset,
-            data.len()
         ));
     }
-    let mut b = RayBatch::with_capacity(n);
-    for row in data.chunks_exact(32) {
-        let f = |k: usize| f32::from_le_bytes(row[4 * k..4 * k + 4].try_into().unwrap());
-        b.push(Ray::new(
-            Vec3::new(f(0), f(1), f(2)),
-            Vec3::new(f(3), f(4), f(5)),
-            f(6),
-            f(7),
-        ));
+    Ok(n)
+}
+
+/// Appends the rows of `data` (whole 32-byte rows of eight `<f4`) to the columns, one
+/// column at a time over the block.
+fn push_rows(b: &mut RayBatch, data: &[u8]) {
+    for (k, col) in b.columns_mut().into_iter().enumerate() {
+        col.extend(
+            data.chunks_exact(32)
+                .map(|row| f32::from_le_bytes(row[4 * k..4 * k + 4].try_into().expect("4 bytes"))),
+        );
     }
-    Ok(b)
 }
 
 /// A v1.0 header for `descr` (a NumPy dtype literal) and `shape` (a tuple literal),
@@ -262,6 +321,8 @@ pub fn read_occ(bytes: &[u8]) -> Result<Vec<bool>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::accel::Ray;
+    use glam::Vec3;
 
     #[test]
     fn occlusion_files_round_trip_and_are_numpy_u1() {
@@ -326,5 +387,80 @@ mod tests {
         // Found by the long fuzz run: a shape with ')' first used to panic on slicing.
         let h = header("'<f4'", ")(4, 8");
         assert!(read_rays(&h).unwrap_err().contains("shape is not a tuple"));
+    }
+
+    /// The streaming reader as `trace` calls it on a file of these bytes.
+    fn streamed(b: &[u8]) -> Result<RayBatch, String> {
+        read_rays_from(b, b.len() as u64)
+    }
+
+    /// Bit for bit, column by column.
+    fn batch_eq(a: &RayBatch, b: &RayBatch) -> bool {
+        let bits = |c: &Vec<f32>| c.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        a.columns()
+            .iter()
+            .zip(b.columns())
+            .all(|(x, y)| bits(x) == bits(y))
+    }
+
+    #[test]
+    fn streamed_rays_equal_the_in_memory_read_across_blocks() {
+        let mut r = crate::math::rng::SplitMix(9);
+        for n in [0, 1, BLOCK_ROWS - 1, BLOCK_ROWS, 2 * BLOCK_ROWS + 7] {
+            let rays: Vec<Ray> = (0..n)
+                .map(|_| {
+                    let mut v = || Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
+                    Ray::new(v(), v(), r.next_f32(), f32::INFINITY)
+                })
+                .collect();
+            let b = write_rays(&RayBatch::from_rays(&rays));
+            let (whole, stream) = (read_rays(&b).unwrap(), streamed(&b).unwrap());
+            assert!(batch_eq(&whole, &stream), "{n} rays");
+            assert_eq!(stream.len(), n);
+        }
+        // A version 2 header (4-byte length) reads the same.
+        let mut b = write_rays(&RayBatch::from_rays(&[Ray::new(
+            Vec3::ONE,
+            Vec3::X,
+            0.0,
+            2.0,
+        )]));
+        let (hlen, offset) = (
+            u16::from_le_bytes([b[8], b[9]]),
+            parse_header(&b).unwrap().data_offset,
+        );
+        b[6] = 2;
+        b.splice(8..10, (hlen as u32 - 2).to_le_bytes());
+        // Two of the header's padding spaces go, so the data still starts at `offset`.
+        assert_eq!(&b[offset - 1..offset + 2], b"  \n");
+        b.drain(offset - 1..offset + 1);
+        assert_eq!(parse_header(&b).unwrap().data_offset, offset);
+        assert!(batch_eq(&read_rays(&b).unwrap(), &streamed(&b).unwrap()));
+    }
+
+    /// Every prefix of a valid file and every malformed header: the streaming reader gives
+    /// exactly the in-memory reader's error.
+    #[test]
+    fn streamed_errors_are_the_in_memory_errors() {
+        let b = write_rays(&RayBatch::from_rays(
+            &[Ray::new(Vec3::ZERO, Vec3::X, 0.0, 1.0); 2],
+        ));
+        for cut in 0..b.len() {
+            assert_eq!(
+                read_rays(&b[..cut]).unwrap_err(),
+                streamed(&b[..cut]).unwrap_err(),
+                "file cut at byte {cut}"
+            );
+        }
+        for h in [
+            header("'<f8'", "(1, 8)"),
+            header("'<f4'", "(1, 7)"),
+            header("'<f4'", ")(4, 8"),
+            b"\x93NUMPY\x01\x00\xff\xff".to_vec(),
+            b"\x93NUMPY\x04\x00\x10\x00".to_vec(),
+            b"NUMPY".to_vec(),
+        ] {
+            assert_eq!(read_rays(&h).unwrap_err(), streamed(&h).unwrap_err());
+        }
     }
 }
