@@ -89,8 +89,9 @@ const BLOCK_ROWS: usize = 1 << 15;
 
 /// Reads a rays file of `len` bytes from `r`, block by block into the columns, with the
 /// same checks and messages as [`read_rays`]. Reading the whole file first held it twice
-/// (its bytes and the columns): 10 M camera rays took 320 MB more peak memory, and the
-/// fresh pages of the byte buffer were zeroed and filled before the columns were.
+/// (its bytes and the columns), and the kernel zeroed the byte buffer's fresh pages before
+/// they were filled: `trace --threads 1` on 10 M camera rays (a 320 MB file), peak
+/// resident 747-759 → 610-612 MB, wall time 0.87-2.28 → 0.69-0.95 s.
 pub fn read_rays_from(mut r: impl std::io::Read, len: u64) -> Result<RayBatch, String> {
     let read = |r: &mut dyn std::io::Read, buf: &mut [u8]| {
         r.read_exact(buf).map_err(|e| format!("cannot read: {e}"))
