@@ -19,16 +19,22 @@ pub struct Header {
     pub data_offset: usize,
 }
 
-/// Parses a v1/v2/v3 header; errors name the byte offset.
-pub fn parse_header(b: &[u8]) -> Result<Header, String> {
+/// The fixed prefix of a header (magic, version, header length; 10 bytes, 12 from version
+/// 2): where the header text starts and how long it is.
+fn prefix(b: &[u8]) -> Result<(usize, usize), String> {
     if b.len() < 10 || &b[..6] != MAGIC {
         return Err("byte 0: not a NumPy .npy file (bad magic)".into());
     }
-    let (hlen, start) = match b[6] {
-        1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10usize),
-        2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
-        v => return Err(format!("byte 6: unsupported .npy version {v}")),
-    };
+    match b[6] {
+        1 => Ok((10, u16::from_le_bytes([b[8], b[9]]) as usize)),
+        2 | 3 if b.len() >= 12 => Ok((12, u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize)),
+        v => Err(format!("byte 6: unsupported .npy version {v}")),
+    }
+}
+
+/// Parses a v1/v2/v3 header; errors name the byte offset.
+pub fn parse_header(b: &[u8]) -> Result<Header, String> {
+    let (start, hlen) = prefix(b)?;
     let end = start
         .checked_add(hlen)
         .filter(|&e| e <= b.len())
@@ -96,42 +102,29 @@ pub fn read_rays_from(mut r: impl std::io::Read, len: u64) -> Result<RayBatch, S
     let read = |r: &mut dyn std::io::Read, buf: &mut [u8]| {
         r.read_exact(buf).map_err(|e| format!("cannot read: {e}"))
     };
-    // The fixed part: magic, version and header length (10 bytes, 12 from version 2).
+    // The fixed prefix, then the rest of the header as far as the file goes.
     let mut head = vec![0u8; len.min(12) as usize];
     read(&mut r, &mut head)?;
-    // A prefix this function cannot read is one `parse_header` refuses, with its message.
-    let refused = |head: &[u8]| {
-        parse_header(head)
-            .err()
-            .unwrap_or_else(|| "byte 0: not a NumPy .npy file".into())
-    };
-    let hlen = match (head.get(6), head.len()) {
-        (Some(1), 10..) => 10 + u16::from_le_bytes([head[8], head[9]]) as u64,
-        (Some(2 | 3), 12..) => {
-            12 + u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as u64
-        }
-        _ => return Err(refused(&head)),
-    };
-    let header_len = hlen.min(len) as usize;
+    let (start, hlen) = prefix(&head)?;
     let have = head.len();
-    head.resize(header_len.max(have), 0);
+    head.resize(
+        ((start + hlen) as u64).min(len).max(have as u64) as usize,
+        0,
+    );
     read(&mut r, &mut head[have..])?;
     let h = parse_header(&head)?;
     let n = ray_count(&h, len)?;
-    // Bytes of a version 1 prefix read past its header are the first data bytes.
-    let mut carry = head.split_off(h.data_offset);
+    // A header that parses is at least 12 bytes long (its text holds 'descr'), so no data
+    // byte was read with the prefix.
+    debug_assert_eq!(head.len(), h.data_offset);
     let mut b = RayBatch::with_capacity(n);
     let mut buf = vec![0u8; BLOCK_ROWS.min(n.max(1)) * 32];
     let mut left = n * 32;
     while left > 0 {
-        let take = buf.len().min(left);
-        let block = &mut buf[..take];
-        let c = carry.len().min(take);
-        block[..c].copy_from_slice(&carry[..c]);
-        carry.drain(..c);
-        read(&mut r, &mut block[c..])?;
+        let block = &mut buf[..left.min(BLOCK_ROWS * 32)];
+        read(&mut r, block)?;
         push_rows(&mut b, block);
-        left -= take;
+        left -= block.len();
     }
     Ok(b)
 }
