@@ -55,6 +55,36 @@ pub fn mask_from_bits(b: u32) -> Mask {
     wide::bytemuck::cast(m)
 }
 
+/// The lanes whose bit is set in `m`, lowest first.
+#[inline(always)]
+pub fn set_lanes(m: u32) -> SetLanes {
+    SetLanes(m)
+}
+
+/// Iterator of [`set_lanes`]; its exact length lets `Vec::extend` reserve once.
+#[derive(Clone, Copy, Debug)]
+pub struct SetLanes(u32);
+
+impl Iterator for SetLanes {
+    type Item = usize;
+    #[inline(always)]
+    fn next(&mut self) -> Option<usize> {
+        if self.0 == 0 {
+            return None;
+        }
+        let j = self.0.trailing_zeros() as usize;
+        self.0 &= self.0 - 1;
+        Some(j)
+    }
+    #[inline(always)]
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        let n = self.0.count_ones() as usize;
+        (n, Some(n))
+    }
+}
+
+impl ExactSizeIterator for SetLanes {}
+
 /// Largest lane of `x`, which holds no NaN (the AVX reduction's max would pass a NaN on
 /// only from some lanes).
 #[inline(always)]
@@ -275,6 +305,16 @@ impl Neg for Vec3s {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn set_lanes_lists_the_set_bits_lowest_first() {
+        for m in [0u32, 1, 0b1011_0000_0000_0101, 0xffff, 1 << 15] {
+            let got: Vec<usize> = set_lanes(m).collect();
+            let want: Vec<usize> = (0..32).filter(|&j| m >> j & 1 == 1).collect();
+            assert_eq!(got, want);
+            assert_eq!(set_lanes(m).len(), m.count_ones() as usize);
+        }
+    }
 
     #[test]
     fn cross_and_dot_match_glam_per_lane() {

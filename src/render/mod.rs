@@ -2,6 +2,7 @@
 
 pub mod camera;
 pub mod film;
+pub mod frame;
 pub mod noise;
 pub mod shade;
 pub mod texture;

@@ -5,7 +5,8 @@
 //! secondary directions; the wavefront decides which rays to trace.
 
 use crate::accel::{Hit, Ray};
-use crate::math::lanes::{bits, F32s, Vec3s, LANES};
+use crate::math::lanes::{bits, F32s, Vec3s};
+
 use crate::math::optics::{reflect, refract, schlick};
 use crate::scene::{Material, Scene};
 use glam::Vec3;
@@ -29,10 +30,38 @@ pub struct Surface {
     pub color: Vec3,
 }
 
-/// Builds the surface frame of a hit.
+/// Builds the surface frame of a hit: its geometric part ([`frame`]), then its shading
+/// normal, material and colour ([`shading`]).
 pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
-    let prim = hit.prim as usize;
-    let tri = scene.mesh.tris[prim];
+    let f = frame(scene, ray, hit);
+    let (ns, material, color) = shading(scene, ray, hit, &f);
+    Surface {
+        p: f.p,
+        p_err: f.p_err,
+        ng: f.ng,
+        ns,
+        entering: f.entering,
+        material,
+        color,
+    }
+}
+
+/// What a hit's triangle and ray alone give: the hit point, its error bound and the unit
+/// geometric normal, as wound and on the incident side. The shading stage computes it
+/// a block of hits at a time (`super::frame::frames`, bit for bit this function).
+#[derive(Clone, Copy, Debug)]
+pub struct Frame {
+    pub p: Vec3,
+    pub p_err: Vec3,
+    /// `(p1 − p0) × (p2 − p0)` normalised (`+Z` for a degenerate triangle).
+    pub raw_ng: Vec3,
+    pub ng: Vec3,
+    pub entering: bool,
+}
+
+/// The geometric frame of a hit.
+pub fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
+    let tri = scene.mesh.tris[hit.prim as usize];
     let [p0, p1, p2] = tri.map(|i| scene.mesh.positions[i as usize]);
     let w = 1.0 - hit.u - hit.v;
     let p = p0 * w + p1 * hit.u + p2 * hit.v;
@@ -43,8 +72,23 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
     let floor = GAMMA7 * p0.abs().max(p1.abs()).max(p2.abs()).max_element();
     let p_err = (GAMMA7 * ((p0 * w).abs() + (p1 * hit.u).abs() + (p2 * hit.v).abs()))
         .max(Vec3::splat(floor));
-    let obj = &scene.objects[scene.tri_object[prim] as usize];
     let raw_ng = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
+    let entering = raw_ng.dot(ray.dir) < 0.0;
+    Frame {
+        p,
+        p_err,
+        raw_ng,
+        ng: if entering { raw_ng } else { -raw_ng },
+        entering,
+    }
+}
+
+/// The rest of a hit's surface: the unit shading normal on the side of `f.ng`, the
+/// material index and the surface colour (material colour or solid texture at the
+/// object-space point).
+pub fn shading(scene: &Scene, ray: &Ray, hit: &Hit, f: &Frame) -> (Vec3, usize, Vec3) {
+    let prim = hit.prim as usize;
+    let obj = &scene.objects[scene.tri_object[prim] as usize];
     // Refined hits (`refine`) shade with the exact normal at the point on the bicubic
     // surface, and texture there; rays still leave from the triangle's point, the surface
     // they are traced against. Patches with analytic normals shade with the patch's normal
@@ -57,20 +101,19 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
         None
     };
     let ns_raw = if obj.flat {
-        raw_ng
+        f.raw_ng
     } else if let Some(e) = exact {
         e.n
     } else if let Some((patch, uv)) = scene.patch_at(hit) {
         patch.normal(uv[0], uv[1])
     } else {
-        let [n0, n1, n2] = tri.map(|i| scene.mesh.normals[i as usize]);
-        (n0 * w + n1 * hit.u + n2 * hit.v).normalize_or(raw_ng)
+        let w = 1.0 - hit.u - hit.v;
+        let [n0, n1, n2] = scene.mesh.tris[prim].map(|i| scene.mesh.normals[i as usize]);
+        (n0 * w + n1 * hit.u + n2 * hit.v).normalize_or(f.raw_ng)
     };
-    let p_shade = exact.map_or(p, |e| e.p);
-    let entering = raw_ng.dot(ray.dir) < 0.0;
-    let ng = if entering { raw_ng } else { -raw_ng };
+    let p_shade = exact.map_or(f.p, |e| e.p);
     // Shading normal on the same side as the geometric one.
-    let ns = if ns_raw.dot(ng) < 0.0 {
+    let ns = if ns_raw.dot(f.ng) < 0.0 {
         -ns_raw
     } else {
         ns_raw
@@ -80,19 +123,11 @@ pub fn surface(scene: &Scene, ray: &Ray, hit: &Hit) -> Surface {
         Some(t) => super::texture::eval(t, obj.world_to_object.transform_point3(p_shade)),
         None => m.color,
     };
-    Surface {
-        p,
-        p_err,
-        ng,
-        ns,
-        entering,
-        material: obj.material,
-        color,
-    }
+    (ns, obj.material, color)
 }
 
 /// `γ7 = 7ε / (1 − 7ε)` with ε = 2⁻²⁴, the bound on seven chained roundings.
-const GAMMA7: f32 = 7.0 * (f32::EPSILON * 0.5) / (1.0 - 7.0 * (f32::EPSILON * 0.5));
+pub const GAMMA7: f32 = 7.0 * (f32::EPSILON * 0.5) / (1.0 - 7.0 * (f32::EPSILON * 0.5));
 
 impl Surface {
     /// Origin for a ray leaving on the side the geometric normal faces (`outside`) or the
@@ -127,122 +162,23 @@ pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3)
     (m.kd * ndl * color + Vec3::splat(spec)) * light
 }
 
-/// What the direct term of one hit needs, queued by the shading stage for [`direct_lanes`]:
-/// the shadow rays' origin, the frame, the unit direction to the viewer, the surface colour,
-/// the path weight, the material's `kd`, `ks` and `n`, and the pixel.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct LitHit {
-    pub origin: Vec3,
-    pub ng: Vec3,
-    pub ns: Vec3,
-    pub v: Vec3,
-    pub color: Vec3,
-    pub weight: Vec3,
-    pub kd: f32,
-    pub ks: f32,
-    pub shininess: f32,
-    pub pixel: u32,
-}
-
-/// Up to [`LANES`] [`LitHit`]s, column by column: pushing a hit is one store a field, and
-/// [`LitBlock::lanes`] one load a field (a block of records gathered lane by lane cost
-/// 46 instructions a hit).
-#[derive(Clone, Debug, Default)]
-pub struct LitBlock {
-    /// Lane `j` of each column is a field of hit `j`, in [`LitHit`]'s order: origin,
-    /// ng, ns, v, color and weight (x, y, z each), then kd, ks and shininess.
-    cols: [[f32; LANES]; 21],
-    pixel: [u32; LANES],
-    len: usize,
-}
-
-impl LitBlock {
-    /// Appends a hit; returns `true` when the block is full.
-    #[inline]
-    pub fn push(&mut self, h: &LitHit) -> bool {
-        let j = self.len;
-        let fields = [
-            h.origin.x,
-            h.origin.y,
-            h.origin.z,
-            h.ng.x,
-            h.ng.y,
-            h.ng.z,
-            h.ns.x,
-            h.ns.y,
-            h.ns.z,
-            h.v.x,
-            h.v.y,
-            h.v.z,
-            h.color.x,
-            h.color.y,
-            h.color.z,
-            h.weight.x,
-            h.weight.y,
-            h.weight.z,
-            h.kd,
-            h.ks,
-            h.shininess,
-        ];
-        for (c, f) in self.cols.iter_mut().zip(fields) {
-            c[j] = f;
-        }
-        self.pixel[j] = h.pixel;
-        self.len += 1;
-        self.len == LANES
-    }
-    pub fn len(&self) -> usize {
-        self.len
-    }
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-    pub fn clear(&mut self) {
-        self.len = 0;
-    }
-    /// Shadow-ray origin of hit `j`.
-    #[inline]
-    pub fn origin(&self, j: usize) -> Vec3 {
-        Vec3::new(self.cols[0][j], self.cols[1][j], self.cols[2][j])
-    }
-    #[inline]
-    pub fn pixel(&self, j: usize) -> u32 {
-        self.pixel[j]
-    }
-    /// The block in lanes; the lanes past its length hold whatever an earlier block left
-    /// there and are not `filled`.
-    #[inline]
-    pub fn lanes(&self) -> LitLanes {
-        let c = |i: usize| F32s::new(self.cols[i]);
-        let v = |i: usize| Vec3s::new(c(i), c(i + 1), c(i + 2));
-        LitLanes {
-            origin: v(0),
-            ng: v(3),
-            ns: v(6),
-            v: v(9),
-            color: v(12),
-            weight: v(15),
-            kd: c(18),
-            ks: c(19),
-            shininess: c(20),
-            filled: ((1u64 << self.len) - 1) as u32,
-        }
-    }
-}
-
-/// A [`LitBlock`] in lanes: lane `j` is its hit `j`.
+/// What the direct term of a block of hits needs, lane `j` for hit `j`: the shadow rays'
+/// origin, the frame, the unit direction to the viewer, the surface colour, the path
+/// weight and the material's `kd`, `ks` and `n`. The shading stage fills it from the
+/// block's [`Frames`](super::frame::Frames) and its per-hit colours and materials.
+#[derive(Clone, Copy, Debug)]
 pub struct LitLanes {
-    origin: Vec3s,
-    ng: Vec3s,
-    ns: Vec3s,
-    v: Vec3s,
-    color: Vec3s,
-    weight: Vec3s,
-    kd: F32s,
-    ks: F32s,
-    shininess: F32s,
-    /// Bit `j` set for the lanes that hold a hit.
-    filled: u32,
+    pub origin: Vec3s,
+    pub ng: Vec3s,
+    pub ns: Vec3s,
+    pub v: Vec3s,
+    pub color: Vec3s,
+    pub weight: Vec3s,
+    pub kd: F32s,
+    pub ks: F32s,
+    pub shininess: F32s,
+    /// Bit `j` set for the lanes that hold a hit; the others hold values of no meaning.
+    pub filled: u32,
 }
 
 /// The lit terms of one light for a block of hits: `weight · direct` per lane, the lanes
@@ -373,6 +309,92 @@ pub fn bounce(m: &Material, s: &Surface, d: Vec3) -> Bounce {
     }
 }
 
+/// What [`bounce`] needs of a block of hits, lane `j` for hit `j`: the unit ray
+/// direction, the normals on the incident side, and the material's coefficients.
+#[derive(Clone, Copy, Debug)]
+pub struct BounceIn {
+    pub d: Vec3s,
+    pub ns: Vec3s,
+    pub ng: Vec3s,
+    pub kr: F32s,
+    pub kt: F32s,
+    pub ior: F32s,
+    /// Bit `j`: the ray is entering its object; its material reweights by Fresnel.
+    pub entering: u32,
+    pub fresnel: u32,
+}
+
+/// [`Bounce`] of a block: the directions in every lane, the coefficients, and the lanes
+/// that have each ray.
+#[derive(Clone, Copy, Debug)]
+pub struct BounceLanes {
+    pub reflect_dir: Vec3s,
+    pub kr: F32s,
+    pub refract_dir: Vec3s,
+    pub kt: F32s,
+    pub reflect: u32,
+    pub refract: u32,
+}
+
+/// [`bounce`] for the hits of `mask` in lanes, bit for bit (test): glam's unfused dot
+/// products and [`reflect`]/[`refract`]'s operations in their order; Schlick's term, in
+/// the few lanes that need it, is the scalar [`schlick`].
+pub fn bounce_lanes(b: &BounceIn, mask: u32) -> BounceLanes {
+    let (zero, one) = (F32s::splat(0.0), F32s::splat(1.0));
+    let dot = |a: Vec3s, b: Vec3s| a.x * b.x + a.y * b.y + a.z * b.z;
+    let scale = |a: Vec3s, s: F32s| Vec3s::new(s * a.x, s * a.y, s * a.z);
+    let normalize = |a: Vec3s| a * (one / dot(a, a).sqrt());
+    let clamp = |x: F32s, lo: F32s, hi: F32s| {
+        let x = x.simd_lt(lo).select(lo, x);
+        x.simd_gt(hi).select(hi, x)
+    };
+    let entering = crate::math::lanes::mask_from_bits(b.entering);
+    let eta = entering.select(one / b.ior, b.ior);
+    let (mut kr, mut kt) = (b.kr, b.kt);
+    let fresnel = b.fresnel & bits(kt.simd_gt(zero)) & mask;
+    if fresnel != 0 {
+        let cos = clamp(-dot(b.d, b.ns), zero, one).to_array();
+        let eta_a = eta.to_array();
+        let f = F32s::new(std::array::from_fn(|j| {
+            if fresnel >> j & 1 == 1 {
+                schlick(cos[j], eta_a[j])
+            } else {
+                0.0
+            }
+        }));
+        let m = crate::math::lanes::mask_from_bits(fresnel);
+        kr = m.select(kr + kt * f, kr);
+        kt = m.select(kt * (one - f), kt);
+    }
+    // refract(d, ns, eta): T = eta d + (eta cos α − cos β) ns, none where k < 0.
+    let cos_a = clamp(-dot(b.ns, b.d), F32s::splat(-1.0), one);
+    let k = one - eta * eta * (one - cos_a * cos_a);
+    let t = scale(b.d, eta) + scale(b.ns, eta * cos_a - k.sqrt());
+    let transmits = kt.simd_gt(zero);
+    let through = transmits & !k.simd_lt(zero) & dot(t, b.ng).simd_lt(zero);
+    // Total internal reflection (or a direction under the surface): kT goes to kR.
+    let tir = transmits & !through;
+    kr = tir.select(kr + kt, kr);
+    kt = tir.select(zero, kt);
+    let reflect_about = |n: Vec3s| b.d + scale(n, F32s::splat(2.0) * -dot(n, b.d));
+    let r = reflect_about(b.ns);
+    let above = dot(r, b.ng).simd_gt(zero);
+    let rg = reflect_about(b.ng);
+    let r = Vec3s::new(
+        above.select(r.x, rg.x),
+        above.select(r.y, rg.y),
+        above.select(r.z, rg.z),
+    );
+    BounceLanes {
+        reflect_dir: normalize(r),
+        kr,
+        refract_dir: normalize(t),
+        kt,
+        reflect: bits(kr.simd_gt(zero)) & mask,
+        refract: bits(through) & mask,
+    }
+}
+
 /// Moves `p` off the surface along the unit normal `n` by the projection of its error bound
 /// `err` onto `n` (at least γ7·max|p|), then one more ulp away per component (pbrt-v4, `OffsetRayOrigin`): a
 /// ray from there cannot re-hit the surface it leaves, at any scene scale or distance from
@@ -401,6 +423,7 @@ fn away(x: f32, dir: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::lanes::LANES;
 
     fn mat() -> Material {
         Material {
@@ -488,7 +511,7 @@ mod tests {
         let (mut queued, mut dropped) = (0, 0);
         for round in 0..4000 {
             let n = 1 + round % LANES;
-            let block: Vec<LitHit> = (0..n)
+            let block: Vec<TestHit> = (0..n)
                 .map(|_| {
                     let ng = unit(&mut r);
                     let ns = (ng + 0.3 * unit(&mut r)).normalize();
@@ -498,7 +521,7 @@ mod tests {
                         2 => Vec3::splat(f32::MAX),
                         _ => Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()),
                     };
-                    LitHit {
+                    TestHit {
                         origin: Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 4.0,
                         ng,
                         ns,
@@ -508,15 +531,12 @@ mod tests {
                         kd: r.next_f32(),
                         ks: [0.0, 0.5, 1.0][(r.next_u64() % 3) as usize],
                         shininess: [0.0, 1.0, 20.0, 200.0][(r.next_u64() % 4) as usize],
-                        pixel: 0,
                     }
                 })
                 .collect();
-            let mut lit = LitBlock::default();
-            for h in &block {
-                lit.push(h);
-            }
-            let lanes = lit.lanes();
+            // Some lanes of the block are left out (misses in the shading stage).
+            let filled = ((1u64 << n) - 1) as u32 & !((r.next_u64() as u32) & 0x1111_1111);
+            let lanes = test_lanes(&block, filled);
             let pos = match round % 7 {
                 0 => block[0].origin,
                 1 => Vec3::splat(f32::INFINITY),
@@ -525,6 +545,10 @@ mod tests {
             let light = Vec3::new(0.8, 0.7, 1.0);
             let got = direct_lanes(&lanes, pos, light);
             for (j, h) in block.iter().enumerate() {
+                if filled >> j & 1 == 0 {
+                    assert_eq!((got.queued >> j & 1, got.nonfinite >> j & 1), (0, 0));
+                    continue;
+                }
                 // The scalar loop of the shading stage, verbatim.
                 let m = Material {
                     kd: h.kd,
@@ -565,6 +589,137 @@ mod tests {
             queued > 1000 && dropped > 100,
             "queued {queued}, dropped {dropped}"
         );
+    }
+
+    /// The lane form of `bounce` against the scalar one, bit for bit: entering and
+    /// leaving, total internal reflection, shading normals tilted past the geometric one,
+    /// Fresnel and not, lanes left out of the mask.
+    #[test]
+    fn bounce_lanes_is_bounce_bit_for_bit() {
+        let mut r = crate::math::rng::SplitMix(9);
+        let unit = |r: &mut crate::math::rng::SplitMix| {
+            Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.5, r.next_f32() - 0.5)
+                .normalize_or(Vec3::Y)
+        };
+        let (mut tir, mut refracted, mut reflected, mut flipped) = (0, 0, 0, 0);
+        for _ in 0..3000 {
+            let cases: Vec<(Material, Surface, Vec3)> = (0..LANES)
+                .map(|_| {
+                    let ng = unit(&mut r);
+                    let ns = (ng + 0.6 * unit(&mut r)).normalize();
+                    let ns = if ns.dot(ng) < 0.0 { -ns } else { ns };
+                    // Mostly against the normal, as a hit's ray arrives.
+                    let d = (unit(&mut r) - ng * (0.2 + r.next_f32())).normalize();
+                    let m = Material {
+                        kr: [0.0, 0.05, 0.9][(r.next_u64() % 3) as usize],
+                        kt: [0.0, 0.9][(r.next_u64() % 2) as usize],
+                        ior: [1.0, 1.33, 1.5, 2.4][(r.next_u64() % 4) as usize],
+                        fresnel: r.next_u64() & 1 == 0,
+                        ..Material::default()
+                    };
+                    let s = Surface {
+                        ng,
+                        ns,
+                        entering: r.next_u64() & 1 == 0,
+                        ..surf(true)
+                    };
+                    (m, s, d)
+                })
+                .collect();
+            let col = |f: &dyn Fn(&(Material, Surface, Vec3)) -> f32| {
+                F32s::new(std::array::from_fn(|j| f(&cases[j])))
+            };
+            let v3 = |f: &dyn Fn(&(Material, Surface, Vec3)) -> Vec3| {
+                Vec3s::new(col(&|c| f(c).x), col(&|c| f(c).y), col(&|c| f(c).z))
+            };
+            let flags = |f: &dyn Fn(&(Material, Surface, Vec3)) -> bool| {
+                (0..LANES).fold(0u32, |b, j| b | (f(&cases[j]) as u32) << j)
+            };
+            let mask = (r.next_u64() as u32 | 0x8000_0001) & ((1u64 << LANES) - 1) as u32;
+            let got = bounce_lanes(
+                &BounceIn {
+                    d: v3(&|c| c.2),
+                    ns: v3(&|c| c.1.ns),
+                    ng: v3(&|c| c.1.ng),
+                    kr: col(&|c| c.0.kr),
+                    kt: col(&|c| c.0.kt),
+                    ior: col(&|c| c.0.ior),
+                    entering: flags(&|c| c.1.entering),
+                    fresnel: flags(&|c| c.0.fresnel),
+                },
+                mask,
+            );
+            let bits3 = |v: Vec3| v.to_array().map(f32::to_bits);
+            for (j, (m, s, d)) in cases.iter().enumerate() {
+                if mask >> j & 1 == 0 {
+                    assert_eq!((got.reflect >> j & 1, got.refract >> j & 1), (0, 0));
+                    continue;
+                }
+                let want = bounce(m, s, *d);
+                assert_eq!(
+                    got.reflect >> j & 1 == 1,
+                    want.reflect.is_some(),
+                    "lane {j}"
+                );
+                assert_eq!(
+                    got.refract >> j & 1 == 1,
+                    want.refract.is_some(),
+                    "lane {j}"
+                );
+                if let Some((dir, k)) = want.reflect {
+                    assert_eq!(bits3(got.reflect_dir.lane(j)), bits3(dir));
+                    assert_eq!(got.kr.to_array()[j].to_bits(), k.to_bits());
+                    reflected += 1;
+                    flipped += (reflect(*d, s.ns).dot(s.ng) <= 0.0) as u32;
+                }
+                if let Some((dir, k)) = want.refract {
+                    assert_eq!(bits3(got.refract_dir.lane(j)), bits3(dir));
+                    assert_eq!(got.kt.to_array()[j].to_bits(), k.to_bits());
+                    refracted += 1;
+                } else if m.kt > 0.0 {
+                    tir += 1;
+                }
+            }
+        }
+        assert!(
+            tir > 500 && refracted > 500 && reflected > 500 && flipped > 50,
+            "{tir} {refracted} {reflected} {flipped}"
+        );
+    }
+
+    /// One hit of [`LitLanes`].
+    struct TestHit {
+        origin: Vec3,
+        ng: Vec3,
+        ns: Vec3,
+        v: Vec3,
+        color: Vec3,
+        weight: Vec3,
+        kd: f32,
+        ks: f32,
+        shininess: f32,
+    }
+
+    /// The hits in lanes, lane `j` for hit `j`; lanes past the hits hold zeros.
+    fn test_lanes(block: &[TestHit], filled: u32) -> LitLanes {
+        let col = |f: &dyn Fn(&TestHit) -> f32| {
+            F32s::new(std::array::from_fn(|j| block.get(j).map_or(0.0, f)))
+        };
+        let v3 = |f: &dyn Fn(&TestHit) -> Vec3| {
+            Vec3s::new(col(&|h| f(h).x), col(&|h| f(h).y), col(&|h| f(h).z))
+        };
+        LitLanes {
+            origin: v3(&|h| h.origin),
+            ng: v3(&|h| h.ng),
+            ns: v3(&|h| h.ns),
+            v: v3(&|h| h.v),
+            color: v3(&|h| h.color),
+            weight: v3(&|h| h.weight),
+            kd: col(&|h| h.kd),
+            ks: col(&|h| h.ks),
+            shininess: col(&|h| h.shininess),
+            filled,
+        }
     }
 
     #[test]

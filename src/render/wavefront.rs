@@ -12,9 +12,12 @@
 
 use super::camera::{sample_offset, PinholeCamera};
 use super::film::Film;
-use super::shade::{ambient, bounce, direct_lanes, surface, LightLanes, LitBlock, LitHit};
+use super::frame::{frames, Frames};
+use super::shade::{
+    ambient, bounce_lanes, direct_lanes, shading, BounceIn, Frame, LightLanes, LitLanes,
+};
 use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
-use crate::math::lanes::{bits, load, F32s, I32s, LANES};
+use crate::math::lanes::{bits, load, set_lanes, F32s, I32s, Vec3s, LANES};
 use crate::scene::Scene;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -144,12 +147,10 @@ pub struct ShadowQueue {
 }
 
 /// The shadow rays to one light, each with its pixel, its radiance and (once traced)
-/// whether it is blocked. Rays are staged as in [`PathQueue`] and sealed into `rays` when
-/// the queue is traced.
+/// whether it is blocked.
 #[derive(Default)]
 pub struct LightShadows {
     pub rays: RayBatch,
-    staged: Vec<Ray>,
     pub pixel: Vec<u32>,
     pub radiance: Vec<Vec3>,
     pub occluded: Vec<bool>,
@@ -159,22 +160,67 @@ impl ShadowQueue {
     fn clear(&mut self) {
         for l in &mut self.lights {
             l.rays.clear();
-            l.staged.clear();
             l.pixel.clear();
             l.radiance.clear();
         }
         self.seq.clear();
     }
 
-    fn push(&mut self, light: usize, ray: Ray, pixel: u32, radiance: Vec3) {
-        if self.lights.len() <= light {
-            self.lights.resize_with(light + 1, LightShadows::default);
+    /// Queues the shadow rays of a block of hits, lane `j` for hit `j`: to each light `li`
+    /// at `lights[li]`, a ray from `origin` in every lane of `terms[li].queued`, carrying
+    /// that lane of `terms[li].radiance` to `pixel[j]`. The columns are appended light by
+    /// light; `seq` gets the rays hit by hit and, within a hit, light by light.
+    fn push_block(
+        &mut self,
+        origin: Vec3s,
+        lights: &[Vec3],
+        terms: &[LightLanes],
+        pixel: &[u32; LANES],
+    ) {
+        if self.lights.len() < lights.len() {
+            self.lights.resize_with(lights.len(), LightShadows::default);
         }
-        let q = &mut self.lights[light];
-        self.seq.push((light as u32, q.pixel.len() as u32));
-        q.staged.push(ray);
-        q.pixel.push(pixel);
-        q.radiance.push(radiance);
+        let (ox, oy, oz) = (
+            origin.x.to_array(),
+            origin.y.to_array(),
+            origin.z.to_array(),
+        );
+        let mut any = 0u32;
+        for ((q, &at), t) in self.lights.iter_mut().zip(lights).zip(terms) {
+            let m = t.queued;
+            any |= m;
+            let to =
+                |o: &[f32; LANES], at: f32| -> [f32; LANES] { std::array::from_fn(|j| at - o[j]) };
+            let (dx, dy, dz) = (to(&ox, at.x), to(&oy, at.y), to(&oz, at.z));
+            let r = &mut q.rays;
+            for (col, lane) in [
+                (&mut r.ox, &ox),
+                (&mut r.oy, &oy),
+                (&mut r.oz, &oz),
+                (&mut r.dx, &dx),
+                (&mut r.dy, &dy),
+                (&mut r.dz, &dz),
+            ] {
+                col.extend(set_lanes(m).map(|j| lane[j]));
+            }
+            let n = m.count_ones() as usize;
+            r.tnear.extend(std::iter::repeat_n(0.0, n));
+            r.tfar.extend(std::iter::repeat_n(1.0 - 1e-4, n));
+            q.pixel.extend(set_lanes(m).map(|j| pixel[j]));
+            q.radiance.extend(set_lanes(m).map(|j| t.radiance.lane(j)));
+        }
+        for j in set_lanes(any) {
+            for (li, t) in terms.iter().enumerate() {
+                if t.queued >> j & 1 == 1 {
+                    let q = &self.lights[li];
+                    // Ray j's index in its light's queue: the rays queued before the block
+                    // and the lanes of the block below j.
+                    let before = (t.queued & ((1u32 << j) - 1)).count_ones();
+                    let k = q.pixel.len() as u32 - t.queued.count_ones() + before;
+                    self.seq.push((li as u32, k));
+                }
+            }
+        }
     }
 
     /// Number of queued rays.
@@ -278,15 +324,11 @@ struct TileQueues {
     lit: LitStage,
 }
 
-/// The hits that light can reach, [`LANES`] at a time for [`light`], and the lit terms of
-/// the block, light by light. A block is lit as soon as it is full, while its hits are in
-/// the L1 cache. (480×270 render of the recursive scene: a whole queue of 76-byte records
-/// gathered lane by lane cost 43 M instructions more than these columns, a block of them
-/// 35 M.)
+/// The per-light terms of a block for [`light`], reused from block to block.
 #[derive(Default)]
 struct LitStage {
-    block: LitBlock,
     lights: Vec<LightLanes>,
+    positions: Vec<Vec3>,
 }
 
 fn render_tile(
@@ -389,10 +431,14 @@ fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQue
     }
 }
 
-/// Stage 3: shade every hit of the queue. Misses add `weight · background`; hits add
-/// `weight · ambient` at once, go by blocks of `lit` to [`light`] (one shadow ray per lit
-/// light into `shadow`), and (when `recurse`) queue reflection/refraction rays whose weight
-/// stays above the cut. Returns the number of non-finite contributions dropped.
+/// Stage 3: shade every hit of the queue, [`LANES`] rays at a time. The block's geometric
+/// frames, view directions and spawn points are computed in lanes ([`frames`]); then, ray
+/// by ray in queue order, misses add `weight · background` and hits add `weight · ambient`
+/// (shading normal, material and colour per hit, [`shading`]); the block's hits go to
+/// [`light`] (one shadow ray per lit light into `shadow`), and (when `recurse`) queue
+/// reflection/refraction rays whose weight stays above the cut. Every contribution is added
+/// in the order of the hit-by-hit loop this replaced, so images are bit for bit the same.
+/// Returns the number of non-finite contributions dropped.
 #[allow(clippy::too_many_arguments)] // the stage's queues, each its own
 #[must_use = "the count of dropped non-finite contributions feeds the render's warning"]
 fn shade(
@@ -407,74 +453,154 @@ fn shade(
 ) -> u64 {
     let mut dropped = 0u64;
     shadow.clear();
-    lit.block.clear();
-    let min_w = scene.settings.min_weight;
-    for i in 0..q.len() {
-        let (px, w) = (q.pixel[i], q.weight[i]);
-        let h = hits.get(i);
-        if !h.is_hit() {
-            dropped += add(acc, px, w * scene.settings.background);
+    let set = &scene.settings;
+    for start in (0..q.len()).step_by(LANES) {
+        let n = LANES.min(q.len() - start);
+        let hit_mask = (0..n).fold(0u32, |m, j| m | ((hits.prim[start + j] >= 0) as u32) << j);
+        let f = frames(scene, &q.rays, hits, start, hit_mask);
+        let mut b = BlockShading::default();
+        for j in 0..n {
+            let (i, px, w) = (start + j, q.pixel[start + j], q.weight[start + j]);
+            if hit_mask >> j & 1 == 0 {
+                dropped += add(acc, px, w * set.background);
+                continue;
+            }
+            let (ns, mi, color) = shading(scene, &q.rays.get(i), &hits.get(i), &frame_of(&f, j));
+            let m = &scene.materials[mi];
+            dropped += add(acc, px, w * ambient(m, color, set.ambient));
+            b.put(j, ns, color, w, m, px);
+        }
+        if hit_mask == 0 {
             continue;
         }
-        let ray = q.rays.get(i);
-        let d = ray.dir.normalize();
-        let s = surface(scene, &ray, &h);
-        let m = &scene.materials[s.material];
-        dropped += add(acc, px, w * ambient(m, s.color, scene.settings.ambient));
-        let lit_origin = s.spawn_point(true);
-        let h = LitHit {
-            origin: lit_origin,
-            ng: s.ng,
-            ns: s.ns,
-            v: -d,
-            color: s.color,
-            weight: w,
-            kd: m.kd,
-            ks: m.ks,
-            shininess: m.shininess,
-            pixel: px,
-        };
-        if lit.block.push(&h) {
-            dropped += light(scene, lit, shadow);
-        }
+        dropped += light(scene, &f, &b, hit_mask, lit, shadow);
         if !recurse {
             continue;
         }
-        let b = bounce(m, &s, d);
-        if let Some((dir, k)) = b.reflect {
-            let nw = w * k;
-            if nw.max_element() >= min_w {
-                // Reflected rays leave on the lit side: from the shadow rays' origin.
-                next.push(Ray::new(lit_origin, dir, 0.0, f32::INFINITY), px, nw);
+        let c = |k: usize| F32s::new(b.cols[k]);
+        let bounced = bounce_lanes(
+            &BounceIn {
+                d: f.d,
+                ns: Vec3s::new(c(0), c(1), c(2)),
+                ng: f.ng,
+                kr: c(12),
+                kt: c(13),
+                ior: c(14),
+                entering: f.entering,
+                fresnel: b.fresnel,
+            },
+            hit_mask,
+        );
+        for j in set_lanes(bounced.reflect | bounced.refract) {
+            let (px, w) = (b.pixel[j], q.weight[start + j]);
+            if bounced.reflect >> j & 1 == 1 {
+                let nw = w * bounced.kr.to_array()[j];
+                if nw.max_element() >= set.min_weight {
+                    // Reflected rays leave on the lit side: from the shadow rays' origin.
+                    let (o, dir) = (f.outside.lane(j), bounced.reflect_dir.lane(j));
+                    next.push(Ray::new(o, dir, 0.0, f32::INFINITY), px, nw);
+                }
+            }
+            if bounced.refract >> j & 1 == 1 {
+                let nw = w * bounced.kt.to_array()[j];
+                if nw.max_element() >= set.min_weight {
+                    let (o, dir) = (f.inside.lane(j), bounced.refract_dir.lane(j));
+                    next.push(Ray::new(o, dir, 0.0, f32::INFINITY), px, nw);
+                }
             }
         }
-        if let Some((dir, k)) = b.refract {
-            let nw = w * k;
-            if nw.max_element() >= min_w {
-                next.push(
-                    Ray::new(s.spawn_point(false), dir, 0.0, f32::INFINITY),
-                    px,
-                    nw,
-                );
-            }
-        }
-    }
-    if !lit.block.is_empty() {
-        dropped += light(scene, lit, shadow);
     }
     dropped
+}
+
+/// Lane `j` of a block's frames as the scalar [`Frame`].
+#[inline]
+fn frame_of(f: &Frames, j: usize) -> Frame {
+    Frame {
+        p: f.p.lane(j),
+        p_err: f.p_err.lane(j),
+        raw_ng: f.raw_ng.lane(j),
+        ng: f.ng.lane(j),
+        entering: f.entering >> j & 1 == 1,
+    }
+}
+
+/// What shading found per hit of a block, lane by lane: the shading normal, colour and
+/// weight (x, y, z each), the material's `kd`, `ks`, `n`, `kR`, `kT` and index of
+/// refraction; whether it reweights by Fresnel; the pixel.
+#[derive(Default)]
+struct BlockShading {
+    cols: [[f32; LANES]; 15],
+    fresnel: u32,
+    pixel: [u32; LANES],
+}
+
+impl BlockShading {
+    #[allow(clippy::too_many_arguments)] // one hit's fields, each its own
+    #[inline]
+    fn put(
+        &mut self,
+        j: usize,
+        ns: Vec3,
+        color: Vec3,
+        weight: Vec3,
+        m: &crate::scene::Material,
+        px: u32,
+    ) {
+        let fields = [
+            ns.x,
+            ns.y,
+            ns.z,
+            color.x,
+            color.y,
+            color.z,
+            weight.x,
+            weight.y,
+            weight.z,
+            m.kd,
+            m.ks,
+            m.shininess,
+            m.kr,
+            m.kt,
+            m.ior,
+        ];
+        for (c, v) in self.cols.iter_mut().zip(fields) {
+            c[j] = v;
+        }
+        self.fresnel = self.fresnel & !(1 << j) | (m.fresnel as u32) << j;
+        self.pixel[j] = px;
+    }
 }
 
 /// Stage 3, second half: the direct light of a block of hits, the whole block at once for
 /// each light ([`direct_lanes`]), and one shadow ray per lit light carrying
 /// `weight · direct`, queued hit by hit and light by light as the hit-by-hit loop queued
-/// them, so the pixels' sums are bit for bit the same (the images of every scene in
-/// `scenes/` are byte-identical to the loop's). Empties the block; returns the number of
-/// non-finite contributions dropped.
+/// them, so the pixels' sums are bit for bit the same. Returns the number of non-finite
+/// contributions dropped.
 #[must_use = "the count of dropped non-finite contributions feeds the render's warning"]
-fn light(scene: &Scene, lit: &mut LitStage, shadow: &mut ShadowQueue) -> u64 {
-    let LitStage { block, lights } = lit;
-    let lanes = block.lanes();
+fn light(
+    scene: &Scene,
+    f: &Frames,
+    b: &BlockShading,
+    hit_mask: u32,
+    lit: &mut LitStage,
+    shadow: &mut ShadowQueue,
+) -> u64 {
+    let c = |k: usize| F32s::new(b.cols[k]);
+    let v3 = |k: usize| Vec3s::new(c(k), c(k + 1), c(k + 2));
+    let lanes = LitLanes {
+        origin: f.outside,
+        ng: f.ng,
+        ns: v3(0),
+        v: -f.d,
+        color: v3(3),
+        weight: v3(6),
+        kd: c(9),
+        ks: c(10),
+        shininess: c(11),
+        filled: hit_mask,
+    };
+    let lights = &mut lit.lights;
     lights.clear();
     lights.extend(
         scene
@@ -482,18 +608,11 @@ fn light(scene: &Scene, lit: &mut LitStage, shadow: &mut ShadowQueue) -> u64 {
             .iter()
             .map(|l| direct_lanes(&lanes, l.position, l.color)),
     );
-    let mut dropped = 0u64;
-    for j in 0..block.len() {
-        let (o, px) = (block.origin(j), block.pixel(j));
-        for (li, (l, t)) in scene.lights.iter().zip(lights.iter()).enumerate() {
-            dropped += (t.nonfinite >> j & 1) as u64;
-            if t.queued >> j & 1 == 1 {
-                let ray = Ray::new(o, l.position - o, 0.0, 1.0 - 1e-4);
-                shadow.push(li, ray, px, t.radiance.lane(j));
-            }
-        }
-    }
-    block.clear();
+    let dropped = lights.iter().map(|t| t.nonfinite.count_ones() as u64).sum();
+    lit.positions.clear();
+    lit.positions
+        .extend(scene.lights.iter().map(|l| l.position));
+    shadow.push_block(f.outside, &lit.positions, lights, &b.pixel);
     dropped
 }
 
@@ -508,7 +627,6 @@ fn trace_shadows(
 ) -> std::time::Duration {
     let mut traced = std::time::Duration::ZERO;
     for q in &mut shadow.lights {
-        seal(&mut q.rays, &mut q.staged);
         let t0 = Instant::now();
         accel.occluded(&q.rays, &mut q.occluded, mode, Coherence::Incoherent);
         traced += t0.elapsed();

@@ -161,18 +161,28 @@ fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
     ]];
     let accel = crate::accel::NativeIntersector::new(&tri, Default::default()).unwrap();
     let mut q = ShadowQueue::default();
-    for px in 0..3u32 {
-        let o = Vec3::new(px as f32 * 0.1, 0.0, 0.0);
-        for (light, at) in [
-            (0, Vec3::new(0.0, 0.0, 2.0)),
-            (1, Vec3::new(0.0, 0.0, -2.0)),
-        ] {
-            q.push(
-                light,
-                Ray::new(o, at - o, 0.0, 1.0 - 1e-4),
-                px,
-                Vec3::splat(light as f32 + 1.0),
-            );
+    // One block of three hits (pixels 0, 1, 2); both lights lit at each.
+    let o = |j: usize| Vec3::new(j as f32 * 0.1, 0.0, 0.0);
+    let origin = Vec3s::new(
+        F32s::new(std::array::from_fn(|j| o(j).x)),
+        F32s::splat(0.0),
+        F32s::splat(0.0),
+    );
+    let lights = [Vec3::new(0.0, 0.0, 2.0), Vec3::new(0.0, 0.0, -2.0)];
+    let terms: Vec<LightLanes> = (0..2)
+        .map(|l| LightLanes {
+            radiance: Vec3s::splat(Vec3::splat(l as f32 + 1.0)),
+            queued: 0b111,
+            nonfinite: 0,
+        })
+        .collect();
+    let pixel = std::array::from_fn(|j| j as u32);
+    q.push_block(origin, &lights, &terms, &pixel);
+    for (l, at) in lights.iter().enumerate() {
+        for j in 0..3 {
+            let r = q.lights[l].rays.get(j);
+            assert_eq!((r.org, r.dir), (o(j), *at - o(j)));
+            assert_eq!((r.tnear, r.tfar), (0.0, 1.0 - 1e-4));
         }
     }
     assert_eq!(q.len(), 6);
@@ -228,4 +238,44 @@ fn reused_queues_render_a_tile_as_fresh_ones_do() {
         (st.primary, st.shadow, st.secondary),
         (st2.primary, st2.shadow, st2.secondary)
     );
+}
+
+/// Blocks queued one after another keep the hit-by-hit, light-by-light order of `seq`,
+/// with each ray's index in its light's queue, whatever lanes each light takes.
+#[test]
+fn shadow_blocks_keep_the_hit_by_hit_order() {
+    let mut q = ShadowQueue::default();
+    let lights = [Vec3::Y, Vec3::X, Vec3::Z];
+    let pixel = std::array::from_fn(|j| 100 + j as u32);
+    let block = |masks: [u32; 3]| -> Vec<LightLanes> {
+        masks
+            .iter()
+            .map(|&m| LightLanes {
+                radiance: Vec3s::splat(Vec3::ONE),
+                queued: m,
+                nonfinite: 0,
+            })
+            .collect()
+    };
+    let zero = Vec3s::splat(Vec3::ZERO);
+    q.push_block(zero, &lights, &block([0b101, 0b110, 0]), &pixel);
+    q.push_block(zero, &lights, &block([0b010, 0b011, 0b001]), &pixel);
+    // The reference: hit by hit, light by light, counting each light's rays.
+    let mut want = Vec::new();
+    let mut count = [0u32; 3];
+    for masks in [[0b101, 0b110, 0], [0b010, 0b011, 0b001]] {
+        for j in 0..LANES {
+            for (l, m) in masks.iter().enumerate() {
+                if m >> j & 1 == 1 {
+                    want.push((l as u32, count[l]));
+                    count[l] += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(q.seq, want);
+    assert_eq!(q.lights[0].pixel, [100, 102, 101]);
+    assert_eq!(q.lights[1].pixel, [101, 102, 100, 101]);
+    assert_eq!(q.lights[2].pixel, [100]);
+    assert_eq!(q.lights[1].rays.len(), 4);
 }
