@@ -1,6 +1,7 @@
 //! Pinhole camera and stratified pixel samples.
 
 use crate::accel::Ray;
+use crate::math::lanes::{F32s, Vec3s};
 use crate::math::rng::unit;
 use crate::scene::Camera;
 use glam::Vec3;
@@ -41,6 +42,22 @@ impl PinholeCamera {
         let d = (self.forward + self.right * px + self.up * py).normalize();
         Ray::new(self.origin, d, 0.0, f32::INFINITY)
     }
+
+    /// The rays' common origin.
+    pub fn origin(&self) -> Vec3 {
+        self.origin
+    }
+
+    /// The unit directions of [`ray`](Self::ray) through the image points `(x, y)`, lane
+    /// by lane bit for bit (glam's unfused operations in its order).
+    pub fn dirs(&self, x: F32s, y: F32s) -> Vec3s {
+        let (one, two) = (F32s::splat(1.0), F32s::splat(2.0));
+        let px = two * x / F32s::splat(self.width as f32) - one;
+        let py = one - two * y / F32s::splat(self.height as f32);
+        let d =
+            Vec3s::splat(self.forward) + Vec3s::splat(self.right) * px + Vec3s::splat(self.up) * py;
+        d * (one / (d.x * d.x + d.y * d.y + d.z * d.z).sqrt())
+    }
 }
 
 /// Offset in `[0,1)²` of sample `s` of `spp` in pixel `pixel`: a jittered `m × m` grid
@@ -66,6 +83,7 @@ pub fn sample_offset(pixel: u32, s: u32, spp: u32) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::lanes::LANES;
 
     #[test]
     fn centre_ray_looks_at_target() {
@@ -83,6 +101,27 @@ mod tests {
         assert!((top.dir.angle_between(r.dir).to_degrees() - 20.0).abs() < 1e-3);
         assert!(top.dir.y > 0.0);
         assert!(cam.ray(0.0, 50.0).dir.x < 0.0);
+    }
+
+    #[test]
+    fn lane_directions_are_the_scalar_rays_bit_for_bit() {
+        let c = Camera {
+            position: Vec3::new(1.5, 4.2, 10.0),
+            look_at: Vec3::new(0.0, 1.2, 0.0),
+            up: Vec3::Y,
+            fov: 40.0,
+        };
+        let cam = PinholeCamera::new(&c, 1920, 1080);
+        let mut r = crate::math::rng::SplitMix(2);
+        for _ in 0..500 {
+            let xs: [f32; LANES] = std::array::from_fn(|_| r.next_f32() * 1920.0);
+            let ys: [f32; LANES] = std::array::from_fn(|_| r.next_f32() * 1080.0);
+            let d = cam.dirs(F32s::new(xs), F32s::new(ys));
+            for j in 0..LANES {
+                let want = cam.ray(xs[j], ys[j]).dir.to_array().map(f32::to_bits);
+                assert_eq!(d.lane(j).to_array().map(f32::to_bits), want);
+            }
+        }
     }
 
     #[test]

@@ -112,6 +112,28 @@ impl PathQueue {
     fn seal(&mut self) {
         seal(&mut self.rays, &mut self.staged);
     }
+    /// Appends the camera rays of `s` (weight 1) straight to the sealed columns; nothing
+    /// may be staged.
+    fn push_camera(&mut self, cam: &PinholeCamera, s: &Samples) {
+        debug_assert!(self.staged.is_empty());
+        let n = s.n;
+        let d = cam.dirs(F32s::new(s.x), F32s::new(s.y));
+        let (o, r) = (cam.origin(), &mut self.rays);
+        for (col, v) in [
+            (&mut r.ox, o.x),
+            (&mut r.oy, o.y),
+            (&mut r.oz, o.z),
+            (&mut r.tnear, 0.0),
+        ] {
+            col.extend(std::iter::repeat_n(v, n));
+        }
+        r.tfar.extend(std::iter::repeat_n(f32::INFINITY, n));
+        for (col, v) in [(&mut r.dx, d.x), (&mut r.dy, d.y), (&mut r.dz, d.z)] {
+            col.extend_from_slice(&v.to_array()[..n]);
+        }
+        self.pixel.extend_from_slice(&s.pixel[..n]);
+        self.weight.extend(std::iter::repeat_n(Vec3::ONE, n));
+    }
     fn clear(&mut self) {
         self.rays.clear();
         self.staged.clear();
@@ -407,28 +429,44 @@ fn packet_block(spp: u32) -> (u32, u32) {
 
 /// Stage 1: camera rays for every sample of every pixel of the tile, weight 1, in blocks of
 /// [`packet_block`] pixels (row by row within a block, the samples of a pixel together).
-/// Each pixel's samples keep their order, so its sum is the same whatever the block.
+/// Each pixel's samples keep their order, so its sum is the same whatever the block. The
+/// directions are computed [`LANES`] samples at a time ([`PinholeCamera::dirs`]) and go
+/// straight into the queue's columns.
 fn generate(cam: &PinholeCamera, t: &Tile, width: u32, spp: u32, q: &mut PathQueue) {
     q.clear();
     let (bw, bh) = packet_block(spp);
+    let mut s = Samples::default();
     for by in (0..t.h).step_by(bh as usize) {
         for bx in (0..t.w).step_by(bw as usize) {
             for y in by..(by + bh).min(t.h) {
                 for x in bx..(bx + bw).min(t.w) {
                     let (gx, gy) = (t.x0 + x, t.y0 + y);
                     let pixel = gy * width + gx;
-                    for s in 0..spp {
-                        let (sx, sy) = sample_offset(pixel, s, spp);
-                        q.push(
-                            cam.ray(gx as f32 + sx, gy as f32 + sy),
-                            y * t.w + x,
-                            Vec3::ONE,
-                        );
+                    for k in 0..spp {
+                        let (sx, sy) = sample_offset(pixel, k, spp);
+                        let j = s.n;
+                        (s.x[j], s.y[j], s.pixel[j]) =
+                            (gx as f32 + sx, gy as f32 + sy, y * t.w + x);
+                        s.n += 1;
+                        if s.n == LANES {
+                            q.push_camera(cam, &s);
+                            s.n = 0;
+                        }
                     }
                 }
             }
         }
     }
+    q.push_camera(cam, &s);
+}
+
+/// Up to [`LANES`] camera samples: image point and tile-local pixel.
+#[derive(Default)]
+struct Samples {
+    x: [f32; LANES],
+    y: [f32; LANES],
+    pixel: [u32; LANES],
+    n: usize,
 }
 
 /// Stage 3: shade every hit of the queue, [`LANES`] rays at a time. The block's geometric
