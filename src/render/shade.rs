@@ -5,7 +5,7 @@
 //! secondary directions; the wavefront decides which rays to trace.
 
 use crate::accel::{Hit, Ray};
-use crate::math::lanes::{bits, F32s, Vec3s};
+use crate::math::lanes::{bits, F32s, Vec3s, LANES};
 
 use crate::math::optics::{reflect, refract, schlick};
 use crate::scene::{Material, Scene};
@@ -155,11 +155,74 @@ pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3)
     let rv = r.dot(v);
     // `powf(0, n) = 0` for every n > 0: the call is skipped for lobes facing away.
     let spec = if m.ks > 0.0 && (rv > 0.0 || m.shininess <= 0.0) {
-        m.ks * rv.max(0.0).powf(m.shininess)
+        m.ks * spec_pow(rv.max(0.0), m.shininess)
     } else {
         0.0
     };
     (m.kd * ndl * color + Vec3::splat(spec)) * light
+}
+
+/// Largest exponent [`spec_pow`] raises by squaring: 16 bits.
+const WHOLE_POW_MAX: f32 = 65535.0;
+
+/// `x^n`, the specular lobe's power `(R·V)ⁿ`. For a whole `n` up to [`WHOLE_POW_MAX`]
+/// (every shipped shininess is whole) by repeated squaring in `f64`, rounded once to
+/// `f32`: the product's relative error is at most about `2n · 2⁻⁵³` (below 10⁻¹¹ at
+/// `n = 300`), far under half an `f32` ulp, so the result is `xⁿ` correctly rounded but
+/// for the rarest ties, as glibc's `powf` (which also works in `f64`) gives it (test). Any
+/// other `n` goes to `powf`. The lanes form ([`direct_lanes`]) squares a whole block at
+/// once; glibc's `powf` was 4-6 % of a 1080p render of the recursive scene.
+#[inline]
+pub fn spec_pow(x: f32, n: f32) -> f32 {
+    if (0.0..=WHOLE_POW_MAX).contains(&n) && n.fract() == 0.0 {
+        // Left to right over the exponent's bits: square, then multiply where a bit is set.
+        let (k, b) = (n as u32, x as f64);
+        let mut r = 1.0f64;
+        for bit in (0..u32::BITS - k.leading_zeros()).rev() {
+            r *= r;
+            if k >> bit & 1 == 1 {
+                r *= b;
+            }
+        }
+        r as f32
+    } else {
+        x.powf(n)
+    }
+}
+
+/// [`spec_pow`] of the lanes of `want`, bit for bit: the whole exponents squared in `f64`
+/// lanes (eight a register), branch-free over the bits of the largest (a lane whose
+/// exponent has fewer squares 1 first, exactly); the others by `powf` one lane at a time.
+#[inline]
+fn spec_pow_lanes(x: &[f32; LANES], n: &[f32; LANES], want: u32) -> [f32; LANES] {
+    use wide::f64x8;
+    let whole: [bool; LANES] =
+        std::array::from_fn(|j| (0.0..=WHOLE_POW_MAX).contains(&n[j]) && n[j].fract() == 0.0);
+    let k: [f64; LANES] = std::array::from_fn(|j| if whole[j] { n[j] as f64 } else { 0.0 });
+    let top = k.iter().fold(0u32, |a, &b| a | b as u32);
+    let mut p = [0.0f64; LANES];
+    for (h, out) in p.chunks_exact_mut(8).enumerate() {
+        let xs = f64x8::new(std::array::from_fn(|j| x[8 * h + j] as f64));
+        let mut rem = f64x8::new(std::array::from_fn(|j| k[8 * h + j]));
+        let mut r = f64x8::splat(1.0);
+        for bit in (0..u32::BITS - top.leading_zeros()).rev() {
+            let step = f64x8::splat((1u32 << bit) as f64);
+            r *= r;
+            let set = rem.simd_ge(step);
+            r = set.select(r * xs, r);
+            rem = set.select(rem - step, rem);
+        }
+        out.copy_from_slice(&r.to_array());
+    }
+    std::array::from_fn(|j| {
+        if want >> j & 1 == 0 {
+            0.0
+        } else if whole[j] {
+            p[j] as f32
+        } else {
+            x[j].powf(n[j])
+        }
+    })
 }
 
 /// What the direct term of a block of hits needs, lane `j` for hit `j`: the shadow rays'
@@ -211,7 +274,7 @@ fn finite(a: Vec3s) -> F32s {
 /// or at a non-finite distance is skipped, and so is a light on the far side of the
 /// geometric normal (`L·Ng ≤ 0`); a term of zero is not queued; a term whose product with
 /// the weight is not finite is dropped and counted. Lane by lane these are the scalar path's
-/// IEEE operations in its order (`direct` with `glam`'s dot, division and `powf`), so the
+/// IEEE operations in its order (`direct` with `glam`'s dot, division and [`spec_pow`]), so the
 /// image is bit for bit the one of the hit-by-hit loop (test); the square root, the three
 /// divisions and the dot products of eight hits run in one register each, where the scalar
 /// loop waited on each hit's chain of them.
@@ -233,14 +296,23 @@ pub fn direct_lanes(h: &LitLanes, pos: Vec3, light: Vec3) -> LightLanes {
     let considered = bits(reach & facing) & h.filled;
     let (rv_a, ks_a, sh_a) = (rv.to_array(), h.ks.to_array(), h.shininess.to_array());
     let ndl_bits = bits(lit) & considered;
-    let spec = F32s::new(std::array::from_fn(|j| {
+    let want = (0..LANES).fold(0u32, |m, j| {
         let (rv, ks, n) = (rv_a[j], ks_a[j], sh_a[j]);
-        if ndl_bits >> j & 1 == 1 && ks > 0.0 && (rv > 0.0 || n <= 0.0) {
-            ks * rv.max(0.0).powf(n)
-        } else {
-            0.0
-        }
-    }));
+        m | ((ndl_bits >> j & 1 == 1 && ks > 0.0 && (rv > 0.0 || n <= 0.0)) as u32) << j
+    });
+    let spec = if want == 0 {
+        zero
+    } else {
+        let base = rv_a.map(|rv| rv.max(0.0));
+        let p = spec_pow_lanes(&base, &sh_a, want);
+        F32s::new(std::array::from_fn(|j| {
+            if want >> j & 1 == 1 {
+                ks_a[j] * p[j]
+            } else {
+                0.0
+            }
+        }))
+    };
     let kn = h.kd * ndl;
     let c = Vec3s::new(
         (kn * h.color.x + spec) * F32s::splat(light.x),
@@ -423,7 +495,6 @@ fn away(x: f32, dir: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::lanes::LANES;
 
     fn mat() -> Material {
         Material {
@@ -685,6 +756,66 @@ mod tests {
             tir > 500 && refracted > 500 && reflected > 500 && flipped > 50,
             "{tir} {refracted} {reflected} {flipped}"
         );
+    }
+
+    /// `spec_pow` against the power in f64: correctly rounded for whole exponents (the
+    /// f64 squaring's error is far below half an f32 ulp), equal to `powf` within one ulp
+    /// (glibc's is correctly rounded in nearly all cases), and `powf` itself otherwise; the
+    /// lanes form is the scalar one bit for bit.
+    #[test]
+    fn spec_pow_is_the_correctly_rounded_power() {
+        let mut r = crate::math::rng::SplitMix(17);
+        let ulps = |a: f32, b: f32| (a.to_bits() as i64 - b.to_bits() as i64).abs();
+        let mut same_as_powf = 0;
+        let total = 20_000;
+        for i in 0..total {
+            let x = match i % 5 {
+                0 => 1.0 - r.next_f32() * 1e-3,
+                _ => r.next_f32(),
+            };
+            let n = [0.0, 1.0, 2.0, 5.0, 20.0, 80.0, 200.0, 300.0, 1000.0][i % 9];
+            let got = spec_pow(x, n);
+            let exact = (x as f64).powf(n as f64);
+            let rounded = exact as f32;
+            // Double rounding aside (f64 product, then f32), the nearest f32.
+            assert!(ulps(got, rounded) <= 1, "{x}^{n}: {got} against {rounded}");
+            assert!(
+                ((got as f64 - exact).abs() <= exact * 6.0e-8) || exact < 1e-37,
+                "{x}^{n}: {got} against {exact}"
+            );
+            assert!(ulps(got, x.powf(n)) <= 1, "{x}^{n}: {got} against powf");
+            same_as_powf += (got.to_bits() == x.powf(n).to_bits()) as u32;
+        }
+        assert!(same_as_powf as f64 > 0.99 * total as f64, "{same_as_powf}");
+        for (x, n) in [
+            (0.5f32, 2.5f32),
+            (0.9, -1.0),
+            (0.3, 1e6),
+            (0.0, 0.0),
+            (f32::NAN, 3.0),
+        ] {
+            let (a, b) = (spec_pow(x, n), x.powf(n));
+            assert!(
+                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                "{x}^{n}"
+            );
+        }
+        for _ in 0..2000 {
+            let x: [f32; LANES] = std::array::from_fn(|_| r.next_f32());
+            let n: [f32; LANES] = std::array::from_fn(|_| {
+                [0.0, 3.0, 80.0, 300.0, 2.5, 65535.0][(r.next_u64() % 6) as usize]
+            });
+            let want = r.next_u64() as u32 & ((1u64 << LANES) - 1) as u32;
+            let got = spec_pow_lanes(&x, &n, want);
+            for j in 0..LANES {
+                let w = if want >> j & 1 == 1 {
+                    spec_pow(x[j], n[j])
+                } else {
+                    0.0
+                };
+                assert_eq!(got[j].to_bits(), w.to_bits(), "{}^{}", x[j], n[j]);
+            }
+        }
     }
 
     /// One hit of [`LitLanes`].
