@@ -85,6 +85,54 @@ impl Iterator for SetLanes {
 
 impl ExactSizeIterator for SetLanes {}
 
+/// Appends to `col` the lanes of `v` whose bit is set in `m`, lowest first. With AVX-512 a
+/// register compress and one full-width store into reserved room (the store to memory of
+/// `vcompressps` is microcoded on Zen 4); otherwise lane by lane.
+#[inline(always)]
+pub fn append_lanes(col: &mut Vec<f32>, v: F32s, m: u32) {
+    #[cfg(target_feature = "avx512f")]
+    {
+        use std::arch::x86_64::{_mm512_maskz_compress_ps, _mm512_storeu_ps};
+        col.reserve(LANES);
+        let len = col.len();
+        // SAFETY: AVX-512F is enabled at compile time (this branch's cfg). `reserve` left
+        // room for LANES more floats after `len`, so the unaligned 16-float store stays in
+        // the allocation; its first `m.count_ones()` floats are the compressed lanes, which
+        // initialise exactly the elements `set_len` then admits.
+        unsafe {
+            let packed = _mm512_maskz_compress_ps(m as u16, v.into());
+            _mm512_storeu_ps(col.as_mut_ptr().add(len), packed);
+            col.set_len(len + m.count_ones() as usize);
+        }
+    }
+    #[cfg(not(target_feature = "avx512f"))]
+    col.extend(set_lanes(m).map(|j| v.as_array()[j]));
+}
+
+/// [`append_lanes`] for a block of `u32`s.
+#[inline(always)]
+pub fn append_lanes_u32(col: &mut Vec<u32>, v: &[u32; LANES], m: u32) {
+    #[cfg(target_feature = "avx512f")]
+    {
+        use std::arch::x86_64::{
+            _mm512_loadu_si512, _mm512_maskz_compress_epi32, _mm512_storeu_si512,
+        };
+        col.reserve(LANES);
+        let len = col.len();
+        // SAFETY: as in `append_lanes`: AVX-512F is enabled at compile time, the load reads
+        // the 16 u32 of `v`, and the full-width store lands in the room `reserve` left,
+        // initialising the `m.count_ones()` elements `set_len` admits.
+        unsafe {
+            let x = _mm512_loadu_si512(v.as_ptr().cast());
+            let packed = _mm512_maskz_compress_epi32(m as u16, x);
+            _mm512_storeu_si512(col.as_mut_ptr().add(len).cast(), packed);
+            col.set_len(len + m.count_ones() as usize);
+        }
+    }
+    #[cfg(not(target_feature = "avx512f"))]
+    col.extend(set_lanes(m).map(|j| v[j]));
+}
+
 /// Largest lane of `x`, which holds no NaN (the AVX reduction's max would pass a NaN on
 /// only from some lanes).
 #[inline(always)]
@@ -313,6 +361,30 @@ mod tests {
             let want: Vec<usize> = (0..32).filter(|&j| m >> j & 1 == 1).collect();
             assert_eq!(got, want);
             assert_eq!(set_lanes(m).len(), m.count_ones() as usize);
+        }
+    }
+
+    #[test]
+    fn append_lanes_appends_the_masked_lanes_in_order() {
+        let v = F32s::new(std::array::from_fn(|j| j as f32 + 0.5));
+        let u: [u32; LANES] = std::array::from_fn(|j| 100 + j as u32);
+        let mut col = vec![-1.0f32];
+        let mut ucol = vec![7u32];
+        let masks = [
+            0u32,
+            1,
+            0b1010_0110,
+            ((1u64 << LANES) - 1) as u32,
+            1 << (LANES - 1),
+        ];
+        let (mut want, mut uwant) = (col.clone(), ucol.clone());
+        for m in masks {
+            append_lanes(&mut col, v, m);
+            append_lanes_u32(&mut ucol, &u, m);
+            want.extend(set_lanes(m).map(|j| j as f32 + 0.5));
+            uwant.extend(set_lanes(m).map(|j| 100 + j as u32));
+            assert_eq!(col, want);
+            assert_eq!(ucol, uwant);
         }
     }
 

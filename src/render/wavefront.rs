@@ -17,7 +17,9 @@ use super::shade::{
     ambient, bounce_lanes, direct_lanes, shading, BounceIn, Frame, LightLanes, LitLanes,
 };
 use crate::accel::{Coherence, HitBatch, Intersector, Ray, RayBatch, TraceMode};
-use crate::math::lanes::{bits, load, set_lanes, F32s, I32s, Vec3s, LANES};
+use crate::math::lanes::{
+    append_lanes, append_lanes_u32, bits, load, set_lanes, F32s, I32s, Vec3s, LANES,
+};
 use crate::scene::Scene;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -166,16 +168,27 @@ pub struct ShadowQueue {
     /// into the pixels in this order, so each pixel's sum is added up as from one
     /// interleaved queue, whatever the number of lights.
     pub seq: Vec<(u32, u32)>,
+    /// Scratch of `push_block`: per light, the index its next ray gets.
+    cursor: Vec<u32>,
 }
 
-/// The shadow rays to one light, each with its pixel, its radiance and (once traced)
-/// whether it is blocked.
+/// The shadow rays to one light, each with its pixel, its radiance (x, y, z columns) and
+/// (once traced) whether it is blocked.
 #[derive(Default)]
 pub struct LightShadows {
     pub rays: RayBatch,
     pub pixel: Vec<u32>,
-    pub radiance: Vec<Vec3>,
+    pub radiance: [Vec<f32>; 3],
     pub occluded: Vec<bool>,
+}
+
+impl LightShadows {
+    /// Radiance of ray `k`.
+    #[inline]
+    pub fn radiance(&self, k: usize) -> Vec3 {
+        let [x, y, z] = &self.radiance;
+        Vec3::new(x[k], y[k], z[k])
+    }
 }
 
 impl ShadowQueue {
@@ -183,7 +196,7 @@ impl ShadowQueue {
         for l in &mut self.lights {
             l.rays.clear();
             l.pixel.clear();
-            l.radiance.clear();
+            l.radiance.iter_mut().for_each(Vec::clear);
         }
         self.seq.clear();
     }
@@ -202,44 +215,39 @@ impl ShadowQueue {
         if self.lights.len() < lights.len() {
             self.lights.resize_with(lights.len(), LightShadows::default);
         }
-        let (ox, oy, oz) = (
-            origin.x.to_array(),
-            origin.y.to_array(),
-            origin.z.to_array(),
-        );
         let mut any = 0u32;
+        // Each light's queue length before the block: the index of its next ray.
+        self.cursor.clear();
         for ((q, &at), t) in self.lights.iter_mut().zip(lights).zip(terms) {
             let m = t.queued;
             any |= m;
-            let to =
-                |o: &[f32; LANES], at: f32| -> [f32; LANES] { std::array::from_fn(|j| at - o[j]) };
-            let (dx, dy, dz) = (to(&ox, at.x), to(&oy, at.y), to(&oz, at.z));
+            self.cursor.push(q.pixel.len() as u32);
+            let dir = Vec3s::splat(at) - origin;
             let r = &mut q.rays;
-            for (col, lane) in [
-                (&mut r.ox, &ox),
-                (&mut r.oy, &oy),
-                (&mut r.oz, &oz),
-                (&mut r.dx, &dx),
-                (&mut r.dy, &dy),
-                (&mut r.dz, &dz),
+            for (col, v) in [
+                (&mut r.ox, origin.x),
+                (&mut r.oy, origin.y),
+                (&mut r.oz, origin.z),
+                (&mut r.dx, dir.x),
+                (&mut r.dy, dir.y),
+                (&mut r.dz, dir.z),
             ] {
-                col.extend(set_lanes(m).map(|j| lane[j]));
+                append_lanes(col, v, m);
             }
             let n = m.count_ones() as usize;
             r.tnear.extend(std::iter::repeat_n(0.0, n));
             r.tfar.extend(std::iter::repeat_n(1.0 - 1e-4, n));
-            q.pixel.extend(set_lanes(m).map(|j| pixel[j]));
-            q.radiance.extend(set_lanes(m).map(|j| t.radiance.lane(j)));
+            append_lanes_u32(&mut q.pixel, pixel, m);
+            let [x, y, z] = &mut q.radiance;
+            append_lanes(x, t.radiance.x, m);
+            append_lanes(y, t.radiance.y, m);
+            append_lanes(z, t.radiance.z, m);
         }
         for j in set_lanes(any) {
             for (li, t) in terms.iter().enumerate() {
                 if t.queued >> j & 1 == 1 {
-                    let q = &self.lights[li];
-                    // Ray j's index in its light's queue: the rays queued before the block
-                    // and the lanes of the block below j.
-                    let before = (t.queued & ((1u32 << j) - 1)).count_ones();
-                    let k = q.pixel.len() as u32 - t.queued.count_ones() + before;
-                    self.seq.push((li as u32, k));
+                    self.seq.push((li as u32, self.cursor[li]));
+                    self.cursor[li] += 1;
                 }
             }
         }
@@ -672,7 +680,7 @@ fn trace_shadows(
     for &(l, k) in &shadow.seq {
         let (q, k) = (&shadow.lights[l as usize], k as usize);
         if !q.occluded[k] {
-            acc[q.pixel[k] as usize] += q.radiance[k];
+            acc[q.pixel[k] as usize] += q.radiance(k);
         }
     }
     traced
