@@ -1,11 +1,11 @@
 //! The geometric frames of a block of hits, [`LANES`] at a time: for each lane, what
-//! [`frame`](super::shade::frame) computes from the triangle and the ray, the unit ray
-//! direction, and the two spawn points ([`offset_origin`](super::shade::offset_origin) on
-//! either side). Lane by lane these are the scalar path's IEEE operations in its order
-//! (glam's dot and cross without fused multiply-adds, its division and square root), so
-//! every lane is bit for bit the scalar result (test): the image does not change, while the
-//! square roots and divisions of a block run in one register each instead of a chain per
-//! hit.
+//! [`frame`](super::shade::frame) computes from the triangle and the ray (hit point, error
+//! bound, normals, interpolated vertex normal), the unit ray direction, and the two spawn
+//! points ([`offset_origin`](super::shade::offset_origin) on either side). Lane by lane
+//! these are the scalar path's IEEE operations in its order (glam's dot and cross without
+//! fused multiply-adds, its division and square root), so every lane is bit for bit the
+//! scalar result (test): the image does not change, while the square roots and divisions
+//! of a block run in one register each instead of a chain per hit.
 
 use super::shade::GAMMA7;
 use crate::accel::{HitBatch, RayBatch};
@@ -29,6 +29,8 @@ pub struct Frames {
     pub entering: u32,
     /// Unit ray direction.
     pub d: Vec3s,
+    /// The interpolated vertex normals, normalised (`raw_ng` where they cancel).
+    pub n_smooth: Vec3s,
     /// Spawn point on the incident side (shadow and reflected rays) and on the other side
     /// (refracted rays).
     pub outside: Vec3s,
@@ -44,16 +46,23 @@ pub fn frames(
     start: usize,
     hit_mask: u32,
 ) -> Frames {
-    // Gather: the three vertices of each hit's triangle, its barycentrics and its ray.
-    let mut g = [[0.0f32; LANES]; 14];
+    // Gather: the three vertices of each hit's triangle, its barycentrics, its ray and its
+    // three vertex normals.
+    let mut g = [[0.0f32; LANES]; 23];
     for j in set_lanes(hit_mask) {
         let i = start + j;
         let tri = scene.mesh.tris[hits.prim[i] as usize];
         for (k, &vi) in tri.iter().enumerate() {
-            let v = scene.mesh.positions[vi as usize];
+            let (v, n) = (
+                scene.mesh.positions[vi as usize],
+                scene.mesh.normals[vi as usize],
+            );
             g[3 * k][j] = v.x;
             g[3 * k + 1][j] = v.y;
             g[3 * k + 2][j] = v.z;
+            g[14 + 3 * k][j] = n.x;
+            g[15 + 3 * k][j] = n.y;
+            g[16 + 3 * k][j] = n.z;
         }
         g[9][j] = hits.u[i];
         g[10][j] = hits.v[i];
@@ -73,7 +82,8 @@ pub fn frames(
     let floor = gamma * max_element(max3(max3(abs3(p0), abs3(p1)), abs3(p2)));
     let sum = abs3(p0 * w) + abs3(p1 * u) + abs3(p2 * v);
     let p_err = max3(sum * gamma, Vec3s::new(floor, floor, floor));
-    let raw_ng = normalize_or_z(cross(p1 - p0, p2 - p0));
+    let raw_ng = normalize_or(cross(p1 - p0, p2 - p0), Vec3s::splat(glam::Vec3::Z));
+    let n_smooth = normalize_or(v3(14) * w + v3(17) * u + v3(20) * v, raw_ng);
     let entering = dot(raw_ng, dir).simd_lt(F32s::splat(0.0));
     let ng = Vec3s::new(
         entering.select(raw_ng.x, -raw_ng.x),
@@ -88,6 +98,7 @@ pub fn frames(
         ng,
         entering: bits(entering) & hit_mask,
         d,
+        n_smooth,
         outside: offset_origin(p, ng, p_err),
         inside: offset_origin(p, -ng, p_err),
     }
@@ -127,17 +138,16 @@ fn max_element(a: Vec3s) -> F32s {
     max1(max1(a.x, a.y), a.z)
 }
 
-/// glam's `Vec3::normalize_or(Vec3::Z)`: `a · (1 / |a|)` where that reciprocal is finite
-/// and positive, else `+Z`.
+/// glam's `Vec3::normalize_or(fallback)`: `a · (1 / |a|)` where that reciprocal is finite
+/// and positive, else `fallback`.
 #[inline(always)]
-fn normalize_or_z(a: Vec3s) -> Vec3s {
+fn normalize_or(a: Vec3s, fallback: Vec3s) -> Vec3s {
     let rcp = F32s::splat(1.0) / dot(a, a).sqrt();
     let ok = rcp.is_finite() & rcp.simd_gt(F32s::splat(0.0));
-    let (zero, one) = (F32s::splat(0.0), F32s::splat(1.0));
     Vec3s::new(
-        ok.select(a.x * rcp, zero),
-        ok.select(a.y * rcp, zero),
-        ok.select(a.z * rcp, one),
+        ok.select(a.x * rcp, fallback.x),
+        ok.select(a.y * rcp, fallback.y),
+        ok.select(a.z * rcp, fallback.z),
     )
 }
 
@@ -280,6 +290,7 @@ mod tests {
                 assert_eq!(b(f.p_err.lane(j)), b(s.p_err));
                 assert_eq!(b(f.raw_ng.lane(j)), b(s.raw_ng));
                 assert_eq!(b(f.ng.lane(j)), b(s.ng));
+                assert_eq!(b(f.n_smooth.lane(j)), b(s.n_smooth));
                 assert_eq!(f.entering >> j & 1 == 1, s.entering);
                 assert_eq!(b(f.d.lane(j)), b(ray.dir.normalize()));
                 assert_eq!(b(f.outside.lane(j)), b(scalar_offset(s.p, s.ng, s.p_err)));

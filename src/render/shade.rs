@@ -57,6 +57,9 @@ pub struct Frame {
     pub raw_ng: Vec3,
     pub ng: Vec3,
     pub entering: bool,
+    /// The vertex normals interpolated at the hit and normalised (`raw_ng` where they
+    /// cancel): the shading normal of objects with neither flat normals nor patches.
+    pub n_smooth: Vec3,
 }
 
 /// The geometric frame of a hit.
@@ -74,12 +77,14 @@ pub fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
         .max(Vec3::splat(floor));
     let raw_ng = (p1 - p0).cross(p2 - p0).normalize_or(Vec3::Z);
     let entering = raw_ng.dot(ray.dir) < 0.0;
+    let [n0, n1, n2] = tri.map(|i| scene.mesh.normals[i as usize]);
     Frame {
         p,
         p_err,
         raw_ng,
         ng: if entering { raw_ng } else { -raw_ng },
         entering,
+        n_smooth: (n0 * w + n1 * hit.u + n2 * hit.v).normalize_or(raw_ng),
     }
 }
 
@@ -107,9 +112,7 @@ pub fn shading(scene: &Scene, ray: &Ray, hit: &Hit, f: &Frame) -> (Vec3, usize, 
     } else if let Some((patch, uv)) = scene.patch_at(hit) {
         patch.normal(uv[0], uv[1])
     } else {
-        let w = 1.0 - hit.u - hit.v;
-        let [n0, n1, n2] = scene.mesh.tris[prim].map(|i| scene.mesh.normals[i as usize]);
-        (n0 * w + n1 * hit.u + n2 * hit.v).normalize_or(f.raw_ng)
+        f.n_smooth
     };
     let p_shade = exact.map_or(f.p, |e| e.p);
     // Shading normal on the same side as the geometric one.

@@ -568,6 +568,7 @@ fn frame_of(f: &Frames, j: usize) -> Frame {
         raw_ng: f.raw_ng.lane(j),
         ng: f.ng.lane(j),
         entering: f.entering >> j & 1 == 1,
+        n_smooth: f.n_smooth.lane(j),
     }
 }
 
