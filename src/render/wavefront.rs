@@ -287,6 +287,9 @@ pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Fil
         })
         .collect();
     let bar = progress_bar(o.progress, tiles.len() as u64);
+    // Each finished tile is copied in from its worker's pixel buffer: no tile keeps its
+    // pixels past its own render (a 1080p image is 25 MB of them).
+    let film = Mutex::new(Film::new(o.width, o.height));
     let work = || {
         // One set of queues per worker thread, locked by its owner only.
         let workers = rayon::current_num_threads().max(1);
@@ -299,9 +302,15 @@ pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Fil
             .map(|t| {
                 let k = rayon::current_thread_index().unwrap_or(0) % workers;
                 let mut w = queues[k].lock().unwrap_or_else(|e| e.into_inner());
-                let r = render_tile(scene, &cam, accel, t, o, &mut w);
+                let st = render_tile(scene, &cam, accel, t, o, &mut w);
+                let mut f = film.lock().unwrap_or_else(|e| e.into_inner());
+                for (y, row) in w.acc.chunks_exact(t.w as usize).enumerate() {
+                    let at = ((t.y0 + y as u32) * o.width + t.x0) as usize;
+                    f.pixels[at..at + row.len()].copy_from_slice(row);
+                }
+                drop(f);
                 bar.inc(1);
-                r
+                st
             })
             .collect::<Vec<_>>()
     };
@@ -313,19 +322,12 @@ pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Fil
         Err(_) => work(),
     };
     bar.finish_and_clear();
-    let mut film = Film::new(o.width, o.height);
     let mut stats = RenderStats::default();
-    for (t, (px, st)) in tiles.iter().zip(results) {
-        stats.add(&st);
-        for y in 0..t.h {
-            for x in 0..t.w {
-                film.pixels[((t.y0 + y) * o.width + t.x0 + x) as usize] =
-                    px[(y * t.w + x) as usize];
-            }
-        }
+    for st in &results {
+        stats.add(st);
     }
     stats.seconds = start.elapsed().as_secs_f64();
-    (film, stats)
+    (film.into_inner().unwrap_or_else(|e| e.into_inner()), stats)
 }
 
 fn progress_bar(on: bool, n: u64) -> indicatif::ProgressBar {
@@ -347,6 +349,8 @@ fn progress_bar(on: bool, n: u64) -> indicatif::ProgressBar {
 /// reallocations, and their copies were 92 M of its 5.40 G instructions.
 #[derive(Default)]
 struct TileQueues {
+    /// The tile's pixels, row by row; what `render_tile` leaves here is the tile's image.
+    acc: Vec<Vec3>,
     q: PathQueue,
     next: PathQueue,
     shadow: ShadowQueue,
@@ -368,18 +372,20 @@ fn render_tile(
     t: &Tile,
     o: &RenderOptions,
     w: &mut TileQueues,
-) -> (Vec<Vec3>, RenderStats) {
+) -> RenderStats {
     let start = Instant::now();
     let (mut traced, mut shaded) = (std::time::Duration::ZERO, std::time::Duration::ZERO);
-    let mut acc = vec![Vec3::ZERO; (t.w * t.h) as usize];
     let mut st = RenderStats::default();
     let TileQueues {
+        acc,
         q,
         next,
         shadow,
         hits,
         lit,
     } = w;
+    acc.clear();
+    acc.resize((t.w * t.h) as usize, Vec3::ZERO);
     generate(cam, t, o.width, o.spp, q);
     st.primary = q.len() as u64;
     for depth in 0..=o.max_depth {
@@ -408,21 +414,21 @@ fn render_tile(
         next.clear();
         let ts = Instant::now();
         let recurse = depth < o.max_depth;
-        st.nonfinite += shade(scene, q, hits, recurse, &mut acc, lit, shadow, next);
+        st.nonfinite += shade(scene, q, hits, recurse, acc, lit, shadow, next);
         shaded += ts.elapsed();
         st.shadow += shadow.len() as u64;
-        traced += trace_shadows(accel, shadow, o.mode, &mut acc);
-        st.nonfinite += guard(&mut acc);
+        traced += trace_shadows(accel, shadow, o.mode, acc);
+        st.nonfinite += guard(acc);
         std::mem::swap(q, next);
     }
     let inv = 1.0 / o.spp as f32;
-    for p in &mut acc {
+    for p in acc.iter_mut() {
         *p *= inv;
     }
     st.trace_seconds = traced.as_secs_f64();
     st.shade_seconds = shaded.as_secs_f64();
     st.tile_seconds = start.elapsed().as_secs_f64();
-    (acc, st)
+    st
 }
 
 /// Pixels per packet block, `(w, h)`: about [`LANES`] samples in a near-square block (4×4

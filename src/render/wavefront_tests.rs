@@ -224,12 +224,16 @@ fn reused_queues_render_a_tile_as_fresh_ones_do() {
         w: 96,
         h: 72,
     };
-    let (fresh, st) = render_tile(&scene, &cam, &accel, &small, &o, &mut TileQueues::default());
+    let mut fresh_w = TileQueues::default();
+    let st = render_tile(&scene, &cam, &accel, &small, &o, &mut fresh_w);
+    let fresh = fresh_w.acc;
     let mut w = TileQueues::default();
-    let (_, big_st) = render_tile(&scene, &cam, &accel, &big, &o, &mut w);
+    let big_st = render_tile(&scene, &cam, &accel, &big, &o, &mut w);
     assert!(big_st.total() > st.total() && st.secondary > 0 && st.shadow > 0);
     assert!(0.0 < st.trace_seconds && st.trace_seconds < st.tile_seconds);
-    let (again, st2) = render_tile(&scene, &cam, &accel, &small, &o, &mut w);
+    let st2 = render_tile(&scene, &cam, &accel, &small, &o, &mut w);
+    let again = w.acc.clone();
+    assert_eq!(again.len(), (small.w * small.h) as usize);
     let bits = |px: &[Vec3]| -> Vec<[u32; 3]> {
         px.iter().map(|p| p.to_array().map(f32::to_bits)).collect()
     };
