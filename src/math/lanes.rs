@@ -87,7 +87,8 @@ impl ExactSizeIterator for SetLanes {}
 
 /// Appends to `col` the lanes of `v` whose bit is set in `m`, lowest first. With AVX-512 a
 /// register compress and one full-width store into reserved room (the store to memory of
-/// `vcompressps` is microcoded on Zen 4); otherwise lane by lane.
+/// `vcompressps` is microcoded on Zen 4 in the published instruction tables); otherwise
+/// lane by lane.
 #[inline(always)]
 pub fn append_lanes(col: &mut Vec<f32>, v: F32s, m: u32) {
     #[cfg(target_feature = "avx512f")]
