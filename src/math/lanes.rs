@@ -303,6 +303,17 @@ impl Vec3s {
     pub fn dot(self, o: Self) -> F32s {
         self.x.mul_add(o.x, self.y.mul_add(o.y, self.z * o.z))
     }
+    /// glam's `Vec3::dot` lane by lane: `(x·x' + y·y') + z·z'`, unfused, so each lane has
+    /// the scalar path's bits ([`dot`](Self::dot) fuses).
+    #[inline(always)]
+    pub fn dot_glam(self, o: Self) -> F32s {
+        self.x * o.x + self.y * o.y + self.z * o.z
+    }
+    /// glam's `Vec3::normalize` lane by lane: `self · (1 / √(self·self))`, unfused.
+    #[inline(always)]
+    pub fn normalize_glam(self) -> Self {
+        self * (F32s::splat(1.0) / self.dot_glam(self).sqrt())
+    }
     #[inline(always)]
     pub fn cross(self, o: Self) -> Self {
         Self::new(

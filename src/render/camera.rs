@@ -56,7 +56,7 @@ impl PinholeCamera {
         let py = one - two * y / F32s::splat(self.height as f32);
         let d =
             Vec3s::splat(self.forward) + Vec3s::splat(self.right) * px + Vec3s::splat(self.up) * py;
-        d * (one / (d.x * d.x + d.y * d.y + d.z * d.z).sqrt())
+        d.normalize_glam()
     }
 }
 

@@ -90,7 +90,7 @@ pub fn frames(
         entering.select(raw_ng.y, -raw_ng.y),
         entering.select(raw_ng.z, -raw_ng.z),
     );
-    let d = dir * (F32s::splat(1.0) / dot(dir, dir).sqrt());
+    let d = dir.normalize_glam();
     Frames {
         p,
         p_err,
@@ -104,10 +104,10 @@ pub fn frames(
     }
 }
 
-/// glam's `Vec3::dot`: `(x·x' + y·y') + z·z'`, unfused.
+/// glam's `Vec3::dot`, unfused ([`Vec3s::dot_glam`]).
 #[inline(always)]
 fn dot(a: Vec3s, b: Vec3s) -> F32s {
-    a.x * b.x + a.y * b.y + a.z * b.z
+    a.dot_glam(b)
 }
 
 /// glam's `Vec3::cross` (multiplication commutes exactly, so `Vec3s::cross` is the same).

@@ -177,9 +177,9 @@ const WHOLE_POW_MAX: f32 = 65535.0;
 /// once; glibc's `powf` was 4-6 % of a 1080p render of the recursive scene.
 #[inline]
 pub fn spec_pow(x: f32, n: f32) -> f32 {
-    if (0.0..=WHOLE_POW_MAX).contains(&n) && n.fract() == 0.0 {
+    if let Some(k) = whole_exponent(n) {
         // Left to right over the exponent's bits: square, then multiply where a bit is set.
-        let (k, b) = (n as u32, x as f64);
+        let b = x as f64;
         let mut r = 1.0f64;
         for bit in (0..u32::BITS - k.leading_zeros()).rev() {
             r *= r;
@@ -193,15 +193,20 @@ pub fn spec_pow(x: f32, n: f32) -> f32 {
     }
 }
 
+/// `n` as the whole exponent [`spec_pow`] squares by, if it is one.
+#[inline(always)]
+fn whole_exponent(n: f32) -> Option<u32> {
+    ((0.0..=WHOLE_POW_MAX).contains(&n) && n.fract() == 0.0).then_some(n as u32)
+}
+
 /// [`spec_pow`] of the lanes of `want`, bit for bit: the whole exponents squared in `f64`
 /// lanes (eight a register), branch-free over the bits of the largest (a lane whose
 /// exponent has fewer squares 1 first, exactly); the others by `powf` one lane at a time.
 #[inline]
 fn spec_pow_lanes(x: &[f32; LANES], n: &[f32; LANES], want: u32) -> [f32; LANES] {
     use wide::f64x8;
-    let whole: [bool; LANES] =
-        std::array::from_fn(|j| (0.0..=WHOLE_POW_MAX).contains(&n[j]) && n[j].fract() == 0.0);
-    let k: [f64; LANES] = std::array::from_fn(|j| if whole[j] { n[j] as f64 } else { 0.0 });
+    let whole: [Option<u32>; LANES] = std::array::from_fn(|j| whole_exponent(n[j]));
+    let k: [f64; LANES] = std::array::from_fn(|j| whole[j].map_or(0.0, |k| k as f64));
     let top = k.iter().fold(0u32, |a, &b| a | b as u32);
     let mut p = [0.0f64; LANES];
     for (h, out) in p.chunks_exact_mut(8).enumerate() {
@@ -220,7 +225,7 @@ fn spec_pow_lanes(x: &[f32; LANES], n: &[f32; LANES], want: u32) -> [f32; LANES]
     std::array::from_fn(|j| {
         if want >> j & 1 == 0 {
             0.0
-        } else if whole[j] {
+        } else if whole[j].is_some() {
             p[j] as f32
         } else {
             x[j].powf(n[j])
@@ -255,11 +260,11 @@ pub struct LightLanes {
     pub nonfinite: u32,
 }
 
-/// `glam`'s `Vec3::dot` lane by lane: `(x·x' + y·y') + z·z'`, no fused multiply-add
-/// (`Vec3s::dot` fuses, and would not give the scalar path's bits).
+/// `glam`'s `Vec3::dot` lane by lane, unfused ([`Vec3s::dot_glam`]; `Vec3s::dot` fuses,
+/// and would not give the scalar path's bits).
 #[inline(always)]
 fn dot(a: Vec3s, b: Vec3s) -> F32s {
-    a.x * b.x + a.y * b.y + a.z * b.z
+    a.dot_glam(b)
 }
 
 #[inline(always)]
@@ -416,9 +421,7 @@ pub struct BounceLanes {
 /// the few lanes that need it, is the scalar [`schlick`].
 pub fn bounce_lanes(b: &BounceIn, mask: u32) -> BounceLanes {
     let (zero, one) = (F32s::splat(0.0), F32s::splat(1.0));
-    let dot = |a: Vec3s, b: Vec3s| a.x * b.x + a.y * b.y + a.z * b.z;
     let scale = |a: Vec3s, s: F32s| Vec3s::new(s * a.x, s * a.y, s * a.z);
-    let normalize = |a: Vec3s| a * (one / dot(a, a).sqrt());
     let clamp = |x: F32s, lo: F32s, hi: F32s| {
         let x = x.simd_lt(lo).select(lo, x);
         x.simd_gt(hi).select(hi, x)
@@ -461,9 +464,9 @@ pub fn bounce_lanes(b: &BounceIn, mask: u32) -> BounceLanes {
         above.select(r.z, rg.z),
     );
     BounceLanes {
-        reflect_dir: normalize(r),
+        reflect_dir: r.normalize_glam(),
         kr,
-        refract_dir: normalize(t),
+        refract_dir: t.normalize_glam(),
         kt,
         reflect: bits(kr.simd_gt(zero)) & mask,
         refract: bits(through) & mask,

@@ -202,13 +202,13 @@ impl ShadowQueue {
     }
 
     /// Queues the shadow rays of a block of hits, lane `j` for hit `j`: to each light `li`
-    /// at `lights[li]`, a ray from `origin` in every lane of `terms[li].queued`, carrying
+    /// at `lights[li].position`, a ray from `origin` in every lane of `terms[li].queued`, carrying
     /// that lane of `terms[li].radiance` to `pixel[j]`. The columns are appended light by
     /// light; `seq` gets the rays hit by hit and, within a hit, light by light.
     fn push_block(
         &mut self,
         origin: Vec3s,
-        lights: &[Vec3],
+        lights: &[crate::scene::Light],
         terms: &[LightLanes],
         pixel: &[u32; LANES],
     ) {
@@ -218,11 +218,11 @@ impl ShadowQueue {
         let mut any = 0u32;
         // Each light's queue length before the block: the index of its next ray.
         self.cursor.clear();
-        for ((q, &at), t) in self.lights.iter_mut().zip(lights).zip(terms) {
+        for ((q, l), t) in self.lights.iter_mut().zip(lights).zip(terms) {
             let m = t.queued;
             any |= m;
             self.cursor.push(q.pixel.len() as u32);
-            let dir = Vec3s::splat(at) - origin;
+            let dir = Vec3s::splat(l.position) - origin;
             let r = &mut q.rays;
             for (col, v) in [
                 (&mut r.ox, origin.x),
@@ -362,7 +362,6 @@ struct TileQueues {
 #[derive(Default)]
 struct LitStage {
     lights: Vec<LightLanes>,
-    positions: Vec<Vec3>,
 }
 
 fn render_tile(
@@ -662,10 +661,7 @@ fn light(
             .map(|l| direct_lanes(&lanes, l.position, l.color)),
     );
     let dropped = lights.iter().map(|t| t.nonfinite.count_ones() as u64).sum();
-    lit.positions.clear();
-    lit.positions
-        .extend(scene.lights.iter().map(|l| l.position));
-    shadow.push_block(f.outside, &lit.positions, lights, &b.pixel);
+    shadow.push_block(f.outside, &scene.lights, lights, &b.pixel);
     dropped
 }
 

@@ -168,7 +168,11 @@ fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
         F32s::splat(0.0),
         F32s::splat(0.0),
     );
-    let lights = [Vec3::new(0.0, 0.0, 2.0), Vec3::new(0.0, 0.0, -2.0)];
+    let lights =
+        [Vec3::new(0.0, 0.0, 2.0), Vec3::new(0.0, 0.0, -2.0)].map(|position| crate::scene::Light {
+            position,
+            color: Vec3::ONE,
+        });
     let terms: Vec<LightLanes> = (0..2)
         .map(|l| LightLanes {
             radiance: Vec3s::splat(Vec3::splat(l as f32 + 1.0)),
@@ -178,10 +182,10 @@ fn shadow_queue_traces_light_by_light_and_lights_the_unblocked() {
         .collect();
     let pixel = std::array::from_fn(|j| j as u32);
     q.push_block(origin, &lights, &terms, &pixel);
-    for (l, at) in lights.iter().enumerate() {
+    for (l, light) in lights.iter().enumerate() {
         for j in 0..3 {
             let r = q.lights[l].rays.get(j);
-            assert_eq!((r.org, r.dir), (o(j), *at - o(j)));
+            assert_eq!((r.org, r.dir), (o(j), light.position - o(j)));
             assert_eq!((r.tnear, r.tfar), (0.0, 1.0 - 1e-4));
         }
     }
@@ -249,7 +253,10 @@ fn reused_queues_render_a_tile_as_fresh_ones_do() {
 #[test]
 fn shadow_blocks_keep_the_hit_by_hit_order() {
     let mut q = ShadowQueue::default();
-    let lights = [Vec3::Y, Vec3::X, Vec3::Z];
+    let lights = [Vec3::Y, Vec3::X, Vec3::Z].map(|position| crate::scene::Light {
+        position,
+        color: Vec3::ONE,
+    });
     let pixel = std::array::from_fn(|j| 100 + j as u32);
     let block = |masks: [u32; 3]| -> Vec<LightLanes> {
         masks
