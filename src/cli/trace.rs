@@ -78,26 +78,15 @@ pub struct TraceArgs {
     pub load: LoadArgs,
 }
 
-/// Reads a RAYS file (`-`: standard input); errors are bad input naming the file.
+/// Reads a RAYS file (`-`: standard input) block by block into the ray columns; errors are
+/// bad input naming the file.
 pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
-    let max = npy::MAX_RAYS as u64 * 32 + 65536;
     if p.as_os_str() == "-" {
-        use std::io::Read;
-        let mut bytes = Vec::new();
-        std::io::stdin()
-            .lock()
-            .take(max + 1)
-            .read_to_end(&mut bytes)
-            .map_err(|e| CliError::input(format!("standard input: cannot read: {e}")))?;
-        if bytes.len() as u64 > max {
-            return Err(CliError::input(format!(
-                "standard input: more than {} rays can take ({max} bytes)",
-                npy::MAX_RAYS
-            )));
-        }
-        return npy::read_rays(&bytes).map_err(|e| CliError::input(format!("standard input: {e}")));
+        return npy::read_rays_from(std::io::stdin().lock())
+            .map_err(|e| CliError::input(format!("standard input: {e}")));
     }
-    // Refuse an oversized file before reading it into memory.
+    // Refuse an oversized file before reading any of it.
+    let max = npy::MAX_RAYS as u64 * 32 + 65536;
     let len = std::fs::metadata(p)
         .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?
         .len();
@@ -110,7 +99,7 @@ pub fn read_rays_file(p: &Path) -> Result<RayBatch> {
     }
     let f = std::fs::File::open(p)
         .map_err(|e| CliError::input(format!("{}: cannot read: {e}", p.display())))?;
-    npy::read_rays_from(std::io::BufReader::new(f), len)
+    npy::read_rays_from(std::io::BufReader::new(f))
         .map_err(|e| CliError::input(format!("{}: {e}", p.display())))
 }
 

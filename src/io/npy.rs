@@ -93,45 +93,99 @@ pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
 /// Rows converted per block by [`read_rays_from`]: 1 MiB of the file.
 const BLOCK_ROWS: usize = 1 << 15;
 
-/// Reads a rays file of `len` bytes from `r`, block by block into the columns, with the
-/// same checks and messages as [`read_rays`]. Reading the whole file first held it twice
-/// (its bytes and the columns), and the kernel zeroed the byte buffer's fresh pages before
-/// they were filled: `trace --threads 1` on 10 M camera rays (a 320 MB file), peak
-/// resident 747-759 → 610-612 MB, wall time 0.87-2.28 → 0.69-0.95 s.
-pub fn read_rays_from(mut r: impl std::io::Read, len: u64) -> Result<RayBatch, String> {
-    let read = |r: &mut dyn std::io::Read, buf: &mut [u8]| {
-        r.read_exact(buf).map_err(|e| format!("cannot read: {e}"))
-    };
-    // The fixed prefix, then the rest of the header as far as the file goes.
-    let mut head = vec![0u8; len.min(12) as usize];
-    read(&mut r, &mut head)?;
+/// Reads a rays file from a stream (a file or standard input) whose length is not known
+/// up front, block by block into the columns, with exactly the checks and messages of
+/// [`read_rays`] on the same bytes. The header gives the ray count, so the data is read in
+/// 1 MiB blocks and nothing is held twice; a short stream, or bytes after the last row,
+/// give [`read_rays`]'s "data bytes" error with the same count. Reading a whole file first
+/// held it twice (its bytes and the columns), and the kernel zeroed the byte buffer's
+/// fresh pages before they were filled: `trace --threads 1` on 10 M camera rays (a 320 MB
+/// file), peak resident 747-759 → 610-612 MB, wall time 0.87-2.28 → 0.69-0.95 s.
+///
+/// Bytes after the data are counted, not kept, up to [`MAX_RAYS`] rows' worth; a stream
+/// that goes on past that is refused as too long.
+pub fn read_rays_from(mut r: impl std::io::Read) -> Result<RayBatch, String> {
+    // The fixed prefix, then the rest of the header as far as the stream goes. A stream
+    // that ends inside the header is the whole file: the in-memory reader says why.
+    let mut head = vec![0u8; 12];
+    let got = fill(&mut r, &mut head)?;
+    if got < head.len() {
+        return read_rays(&head[..got]);
+    }
     let (start, hlen) = prefix(&head)?;
-    let have = head.len();
-    head.resize(
-        ((start + hlen) as u64).min(len).max(have as u64) as usize,
-        0,
-    );
-    read(&mut r, &mut head[have..])?;
+    let end = start + hlen;
+    if end > head.len() {
+        head.resize(end, 0);
+        let got = 12 + fill(&mut r, &mut head[12..])?;
+        if got < end {
+            return read_rays(&head[..got]);
+        }
+    }
     let h = parse_header(&head)?;
-    let n = ray_count(&h, len)?;
-    // A header that parses is at least 12 bytes long (its text holds 'descr'), so no data
-    // byte was read with the prefix.
+    // A header that parses is longer than the prefix (its text holds 'descr'), so no data
+    // byte was read with it.
     debug_assert_eq!(head.len(), h.data_offset);
+    let n = row_count(&h)?;
     let mut b = RayBatch::with_capacity(n);
     let mut buf = vec![0u8; BLOCK_ROWS.min(n.max(1)) * 32];
-    let mut left = n * 32;
-    while left > 0 {
-        let block = &mut buf[..left.min(BLOCK_ROWS * 32)];
-        read(&mut r, block)?;
+    let (need, mut data) = (n * 32, 0);
+    while data < need {
+        let block = &mut buf[..(need - data).min(BLOCK_ROWS * 32)];
+        let got = fill(&mut r, block)?;
+        if got < block.len() {
+            return Err(data_length_error(&h, (data + got) as u64, n));
+        }
         push_rows(&mut b, block);
-        left -= block.len();
+        data += got;
+    }
+    let extra = trailing(&mut r)?;
+    if extra > 0 {
+        return Err(data_length_error(&h, need as u64 + extra, n));
     }
     Ok(b)
+}
+
+/// Reads into `buf` until it is full or the stream ends; returns the bytes read.
+fn fill(r: &mut impl std::io::Read, buf: &mut [u8]) -> Result<usize, String> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(format!("cannot read: {e}")),
+        }
+    }
+    Ok(n)
+}
+
+/// Counts the bytes left in the stream, refusing a stream longer than any rays file.
+fn trailing(r: &mut impl std::io::Read) -> Result<u64, String> {
+    let limit = MAX_RAYS as u64 * 32 + 1;
+    let k = std::io::copy(&mut std::io::Read::take(r, limit), &mut std::io::sink())
+        .map_err(|e| format!("cannot read: {e}"))?;
+    if k == limit {
+        return Err(format!(
+            "the stream goes on past the data, beyond what {MAX_RAYS} rays can take"
+        ));
+    }
+    Ok(k)
 }
 
 /// The ray count of a rays file of `len` bytes with header `h`, after every check of
 /// [`read_rays`] (dtype, order, shape, limit, data length).
 fn ray_count(h: &Header, len: u64) -> Result<usize, String> {
+    let n = row_count(h)?;
+    let data = len - h.data_offset as u64;
+    if data != n as u64 * 32 {
+        return Err(data_length_error(h, data, n));
+    }
+    Ok(n)
+}
+
+/// The ray count a header declares, after the checks that need no data: dtype, order,
+/// shape and limit.
+fn row_count(h: &Header) -> Result<usize, String> {
     if h.descr != "<f4" {
         return Err(format!(
             "dtype is '{}', expected '<f4' (float32, little-endian)",
@@ -153,15 +207,16 @@ fn ray_count(h: &Header, len: u64) -> Result<usize, String> {
     if n > MAX_RAYS {
         return Err(format!("{n} rays exceed the limit of {MAX_RAYS}"));
     }
-    let need = n * 32;
-    let data = len - h.data_offset as u64;
-    if data != need as u64 {
-        return Err(format!(
-            "byte {}: {data} data bytes for shape ({n}, 8), expected {need}",
-            h.data_offset,
-        ));
-    }
     Ok(n)
+}
+
+/// The error of a file whose data is `data` bytes where shape (n, 8) needs `32 n`.
+fn data_length_error(h: &Header, data: u64, n: usize) -> String {
+    format!(
+        "byte {}: {data} data bytes for shape ({n}, 8), expected {}",
+        h.data_offset,
+        n * 32
+    )
 }
 
 /// Appends the rows of `data` (whole 32-byte rows of eight `<f4`) to the columns, one
@@ -383,9 +438,26 @@ mod tests {
         assert!(read_rays(&h).unwrap_err().contains("shape is not a tuple"));
     }
 
-    /// The streaming reader as `trace` calls it on a file of these bytes.
+    /// The streaming reader on a stream of these bytes that hands them out in pieces of
+    /// 1 to 7 bytes, as a pipe may.
     fn streamed(b: &[u8]) -> Result<RayBatch, String> {
-        read_rays_from(b, b.len() as u64)
+        struct Pieces<'a>(&'a [u8], usize);
+        impl std::io::Read for Pieces<'_> {
+            fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+                self.1 = self.1 % 7 + 1;
+                let k = self.1.min(buf.len()).min(self.0.len());
+                buf[..k].copy_from_slice(&self.0[..k]);
+                self.0 = &self.0[k..];
+                Ok(k)
+            }
+        }
+        let pieces = read_rays_from(Pieces(b, 0));
+        let whole = read_rays_from(b);
+        assert_eq!(pieces.as_ref().err(), whole.as_ref().err());
+        if let (Ok(p), Ok(w)) = (&pieces, &whole) {
+            assert!(batch_eq(p, w));
+        }
+        pieces
     }
 
     /// Bit for bit, column by column.
@@ -445,6 +517,14 @@ mod tests {
                 streamed(&b[..cut]).unwrap_err(),
                 "file cut at byte {cut}"
             );
+        }
+        // Bytes after the last row: counted, and the same error.
+        for extra in [1, 31, 32, 5000] {
+            let mut long = b.clone();
+            long.resize(b.len() + extra, 7);
+            let e = streamed(&long).unwrap_err();
+            assert_eq!(read_rays(&long).unwrap_err(), e);
+            assert!(e.contains(&format!("{} data bytes", 64 + extra)), "{e}");
         }
         for h in [
             header("'<f8'", "(1, 8)"),
