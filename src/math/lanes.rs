@@ -85,10 +85,43 @@ impl Iterator for SetLanes {
 
 impl ExactSizeIterator for SetLanes {}
 
+/// For each mask of 8 lanes, the lanes that hold its set bits, lowest first, then zeros: the
+/// index vector with which one `vpermps` packs a register's chosen lanes to its front
+/// (AVX2 has no compress instruction). 2 KB, so the masks in use stay in L1.
+#[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+static LEFT_PACK: [[u8; 8]; 256] = {
+    let mut t = [[0u8; 8]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut j, mut k) = (0, 0);
+        while j < 8 {
+            if m >> j & 1 == 1 {
+                t[m][k] = j as u8;
+                k += 1;
+            }
+            j += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// [`LEFT_PACK`]'s entry for `m` (bits above the eighth are ignored) as eight `i32` lane
+/// indices.
+#[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+#[inline(always)]
+fn left_pack(m: u32) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::{_mm256_cvtepu8_epi32, _mm_loadl_epi64};
+    let entry = &LEFT_PACK[m as usize & 0xFF];
+    // SAFETY: AVX2 is enabled at compile time (this function's cfg); the 8-byte load reads
+    // exactly the eight bytes of `entry`.
+    unsafe { _mm256_cvtepu8_epi32(_mm_loadl_epi64(entry.as_ptr().cast())) }
+}
+
 /// Appends to `col` the lanes of `v` whose bit is set in `m`, lowest first. With AVX-512 a
 /// register compress and one full-width store into reserved room (the store to memory of
-/// `vcompressps` is microcoded on Zen 4 in the published instruction tables); otherwise
-/// lane by lane.
+/// `vcompressps` is microcoded on Zen 4 in the published instruction tables); with AVX2
+/// the same through a [`LEFT_PACK`] permutation; otherwise lane by lane.
 #[inline(always)]
 pub fn append_lanes(col: &mut Vec<f32>, v: F32s, m: u32) {
     #[cfg(target_feature = "avx512f")]
@@ -106,7 +139,24 @@ pub fn append_lanes(col: &mut Vec<f32>, v: F32s, m: u32) {
             col.set_len(len + m.count_ones() as usize);
         }
     }
-    #[cfg(not(target_feature = "avx512f"))]
+    #[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+    {
+        use std::arch::x86_64::{_mm256_loadu_ps, _mm256_permutevar8x32_ps, _mm256_storeu_ps};
+        col.reserve(LANES);
+        let len = col.len();
+        // SAFETY: AVX2 is enabled at compile time (this branch's cfg). The load reads the 8
+        // floats of `v`; `reserve` left room for LANES more floats after `len`, so the
+        // unaligned 8-float store stays in the allocation; its first `m.count_ones()`
+        // floats are the packed lanes, which initialise exactly the elements `set_len`
+        // then admits.
+        unsafe {
+            let x = _mm256_loadu_ps(v.as_array().as_ptr());
+            let packed = _mm256_permutevar8x32_ps(x, left_pack(m));
+            _mm256_storeu_ps(col.as_mut_ptr().add(len), packed);
+            col.set_len(len + m.count_ones() as usize);
+        }
+    }
+    #[cfg(not(target_feature = "avx2"))]
     col.extend(set_lanes(m).map(|j| v.as_array()[j]));
 }
 
@@ -130,7 +180,24 @@ pub fn append_lanes_u32(col: &mut Vec<u32>, v: &[u32; LANES], m: u32) {
             col.set_len(len + m.count_ones() as usize);
         }
     }
-    #[cfg(not(target_feature = "avx512f"))]
+    #[cfg(all(target_feature = "avx2", not(target_feature = "avx512f")))]
+    {
+        use std::arch::x86_64::{
+            _mm256_loadu_si256, _mm256_permutevar8x32_epi32, _mm256_storeu_si256,
+        };
+        col.reserve(LANES);
+        let len = col.len();
+        // SAFETY: as in `append_lanes`: AVX2 is enabled at compile time, the load reads the
+        // 8 u32 of `v`, and the full-width store lands in the room `reserve` left,
+        // initialising the `m.count_ones()` elements `set_len` admits.
+        unsafe {
+            let x = _mm256_loadu_si256(v.as_ptr().cast());
+            let packed = _mm256_permutevar8x32_epi32(x, left_pack(m));
+            _mm256_storeu_si256(col.as_mut_ptr().add(len).cast(), packed);
+            col.set_len(len + m.count_ones() as usize);
+        }
+    }
+    #[cfg(not(target_feature = "avx2"))]
     col.extend(set_lanes(m).map(|j| v[j]));
 }
 
@@ -382,13 +449,11 @@ mod tests {
         let u: [u32; LANES] = std::array::from_fn(|j| 100 + j as u32);
         let mut col = vec![-1.0f32];
         let mut ucol = vec![7u32];
-        let masks = [
-            0u32,
-            1,
-            0b1010_0110,
-            ((1u64 << LANES) - 1) as u32,
-            1 << (LANES - 1),
-        ];
+        // Every mask of 8 lanes (all the AVX2 permutation table holds), and at 16 lanes the
+        // same over both halves; each append starts at a length the last one left, so the
+        // full-width stores land at every offset of a growing column.
+        let masks = (0u32..256).chain((0u32..256).map(|m| m.rotate_left(LANES as u32 / 2)));
+        let masks = masks.map(|m| m & ((1u64 << LANES) - 1) as u32);
         let (mut want, mut uwant) = (col.clone(), ucol.clone());
         for m in masks {
             append_lanes(&mut col, v, m);
