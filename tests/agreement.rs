@@ -27,8 +27,8 @@ mod with_embree {
         RayBatch, TraceMode,
     };
     use packtrace::check::agreement::{compare, Thresholds};
-    use packtrace::cli::{make_rays, RayKind};
     use packtrace::scene::{load, Scene};
+    use packtrace::{rays::make_rays, RayKind};
 
     const KINDS: [RayKind; 6] = [
         RayKind::Primary,

@@ -113,7 +113,7 @@ fn tiny_huge_and_far_scenes_agree_with_embree() {
     use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
     use packtrace::accel::{Coherence, HitBatch, Intersector, TraceMode};
     use packtrace::check::agreement::{compare, Thresholds};
-    use packtrace::cli::{make_rays, RayKind};
+    use packtrace::{rays::make_rays, RayKind};
     // Far from the origin the ×100 scene, as in the render test: the unit scene is
     // quantised to 1/16 there, below the size of its own features.
     for (s, off) in [

@@ -34,20 +34,22 @@ class Scene:
         self._s = native
 
     @classmethod
-    def load(cls, path, steps=None, refine=False):
+    def load(cls, path, steps=None, refine=False, threads=0):
         """Loads a .toml scene or an .obj mesh; errors name the file, line and column.
 
         steps: tessellate every Bézier object on a uniform steps × steps grid per patch
         (the command line's --steps); refine: move hits on Bézier objects onto the bicubic
-        surface (--refine: trace gives the refined t, render the exact normal)."""
-        return cls(_native.Scene.load(str(path), steps, refine))
+        surface (--refine: trace gives the refined t, render the exact normal); threads:
+        the load and the BVH build run on this many threads (0: all cores)."""
+        return cls(_native.Scene.load(str(path), steps, refine, threads))
 
     @classmethod
-    def from_mesh(cls, vertices, faces):
-        """A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32, 0-based."""
+    def from_mesh(cls, vertices, faces, threads=0):
+        """A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32, 0-based; the
+        BVH is built on `threads` threads (0: all cores)."""
         v = np.ascontiguousarray(vertices, dtype=np.float32)
         f = np.ascontiguousarray(faces, dtype=np.int32)
-        return cls(_native.Scene.from_mesh(v, f))
+        return cls(_native.Scene.from_mesh(v, f, threads))
 
     @property
     def triangles(self):
@@ -65,6 +67,7 @@ class Scene:
         """Any-hit of (N, 8) float32 rays: (N,) uint8, on `threads` threads (0: all cores)."""
         return self._s.occluded(_rays(rays), threads)
 
-    def render(self, width=None, height=None, spp=None, depth=None):
-        """The image, (H, W, 3) float32 linear RGB; defaults from the scene file."""
-        return self._s.render(width=width, height=height, spp=spp, depth=depth)
+    def render(self, width=None, height=None, spp=None, depth=None, threads=0):
+        """The image, (H, W, 3) float32 linear RGB; defaults from the scene file; on
+        `threads` threads (0: all cores)."""
+        return self._s.render(width=width, height=height, spp=spp, depth=depth, threads=threads)

@@ -7,11 +7,9 @@
 #![allow(clippy::useless_conversion)]
 
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
-use packtrace::accel::build::bvh::BuildQuality;
-use packtrace::accel::{Intersector, NativeIntersector, Ray, RayBatch};
-use packtrace::cli::{occlude_parallel, trace_parallel, RayPath};
+use packtrace::accel::{Ray, RayBatch};
 use packtrace::geometry::TriMesh;
-use packtrace::render::{render, RenderOptions};
+use packtrace::{Backend, Limits, RenderOptions, TraceOptions, Tracer};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -26,8 +24,8 @@ type Columns<'py> = (
 /// A loaded scene and its native BVH.
 #[pyclass(module = "packtrace._native")]
 struct Scene {
-    scene: packtrace::scene::Scene,
-    accel: NativeIntersector,
+    scene: packtrace::Scene,
+    tracer: Tracer,
 }
 
 fn value_err(e: impl std::fmt::Display) -> PyErr {
@@ -58,35 +56,52 @@ fn ray_batch(rays: &PyReadonlyArray2<f32>) -> PyResult<RayBatch> {
 }
 
 impl Scene {
-    fn from_scene(scene: packtrace::scene::Scene) -> PyResult<Self> {
-        let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())
-            .map_err(value_err)?;
-        Ok(Self { scene, accel })
+    fn from_scene(scene: packtrace::Scene) -> PyResult<Self> {
+        let tracer = scene.tracer(Backend::Native).map_err(value_err)?;
+        Ok(Self { scene, tracer })
     }
 }
 
 #[pymethods]
 impl Scene {
-    /// Loads a scene file (.toml) or a mesh (.obj) and builds its BVH; `steps` and `refine`
-    /// are the command line's `--steps` and `--refine`.
+    /// Loads a scene file (.toml) or a mesh (.obj) and builds its BVH on `threads` threads
+    /// (0: all cores); `steps` and `refine` are the command line's `--steps` and `--refine`.
     #[staticmethod]
-    #[pyo3(signature = (path, steps=None, refine=false))]
-    fn load(path: &str, steps: Option<u32>, refine: bool) -> PyResult<Self> {
+    #[pyo3(signature = (path, steps=None, refine=false, threads=0))]
+    fn load(
+        py: Python<'_>,
+        path: &str,
+        steps: Option<u32>,
+        refine: bool,
+        threads: usize,
+    ) -> PyResult<Self> {
         if steps.is_some_and(|n| !(1..=1024).contains(&n)) {
             return Err(value_err("steps must be in 1..=1024"));
         }
-        let limits = packtrace::scene::Limits {
+        let limits = Limits {
             steps_override: steps,
             refine_all: refine,
             ..Default::default()
         };
-        let s = packtrace::scene::load(std::path::Path::new(path), &limits).map_err(value_err)?;
-        Self::from_scene(s)
+        py.allow_threads(|| {
+            packtrace::with_threads(threads, || {
+                let s = packtrace::Scene::load(std::path::Path::new(path), &limits)
+                    .map_err(value_err)?;
+                Self::from_scene(s)
+            })
+        })
     }
 
-    /// A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32 (0-based).
+    /// A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32 (0-based); its BVH
+    /// built on `threads` threads (0: all cores).
     #[staticmethod]
-    fn from_mesh(vertices: PyReadonlyArray2<f32>, faces: PyReadonlyArray2<i32>) -> PyResult<Self> {
+    #[pyo3(signature = (vertices, faces, threads=0))]
+    fn from_mesh(
+        py: Python<'_>,
+        vertices: PyReadonlyArray2<f32>,
+        faces: PyReadonlyArray2<i32>,
+        threads: usize,
+    ) -> PyResult<Self> {
         let (vs, fs) = (vertices.shape(), faces.shape());
         if vs[1] != 3 || fs[1] != 3 {
             return Err(value_err(format!(
@@ -118,13 +133,17 @@ impl Scene {
             m.tris.push(tri);
         }
         m.apply_normal_mode(Default::default());
-        Self::from_scene(packtrace::scene::Scene::from_mesh(m, "mesh"))
+        py.allow_threads(|| {
+            packtrace::with_threads(threads, || {
+                Self::from_scene(packtrace::Scene::from_mesh(m, "mesh"))
+            })
+        })
     }
 
     /// Triangles in the scene.
     #[getter]
     fn triangles(&self) -> usize {
-        self.accel.triangle_count()
+        self.tracer.triangle_count()
     }
 
     /// Nearest hits: the columns (t, u, v, prim) of HITS.npy, on `threads` threads (0:
@@ -140,11 +159,16 @@ impl Scene {
         // The very driver of `packtrace trace`: 4 k-ray chunks on the threads, each chunk's
         // coherence hint from its own rays, so the hits are the command's bit for bit.
         // Objects with `refine = true` get their refined t, as in `packtrace trace`.
+        let o = TraceOptions {
+            threads,
+            ..Default::default()
+        };
         let h = py.allow_threads(|| {
-            let (mut h, _) =
-                trace_parallel(&self.accel, &b, RayPath::Auto(&self.accel), threads, false);
-            let _ = self.scene.refine_hits(&b, &mut h);
-            h
+            packtrace::with_threads(threads, || {
+                let mut h = self.tracer.trace(&b, &o);
+                let _ = self.scene.refine_hits(&b, &mut h);
+                h
+            })
         });
         Ok((
             PyArray1::from_vec_bound(py, h.t),
@@ -164,15 +188,17 @@ impl Scene {
         threads: usize,
     ) -> PyResult<Bound<'py, PyArray1<u8>>> {
         let b = ray_batch(&rays)?;
-        let occ = py.allow_threads(|| {
-            occlude_parallel(&self.accel, &b, RayPath::Auto(&self.accel), threads, false).0
-        });
+        let o = TraceOptions {
+            threads,
+            ..Default::default()
+        };
+        let occ = py.allow_threads(|| self.tracer.occluded(&b, &o));
         let occ: Vec<u8> = occ.into_iter().map(u8::from).collect();
         Ok(PyArray1::from_vec_bound(py, occ))
     }
 
     /// Renders the scene: (H, W, 3) float32, linear RGB.
-    #[pyo3(signature = (width=None, height=None, spp=None, depth=None))]
+    #[pyo3(signature = (width=None, height=None, spp=None, depth=None, threads=0))]
     fn render<'py>(
         &self,
         py: Python<'py>,
@@ -180,6 +206,7 @@ impl Scene {
         height: Option<u32>,
         spp: Option<u32>,
         depth: Option<u32>,
+        threads: usize,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let mut o = RenderOptions::from_scene(&self.scene);
         o.width = width.unwrap_or(o.width);
@@ -187,6 +214,7 @@ impl Scene {
         o.spp = spp.unwrap_or(o.spp);
         o.max_depth = depth.unwrap_or(o.max_depth);
         o.progress = false;
+        o.threads = threads;
         if o.width == 0
             || o.height == 0
             || o.width > 16384
@@ -198,7 +226,7 @@ impl Scene {
                 "width and height must be in 1..=16384, spp in 1..=4096",
             ));
         }
-        let (film, _) = py.allow_threads(|| render(&self.scene, &self.accel, &o));
+        let (film, _) = py.allow_threads(|| self.scene.render(&self.tracer, &o));
         let flat: Vec<f32> = film.pixels.iter().flat_map(|p| p.to_array()).collect();
         let arr = PyArray1::from_vec_bound(py, flat);
         arr.reshape([o.height as usize, o.width as usize, 3])

@@ -2,8 +2,6 @@
 //! harness in [`crate::bench`].
 
 use super::{Backend, CliError, LoadArgs, RayKind};
-use crate::accel::build::bvh::BuildQuality;
-use crate::accel::{Intersector, NativeIntersector};
 use crate::bench::jobs::Path as JobPath;
 use crate::bench::{self, BenchError, Config, KindReport, SceneReport, MAX_SET};
 use clap::{Args, ValueEnum};
@@ -334,12 +332,7 @@ fn run_kernel(a: &BenchArgs, kind: RayKind, cfg: &Config) -> Result<(), CliError
     let (name, scene) = load(a.scenes.first().map(|p| p.as_path()), &a.load)?;
     let tris = scene.triangles();
     let backend = a.backend.first().copied().unwrap_or(Backend::Native);
-    let acc: Box<dyn Intersector> = match backend {
-        Backend::Native => Box::new(
-            NativeIntersector::new(&tris, BuildQuality::default()).map_err(CliError::input)?,
-        ),
-        Backend::Embree => super::build_backend(Backend::Embree, &tris)?,
-    };
+    let acc = crate::Tracer::new(&tris, backend)?;
     let rays = bench::ray_set(&scene, kind, cfg)?;
     if rays.is_empty() {
         return Err(CliError::input(format!(
@@ -349,7 +342,7 @@ fn run_kernel(a: &BenchArgs, kind: RayKind, cfg: &Config) -> Result<(), CliError
     }
     let threads = *cfg.threads.last().unwrap_or(&1);
     let k = bench::kernel_loop(
-        acc.as_ref(),
+        acc.intersector(),
         kind,
         &rays,
         a.kernel_path.into(),

@@ -7,16 +7,16 @@ pub mod bench;
 pub mod check;
 pub mod trace;
 
-pub use trace::{
-    occlude_parallel, read_rays_file, trace_parallel, Order, RayPath, TraceArgs, TraceStats,
-};
+pub use trace::{read_rays_file, TraceArgs};
 
-use crate::accel::build::bvh::BuildQuality;
-use crate::accel::{Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::accel::{RayBatch, TraceMode};
+use crate::driver::TraceStats;
 use crate::io::npy;
 pub use crate::rays::RayKind;
-use crate::render::{render, RenderOptions};
+use crate::render::RenderOptions;
 use crate::scene::{self, Limits, Scene};
+pub use crate::{Backend, Order};
+use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -42,6 +42,16 @@ impl CliError {
         Self {
             code: 1,
             msg: msg.to_string(),
+        }
+    }
+}
+
+impl From<crate::Error> for CliError {
+    fn from(e: crate::Error) -> CliError {
+        if e.is_input() {
+            CliError::input(e)
+        } else {
+            CliError::runtime(e)
         }
     }
 }
@@ -76,12 +86,34 @@ pub enum Command {
     Bench(bench::BenchArgs),
 }
 
-/// Backends of the [`Intersector`] trait.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Backend {
-    Native,
-    Embree,
+/// The backends on the command line: the library's [`Backend`].
+impl ValueEnum for Backend {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Backend::Native, Backend::Embree]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(match self {
+            Backend::Native => PossibleValue::new("native").help("our BVH and SIMD kernels"),
+            Backend::Embree => {
+                PossibleValue::new("embree").help("Intel Embree 4 (a build with --features embree)")
+            }
+        })
+    }
+}
+
+/// The trace orders on the command line: the library's [`Order`].
+impl ValueEnum for Order {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Order::Given, Order::Sorted]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(match self {
+            Order::Given => PossibleValue::new("given").help("trace in file order"),
+            Order::Sorted => PossibleValue::new("sorted").help(
+                "the wavefront's order, in queues of 64 k rays: sorted by its key unless a queue's rays already come in runs of one key (then as given); hits come back in file order",
+            ),
+        })
+    }
 }
 
 /// Options shared by every command that loads a scene.
@@ -125,7 +157,7 @@ pub struct RenderArgs {
     /// Maximum bounce depth (overrides the scene).
     #[arg(long, value_parser = clap::value_parser!(u32).range(0..=64))]
     pub depth: Option<u32>,
-    /// Worker threads (0: all cores).
+    /// Worker threads of every phase: load, BVH build and render (0: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Intersector backend.
@@ -149,6 +181,7 @@ pub struct RenderArgs {
     pub stats: bool,
     /// Print one JSON object on standard output instead of the summary line: output,
     /// backend, width, height, spp, depth, triangles, seconds (the whole command),
+    /// cpu_seconds (its user + system CPU time: over seconds, the cores it kept busy),
     /// load_seconds, build_seconds, render_seconds, tile_seconds (summed over the
     /// threads) with its parts trace_seconds and shade_seconds, rays {primary, shadow,
     /// secondary}, mrays_per_s, nonfinite, and with --stats the counters (stats).
@@ -212,8 +245,8 @@ impl ValueEnum for RayKind {
     fn value_variants<'a>() -> &'a [Self] {
         &RayKind::ALL
     }
-    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
-        Some(clap::builder::PossibleValue::new(self.name()).help(self.about()))
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()).help(self.about()))
     }
 }
 
@@ -233,9 +266,10 @@ pub fn make_rays(
 pub fn run(cli: Cli) -> Result<()> {
     crate::io::output::install_interrupt_cleanup();
     match cli.cmd {
-        Command::Render(a) => cmd_render(a),
+        // `--threads` bounds every phase of the command: load, build, trace, render.
+        Command::Render(a) => crate::with_threads(a.threads, || cmd_render(a)),
         Command::Export(a) => cmd_export(a),
-        Command::Trace(a) => trace::cmd_trace(a),
+        Command::Trace(a) => crate::with_threads(a.threads, || trace::cmd_trace(a)),
         Command::Rays(a) => cmd_rays(a),
         Command::Check(a) => check::run(a),
         Command::Bench(a) => bench::run(a),
@@ -256,47 +290,9 @@ pub fn load_scene_refined(path: &Path, load: &LoadArgs, refine: bool) -> Result<
     scene::load(path, &limits).map_err(CliError::input)
 }
 
-/// A built backend: the native one kept as itself, so `--stats` counts through the very
-/// BVH that was traced instead of building a second one.
-pub enum Built {
-    Native(Box<NativeIntersector>),
-    Other(Box<dyn Intersector>),
-}
-
-impl Built {
-    pub fn get(&self) -> &dyn Intersector {
-        match self {
-            Built::Native(n) => n.as_ref(),
-            Built::Other(b) => b.as_ref(),
-        }
-    }
-    pub fn native(&self) -> Option<&NativeIntersector> {
-        match self {
-            Built::Native(n) => Some(n),
-            Built::Other(_) => None,
-        }
-    }
-}
-
-/// Builds the chosen backend over the scene's triangles.
-pub fn build(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Built> {
-    match backend {
-        Backend::Native => Ok(Built::Native(Box::new(
-            NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?,
-        ))),
-        _ => build_backend(backend, tris).map(Built::Other),
-    }
-}
-
-/// Builds the chosen backend over the scene's triangles, behind the trait.
-pub fn build_backend(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<Box<dyn Intersector>> {
-    match backend {
-        Backend::Native => Ok(Box::new(NativeIntersector::new(tris, BuildQuality::default()).map_err(CliError::input)?)),
-        #[cfg(feature = "embree")]
-        Backend::Embree => Ok(Box::new(crate::accel::backends::embree::EmbreeIntersector::new(tris, crate::accel::backends::embree::SceneFlags::Robust).map_err(CliError::runtime)?)),
-        #[cfg(not(feature = "embree"))]
-        Backend::Embree => Err(CliError::input("this build has no Embree backend: build with `--features embree` after scripts/setup-embree")),
-    }
+/// Builds the chosen backend over the scene's triangles ([`crate::Tracer::new`]).
+pub fn build(backend: Backend, tris: &[[glam::Vec3; 3]]) -> Result<crate::Tracer> {
+    Ok(crate::Tracer::new(tris, backend)?)
 }
 
 fn check_output_dir(p: &Path) -> Result<()> {
@@ -338,6 +334,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     }
     check_output_dir(&a.output)?;
     let t0 = Instant::now();
+    let cpu0 = crate::pool::cpu_seconds();
     let scene = load_scene_refined(&a.scene, &a.load, a.refine)?;
     let mut o = RenderOptions::from_scene(&scene);
     o.width = a.width.unwrap_or(o.width);
@@ -360,22 +357,21 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             bytes >> 20
         )));
     }
-    let tris = scene.triangles();
     let tb = Instant::now();
-    let built = build(a.backend, &tris)?;
-    let accel = built.get();
+    let tracer = scene.tracer(a.backend)?;
     let build = tb.elapsed().as_secs_f64();
-    let (film, st) = render(&scene, accel, &o);
+    let (film, st) = scene.render(&tracer, &o);
     film.save(&a.output).map_err(CliError::runtime)?;
-    // The whole command's time, before the counting pass of --stats.
+    // The whole command's time and CPU time, before the counting pass of --stats.
     let whole = t0.elapsed().as_secs_f64();
-    let stats = if let (true, Some(native)) = (a.stats, built.native()) {
+    let cpu = cpu0.zip(crate::pool::cpu_seconds()).map(|(a, b)| b - a);
+    let stats = if let (true, Some(native)) = (a.stats, tracer.native()) {
         let counting = crate::accel::backends::native::Counting::new(native);
         let quiet = RenderOptions {
             progress: false,
             ..o.clone()
         };
-        let _ = render(&scene, &counting, &quiet);
+        let _ = crate::render::render(&scene, &counting, &quiet);
         let c = *counting.counters.lock().expect("counters");
         let n = counting.rays.load(std::sync::atomic::Ordering::Relaxed) as usize;
         Some(TraceStats::of(c, n))
@@ -388,13 +384,14 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     if a.json {
         let mut j = serde_json::json!({
             "output": a.output.display().to_string(),
-            "backend": accel.name(),
+            "backend": tracer.name(),
             "width": o.width,
             "height": o.height,
             "spp": o.spp,
             "depth": o.max_depth,
-            "triangles": tris.len(),
+            "triangles": tracer.triangle_count(),
             "seconds": whole,
+            "cpu_seconds": cpu,
             "load_seconds": tb.duration_since(t0).as_secs_f64(),
             "build_seconds": build,
             "render_seconds": st.seconds,
@@ -419,11 +416,11 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
             o.height,
             o.spp,
             o.max_depth,
-            accel.name(),
+            tracer.name(),
             whole,
             tb.duration_since(t0).as_secs_f64(),
             build,
-            tris.len(),
+            tracer.triangle_count(),
             st.seconds,
             100.0 * st.trace_seconds / st.tile_seconds.max(1e-9),
             100.0 * st.shade_seconds / st.tile_seconds.max(1e-9),

@@ -121,7 +121,7 @@ fn left_pack(m: u32) -> std::arch::x86_64::__m256i {
 /// Appends to `col` the lanes of `v` whose bit is set in `m`, lowest first. With AVX-512 a
 /// register compress and one full-width store into reserved room (the store to memory of
 /// `vcompressps` is microcoded on Zen 4 in the published instruction tables); with AVX2
-/// the same through a [`LEFT_PACK`] permutation; otherwise lane by lane.
+/// the same through a `LEFT_PACK` permutation; otherwise lane by lane.
 #[inline(always)]
 pub fn append_lanes(col: &mut Vec<f32>, v: F32s, m: u32) {
     #[cfg(target_feature = "avx512f")]

@@ -168,7 +168,7 @@ pub fn direct(m: &Material, color: Vec3, n: Vec3, v: Vec3, l: Vec3, light: Vec3)
 /// Largest exponent [`spec_pow`] raises by squaring: 16 bits.
 const WHOLE_POW_MAX: f32 = 65535.0;
 
-/// `x^n`, the specular lobe's power `(R·V)ⁿ`. For a whole `n` up to [`WHOLE_POW_MAX`]
+/// `x^n`, the specular lobe's power `(R·V)ⁿ`. For a whole `n` up to `WHOLE_POW_MAX`
 /// (every shipped shininess is whole) by repeated squaring in `f64`, rounded once to
 /// `f32`: the product's relative error is at most about `2n · 2⁻⁵³` (below 10⁻¹¹ at
 /// `n = 300`), far under half an `f32` ulp, so the result is `xⁿ` correctly rounded but

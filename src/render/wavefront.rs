@@ -314,13 +314,7 @@ pub fn render(scene: &Scene, accel: &dyn Intersector, o: &RenderOptions) -> (Fil
             })
             .collect::<Vec<_>>()
     };
-    let results = match rayon::ThreadPoolBuilder::new()
-        .num_threads(o.threads)
-        .build()
-    {
-        Ok(pool) => pool.install(work),
-        Err(_) => work(),
-    };
+    let results = crate::pool::with_threads(o.threads, work);
     bar.finish_and_clear();
     let mut stats = RenderStats::default();
     for st in &results {

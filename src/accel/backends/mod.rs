@@ -1,5 +1,5 @@
 //! The [`Intersector`](super::Intersector) backends: [`native`] (our BVH and kernels) and,
-//! with the `embree` feature, [`embree`] (Intel Embree 4, the project's only FFI).
+//! with the `embree` feature, `embree` (Intel Embree 4, the project's only FFI).
 
 #[cfg(feature = "embree")]
 pub mod embree;

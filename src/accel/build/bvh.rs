@@ -41,7 +41,7 @@ struct NodePair([Node; 2]);
 /// `(first, first + 1)` starts at an even index and shares one cache line (obvhs puts
 /// pairs at odd indices: every child-box fetch of a walk then touched two lines); and the
 /// layout is depth first, every inner node's pair after it, so a sweep down the indices
-/// meets children before parents. [`laid_out`] is the one constructor.
+/// meets children before parents. `laid_out` is the one constructor.
 #[derive(Clone, Debug, Default)]
 pub struct Nodes {
     pairs: Vec<NodePair>,
@@ -123,7 +123,7 @@ pub struct Bvh {
 
 /// Wall time of each phase of a build, in the order they run; summed over the parts of a
 /// build cut into parts ([`MAX_PART`]). For the presets without a leaf collapse of ours
-/// ([`BuildQuality::collapse_cost`] is `None`) obvhs runs its whole pipeline inside `ploc`;
+/// (`BuildQuality::collapse_cost` is `None`) obvhs runs its whole pipeline inside `ploc`;
 /// `reinsertion` and `leaf_collapse` stay zero, and its tree's conversion counts to
 /// `layout`. The phases account for all of [`Bvh::build_time`] but the joins of a cut
 /// build's parts (a few median nodes) and the moves between phases.
@@ -135,7 +135,7 @@ pub struct BuildPhases {
     pub ploc: Duration,
     /// obvhs' reinsertion optimiser.
     pub reinsertion: Duration,
-    /// Our SAH leaf collapse into leaves of whole blocks ([`collapse_leaves`]).
+    /// Our SAH leaf collapse into leaves of whole blocks (`collapse_leaves`).
     pub leaf_collapse: Duration,
     /// The depth check and the depth-first node order.
     pub layout: Duration,

@@ -1,0 +1,104 @@
+//! `--threads N` bounds every phase of a command: load, orientation votes, BVH build and
+//! trace or render run in one pool of N threads. Measured as the process sees it: the
+//! command's user + system CPU time (`cpu_seconds`, from getrusage) over its wall time.
+
+mod common;
+use common::*;
+
+/// The JSON summary of a command that succeeded.
+fn json_of(args: &[&str]) -> serde_json::Value {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+/// Cores kept busy: CPU time over wall time of the whole command.
+fn cores(j: &serde_json::Value) -> f64 {
+    let cpu = j["cpu_seconds"].as_f64().expect("cpu_seconds");
+    cpu / j["seconds"].as_f64().expect("seconds")
+}
+
+#[test]
+fn one_thread_trace_of_a_million_triangles_keeps_one_core_busy() {
+    let dir = tempfile::tempdir().unwrap();
+    let teapot = scenes_dir().join("teapot.toml");
+    let (rays, hits) = (dir.path().join("r.npy"), dir.path().join("h.npy"));
+    let p = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let r = run(&[
+        "rays",
+        "random-hit",
+        &p(&teapot),
+        "-o",
+        &p(&rays),
+        "-n",
+        "2000",
+        "-q",
+    ]);
+    assert!(r.status.success());
+    // --steps 125: 1 M triangles, so the build is most of the command (about 0.5-1 s).
+    let j = json_of(&[
+        "trace",
+        &p(&teapot),
+        "--rays",
+        &p(&rays),
+        "-o",
+        &p(&hits),
+        "--steps",
+        "125",
+        "--threads",
+        "1",
+        "--json",
+    ]);
+    assert!(j["triangles"].as_u64().unwrap() > 990_000, "{j}");
+    let c = cores(&j);
+    assert!(c <= 1.1, "trace --threads 1 kept {c:.2} cores busy: {j}");
+    // The measurement can fail: two threads on a machine with two cores use more than one
+    // (the build's PLOC and the trace chunks both spread).
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
+        let j2 = json_of(&[
+            "trace",
+            &p(&teapot),
+            "--rays",
+            &p(&rays),
+            "-o",
+            &p(&hits),
+            "--steps",
+            "125",
+            "--threads",
+            "2",
+            "--json",
+        ]);
+        assert!(
+            cores(&j2) > 1.0,
+            "--threads 2 kept only {:.2} cores busy",
+            cores(&j2)
+        );
+    }
+}
+
+#[test]
+fn one_thread_render_keeps_one_core_busy() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("i.png");
+    let j = json_of(&[
+        "render",
+        scenes_dir().join("recursive.toml").to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--steps",
+        "64",
+        "--threads",
+        "1",
+        "--json",
+    ]);
+    let c = cores(&j);
+    assert!(c <= 1.1, "render --threads 1 kept {c:.2} cores busy: {j}");
+}
