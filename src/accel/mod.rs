@@ -396,7 +396,7 @@ pub fn unpermute<T: Copy + Default>(order: &[u32], sorted: &[T], out: &mut Vec<T
 /// An order must name every ray of its batch (it is not checked to be a permutation: a
 /// repeated index only traces that ray twice).
 #[inline]
-fn check_order(rays: &RayBatch, order: &[u32]) {
+pub(crate) fn check_order(rays: &RayBatch, order: &[u32]) {
     assert_eq!(
         order.len(),
         rays.len(),

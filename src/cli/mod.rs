@@ -366,7 +366,7 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
     let whole = t0.elapsed().as_secs_f64();
     let cpu = cpu0.zip(crate::pool::cpu_seconds()).map(|(a, b)| b - a);
     let stats = if let (true, Some(native)) = (a.stats, tracer.native()) {
-        let counting = crate::accel::backends::native::Counting::new(native);
+        let counting = crate::accel::backends::counting::Counting::new(native);
         let quiet = RenderOptions {
             progress: false,
             ..o.clone()

@@ -1,6 +1,14 @@
-//! The [`Intersector`](super::Intersector) backends: [`native`] (our BVH and kernels) and,
-//! with the `embree` feature, `embree` (Intel Embree 4, the project's only FFI).
+//! The [`Intersector`](super::Intersector) backends: [`native`] (our BVH and kernels, with
+//! [`order`], [`f64_lanes`] and its counting twin [`counting`]) and, with the `embree`
+//! feature, `embree` (Intel Embree 4, the project's only FFI).
 
+pub mod counting;
 #[cfg(feature = "embree")]
 pub mod embree;
+#[cfg(feature = "embree")]
+pub mod embree_layout;
+#[cfg(feature = "embree")]
+pub mod embree_packets;
+pub mod f64_lanes;
 pub mod native;
+pub mod order;

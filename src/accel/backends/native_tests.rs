@@ -103,8 +103,10 @@ fn a_handed_over_lane_walks_as_the_same_ray_alone() {
         for l in 0..n {
             let ray = rays.get(start + l);
             let (alone, ra) = single::nearest_from(&acc.bvh, &acc.wide, 0, &ray, &mut NoStats);
-            let (lane, rl) =
-                single::nearest_from_lane(&acc.bvh, &acc.wide, 0, &p, l, ray.tfar, &mut NoStats);
+            let (lane, rl) = {
+                let (lane, sr) = p.lane_setup(l);
+                single::nearest_from_lane(&acc.bvh, &acc.wide, 0, lane, sr, ray.tfar, &mut NoStats)
+            };
             assert_eq!(ra, rl, "ray {}", start + l);
             assert_eq!(
                 [alone.t, alone.u, alone.v].map(f32::to_bits),

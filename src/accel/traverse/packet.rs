@@ -5,8 +5,9 @@
 use crate::accel::build::bvh::{Bvh, Node, MAX_DEPTH};
 use crate::accel::build::wide::{WideNode, EMPTY};
 use crate::accel::stats::Stats;
-use crate::accel::traverse::single::ROBUST_SCALE;
-use crate::accel::traverse::single::{self, leaf8, Sheared1};
+use crate::accel::traverse::prefetch::{prefetch_block, prefetch_lines};
+use crate::accel::traverse::sheared::{leaf8, Sheared1, ROBUST_SCALE};
+use crate::accel::traverse::single;
 use crate::accel::traverse::stack::Stack;
 use crate::accel::traverse::triangle::{intersect_lanes, ShearedRays};
 use crate::accel::RayBatch;
@@ -18,7 +19,7 @@ pub struct Packet {
     pub o: Vec3s,
     pub d: Vec3s,
     /// Reciprocal directions of the slab tests (tiny components replaced, see
-    /// [`single::safe_inv`]).
+    /// [`crate::accel::traverse::sheared::safe_inv`]).
     pub inv: Vec3s,
     pub tnear: F32s,
     pub tfar: F32s,
@@ -108,6 +109,22 @@ impl Packet {
     #[inline(always)]
     pub(crate) fn sheared_lane(&self, l: usize) -> Sheared1 {
         Sheared1::from_lane(&self.sheared, l)
+    }
+
+    /// Lane `l` as [`single::nearest_from_lane`] takes it: origin, direction, reciprocal
+    /// direction and tnear, and its leaf-test set-up.
+    #[inline(always)]
+    pub(crate) fn lane_setup(
+        &self,
+        l: usize,
+    ) -> ((glam::Vec3, glam::Vec3, glam::Vec3, f32), Sheared1) {
+        let ray = (
+            self.o.lane(l),
+            self.d.lane(l),
+            self.inv.lane(l),
+            self.tnear.as_array()[l],
+        );
+        (ray, self.sheared_lane(l))
     }
 
     /// Lanes that meet the node's box before their current `tfar`, and their entry distance.
@@ -232,7 +249,9 @@ pub fn intersect_hybrid<S: Stats>(
                     while b != 0 {
                         let l = b.trailing_zeros() as usize;
                         b &= b - 1;
-                        let (hit, r) = single::nearest_from_lane(bvh, wide, w, p, l, ta[l], stats);
+                        let (lane, sr) = p.lane_setup(l);
+                        let (hit, r) =
+                            single::nearest_from_lane(bvh, wide, w, lane, sr, ta[l], stats);
                         if r >= 0 {
                             (ta[l], ua[l], va[l], h.row[l]) = (hit.t, hit.u, hit.v, r as i32);
                         }
@@ -493,10 +512,10 @@ fn walk<S: Stats>(
 fn prefetch_node(bvh: &Bvh, node: usize) {
     let n = &bvh.nodes[node];
     if n.is_leaf() {
-        single::prefetch_block(&bvh.tris, n.first as usize);
+        prefetch_block(&bvh.tris, n.first as usize);
     } else {
         let pair = bvh.nodes.as_ptr().wrapping_add(n.first as usize) as *const u8;
-        single::prefetch_lines::<1>(pair);
+        prefetch_lines::<1>(pair);
     }
 }
 

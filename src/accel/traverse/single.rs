@@ -12,38 +12,12 @@ use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::{Plane, WideNode};
 use crate::accel::stats::Stats;
-use crate::accel::traverse::packet::Packet;
+use crate::accel::traverse::prefetch::{prefetch_block, prefetch_children, prefetch_lines};
+use crate::accel::traverse::sheared::{leaf8, safe_inv, Sheared1, FAR_SCALE};
 use crate::accel::traverse::stack::ChildStack;
-use crate::accel::traverse::triangle::{refine_bary, watertight, ShearedRays};
+use crate::accel::traverse::triangle::refine_bary;
 use crate::accel::{Hit, Ray};
 use wide::f32x8;
-
-/// `1 + 2γ₃`: scaling the far slab distance by it makes the box test conservative under
-/// rounding (Ize 2013, "Robust BVH ray traversal").
-pub const ROBUST_SCALE: f32 =
-    1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
-
-/// Reciprocal direction for slab tests, with zero or denormal components replaced by a tiny
-/// signed value so that no `0 · ∞ = NaN` can arise; the box test stays conservative.
-#[inline(always)]
-pub fn safe_inv(d: f32) -> f32 {
-    let tiny = 1e-30f32;
-    if d.abs() < tiny {
-        1.0 / tiny.copysign(d)
-    } else {
-        1.0 / d
-    }
-}
-
-/// The factor on the reciprocal direction of the far planes: with it, a far distance
-/// `fl(fl(p − o) · fl(fl(1/d) · FAR_SCALE))` bounds the exact `(p − o)/d` from above by at
-/// least the relative error of a near distance `fl(fl(p − o) · fl(1/d))` (each at most
-/// three roundings of `u = 2⁻²⁴` away), so a box the exact ray meets is never missed:
-/// `(1 + u)³ ≤ FAR_SCALE · (1 − u)⁴` needs `1 + 7u`, and `1 + 16u` is exact in f32.
-/// [`ROBUST_SCALE`] does the same with one multiplication of the far distance per node
-/// (Ize 2013); folding it into the reciprocal takes that multiplication off every node's
-/// dependency chain.
-pub const FAR_SCALE: f32 = 1.0 + 16.0 * (f32::EPSILON * 0.5);
 
 /// Ray prepared for traversal: origin and reciprocal direction splatted over the eight
 /// child slots of a wide node, and per axis the box plane ([`WideNode::plane`]) the ray
@@ -126,78 +100,6 @@ impl Prepared {
     }
 }
 
-/// One ray prepared for the watertight test of [`intersect_lanes`]: its axes `kx, ky, kz`
-/// and shear as scalars, so the eight triangles of a leaf are read straight from the
-/// columns of those axes, without the per-lane selects a packet needs.
-pub(crate) struct Sheared1 {
-    o: [f32; 3],
-    k: [usize; 3],
-    s: [f32; 3],
-}
-
-impl Sheared1 {
-    /// Lane `l` of a packet's setup: the same axes and shear [`Sheared1::new`] computes.
-    #[inline(always)]
-    pub(crate) fn from_lane(r: &ShearedRays, l: usize) -> Self {
-        let (o, k, s) = r.lane(l);
-        Self { o, k, s }
-    }
-
-    // `!(a.x > a.y)` is the packet setup's mask logic lane for lane (NaN included), so a
-    // single ray picks the axes its packet lane would.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    fn new(o: Vec3, d: Vec3) -> Self {
-        // Branch-free: random directions make every branch here a coin toss. `c0` and `c1`
-        // exclude each other, so `kz = 2 − 2·c0 − c1`.
-        let a = d.abs();
-        let c0 = (a.x > a.y) & (a.x > a.z);
-        let c1 = !(a.x > a.y) & (a.y > a.z);
-        let kz = 2 - 2 * c0 as usize - c1 as usize;
-        let d = d.to_array();
-        let neg = (d[kz] < 0.0) as usize;
-        // `[kz + 1, kz + 2] mod 3`, swapped when `d[kz] < 0`.
-        let (kx, ky) = ((kz + 1 + neg) % 3, (kz + 2 - neg) % 3);
-        let dz = if d[kz] == 0.0 { 1.0 } else { d[kz] };
-        Self {
-            o: o.to_array(),
-            k: [kx, ky, kz],
-            s: [d[kx] / dz, d[ky] / dz, 1.0 / dz],
-        }
-    }
-}
-
-/// One ray against the eight SoA rows of the block from `start`: [`watertight`] on `f32x8`
-/// (so the same watertightness argument holds). Returns the hit rows among `live` (a bit
-/// set), t and barycentrics.
-#[inline(always)]
-pub(crate) fn leaf8(
-    tris: &TriangleSoa,
-    start: usize,
-    r: &Sheared1,
-    tnear: f32,
-    tfar: f32,
-    live: u32,
-) -> (u32, f32x8, f32x8, f32x8) {
-    let ld = |col: usize| f32x8::new(*tris.column(start, col));
-    let [kx, ky, kz] = r.k;
-    let sp = f32x8::splat;
-    let (sx, sy) = (sp(r.s[0]), sp(r.s[1]));
-    let shear = |v: usize| {
-        let az = ld(3 * v + kz) - sp(r.o[kz]);
-        let ax = ld(3 * v + kx) - sp(r.o[kx]);
-        let ay = ld(3 * v + ky) - sp(r.o[ky]);
-        (ax - sx * az, ay - sy * az, az)
-    };
-    let h = watertight(
-        &[shear(0), shear(1), shear(2)],
-        sp(r.s[2]),
-        sp(tnear),
-        sp(tfar),
-        live,
-    );
-    (h.mask.to_bitmask() & live, h.t, h.u, h.v)
-}
-
 /// Nearest hit of one ray.
 pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> Hit {
     let (mut h, row) = nearest(bvh, wide, ray, stats);
@@ -243,18 +145,13 @@ pub(crate) fn nearest_from_lane<S: Stats>(
     bvh: &Bvh,
     wide: &[WideNode],
     root: u32,
-    p: &Packet,
-    l: usize,
+    (o, d, inv, tnear): (Vec3, Vec3, Vec3, f32),
+    sr: Sheared1,
     tfar: f32,
     stats: &mut S,
 ) -> (Hit, i64) {
-    let prep = Prepared::with_inv(
-        p.o.lane(l),
-        p.d.lane(l),
-        p.inv.lane(l),
-        p.tnear.as_array()[l],
-    );
-    nearest_prepared(bvh, wide, root, &prep, p.sheared_lane(l), tfar, stats)
+    let prep = Prepared::with_inv(o, d, inv, tnear);
+    nearest_prepared(bvh, wide, root, &prep, sr, tfar, stats)
 }
 
 /// The nearest-hit walk of both entry points, from the ray's box-test setup `p` and its
@@ -576,34 +473,6 @@ pub fn nearest_stream<const W: usize, S: Stats>(
     }
 }
 
-/// Asks for the memory of every child in `hits` (its wide node, or its leaf's triangle
-/// block) before the walk reaches it, so the loads of the children pushed behind the
-/// nearest overlap with its traversal.
-#[inline(always)]
-pub(super) fn prefetch_children(
-    wide: &[WideNode],
-    tris: &TriangleSoa,
-    n: &WideNode,
-    mut hits: u32,
-) {
-    #[cfg(target_arch = "x86_64")]
-    while hits != 0 {
-        use std::mem::size_of;
-        let s = hits.trailing_zeros() as usize;
-        hits &= hits - 1;
-        // The line counts are constants, so each loop is unrolled (a `step_by` loop over
-        // the byte length cost 1.6 % of the gens 2-4 walk's instructions).
-        if n.count[s] > 0 {
-            prefetch_block(tris, n.child[s] as usize);
-        } else {
-            let w = wide.as_ptr().wrapping_add(n.child[s] as usize) as *const u8;
-            prefetch_lines::<{ size_of::<WideNode>().div_ceil(64) }>(w);
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (wide, tris, n, hits);
-}
-
 /// Prefetches the memory of a walk's entry `(node, 0)` or `(first row, count)`: in
 /// [`nearest_stream`] a lane's next step comes after the other lanes' steps, time for the
 /// lines to arrive (a lone hit child and a popped entry are not prefetched by [`step`]).
@@ -617,163 +486,6 @@ fn prefetch_entry(wide: &[WideNode], tris: &TriangleSoa, (e, count): (u32, u32))
     }
 }
 
-/// Prefetches the triangle block holding row `first` (a leaf's rows).
-#[inline(always)]
-pub(super) fn prefetch_block(tris: &TriangleSoa, first: usize) {
-    use crate::accel::build::blocks::Block;
-    prefetch_lines::<{ std::mem::size_of::<Block>().div_ceil(64) }>(tris.block_ptr(first));
-}
-
-/// Prefetches the `LINES` cache lines from `ptr` (nothing off x86_64).
-#[inline(always)]
-pub(super) fn prefetch_lines<const LINES: usize>(ptr: *const u8) {
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = ptr;
-    #[cfg(target_arch = "x86_64")]
-    for k in 0..LINES {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        // SAFETY: a prefetch never faults and reads nothing the program sees; the address
-        // is inside (or one line past) a live allocation.
-        unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.wrapping_add(64 * k) as *const i8) };
-    }
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::accel::build::wide::{EMPTY, WIDTH};
-    use crate::math::rng::SplitMix;
-
-    /// A node whose slot 0 holds the box `lo..hi` and whose other slots are empty, as the
-    /// collapse leaves them (inverted boxes).
-    fn one_box(lo: Vec3, hi: Vec3) -> WideNode {
-        let mut n = WideNode {
-            min: [[f32::INFINITY; WIDTH]; 3],
-            max: [[f32::NEG_INFINITY; WIDTH]; 3],
-            child: [EMPTY; WIDTH],
-            count: [0; WIDTH],
-        };
-        for a in 0..3 {
-            n.min[a][0] = lo[a];
-            n.max[a][0] = hi[a];
-        }
-        n.child[0] = 1;
-        n
-    }
-
-    /// The slab interval of the exact ray in f64 (inputs widened exactly, one rounding per
-    /// operation, about 1e-16 relative), `[tnear, tfar]` included: whether it is non-empty.
-    fn meets_f64(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3, tnear: f32, tfar: f32) -> bool {
-        let (mut t0, mut t1) = (tnear as f64, tfar as f64);
-        for a in 0..3 {
-            let (o, d, lo, hi) = (o[a] as f64, d[a] as f64, lo[a] as f64, hi[a] as f64);
-            if d == 0.0 {
-                if o < lo || o > hi {
-                    return false;
-                }
-                continue;
-            }
-            let (u, v) = ((lo - o) / d, (hi - o) / d);
-            t0 = t0.max(u.min(v));
-            t1 = t1.min(u.max(v));
-        }
-        t0 <= t1
-    }
-
-    /// A coordinate of a point on the box's surface: often exactly a min or max (corners
-    /// and edges, where f32 rounding decides), otherwise inside the slab.
-    fn surface(r: &mut SplitMix, lo: f32, hi: f32) -> f32 {
-        match r.next_f32() {
-            x if x < 0.35 => lo,
-            x if x < 0.7 => hi,
-            x => lo + (hi - lo) * x,
-        }
-    }
-
-    /// Whenever the exact ray meets a box (by the f64 slab test), the f32 test with the
-    /// scaled far reciprocal meets it too: rays from outside aimed at corners, edges and
-    /// faces of boxes of many sizes and places, flat boxes, rays parallel to an axis. The
-    /// f32 slab errs by about 3 ulps per distance, f64 by 1e-16, so f64 decides every
-    /// case but those within 1e-16 of grazing, where the f32 test has 9 ulps to spare.
-    #[test]
-    fn box_test_never_misses_a_box_the_exact_ray_meets() {
-        let mut r = SplitMix(17);
-        let (mut met, mut grazing) = (0, 0);
-        for round in 0..200_000 {
-            let scale = 10f32.powi((r.next_f32() * 8.0) as i32 - 4);
-            let centre = (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5)
-                * 10f32.powi((r.next_f32() * 6.0) as i32 - 2);
-            let half = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * scale;
-            let (lo, mut hi) = (centre - half, centre + half);
-            if r.next_f32() < 0.2 {
-                let a = (r.next_f32() * 3.0) as usize % 3;
-                hi[a] = lo[a]; // a flat box, as an axis-aligned triangle has
-            }
-            let target = Vec3::new(
-                surface(&mut r, lo.x, hi.x),
-                surface(&mut r, lo.y, hi.y),
-                surface(&mut r, lo.z, hi.z),
-            );
-            let mut o = centre
-                + (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5)
-                    * (scale * 10f32.powi((r.next_f32() * 4.0) as i32));
-            if r.next_f32() < 0.15 {
-                let a = (r.next_f32() * 3.0) as usize % 3;
-                o[a] = target[a]; // parallel to that axis
-            }
-            let d = (target - o) * if r.next_f32() < 0.5 { 1.0 } else { 0.37 };
-            let tfar = if r.next_f32() < 0.5 {
-                f32::INFINITY
-            } else {
-                1e6
-            };
-            let ray = Ray::new(o, d, 0.0, tfar);
-            if !ray.is_valid() {
-                continue;
-            }
-            if (0..3).any(|a| d[a] == 0.0 && o[a] == hi[a]) {
-                // In a max plane and parallel to it: (max − o)·1e30 = 0 closes the slab at
-                // t = 0 (a documented limit of `slab8`, Embree's `rcp_safe` alike).
-                continue;
-            }
-            let exact = meets_f64(o, d, lo, hi, 0.0, tfar);
-            let (_, hits) = Prepared::new(&ray).slab8(&one_box(lo, hi), tfar);
-            assert_eq!(hits & !1, 0, "round {round}: an empty slot passed");
-            if exact {
-                met += 1;
-                assert_eq!(hits, 1, "round {round}: o {o:?} d {d:?} box {lo:?}..{hi:?}");
-            }
-            grazing += (exact && target.cmpeq(lo).any() && target.cmpeq(hi).any()) as u32;
-        }
-        assert!(
-            met > 100_000 && grazing > 1000,
-            "met {met}, grazing {grazing}"
-        );
-    }
-
-    /// Empty slots are never met, whatever the direction's signs: zero, negative zero,
-    /// tiny and huge components, and a far distance of infinity.
-    #[test]
-    fn empty_slots_are_never_met() {
-        let n = one_box(Vec3::splat(-1.0), Vec3::splat(1.0));
-        let comps = [0.0, -0.0, 1e-38, -1e-38, 1e-45, 1.0, -1.0, 3e38, -3e38];
-        for &x in &comps {
-            for &y in &comps {
-                for &z in &comps {
-                    let d = Vec3::new(x, y, z);
-                    for o in [Vec3::ZERO, Vec3::new(5.0, -7.0, 2.0), Vec3::splat(-1.0)] {
-                        let ray = Ray::new(o, d, 0.0, f32::INFINITY);
-                        if !ray.is_valid() {
-                            continue;
-                        }
-                        let (_, hits) = Prepared::new(&ray).slab8(&n, f32::INFINITY);
-                        assert_eq!(hits & !1, 0, "o {o:?} d {d:?}");
-                        if o == Vec3::ZERO {
-                            assert_eq!(hits, 1, "from inside the box, d {d:?}");
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
+#[path = "single_tests.rs"]
+mod tests;

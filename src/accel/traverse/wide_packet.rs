@@ -11,7 +11,7 @@ use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
 use crate::accel::traverse::frustum::Frustum;
 use crate::accel::traverse::packet::{occlude_leaf, Packet};
-use crate::accel::traverse::single::prefetch_children;
+use crate::accel::traverse::prefetch::prefetch_children;
 use crate::accel::traverse::stack::Stack;
 use crate::math::lanes::{bits, mask_from_bits, F32s};
 

@@ -1,0 +1,181 @@
+//! The obvhs adapter: PLOC and reinsertion over the kept triangles, inputs larger than
+//! [`MAX_PART`] cut into parts at centroid medians first, obvhs' nodes turned into ours.
+
+use glam::{Vec3, Vec3A};
+use obvhs::aabb::Aabb;
+use obvhs::bvh2::{builder::build_bvh2_from_tris, reinsertion::ReinsertionOptimizer, Bvh2};
+use obvhs::{ploc::PlocBuilder, triangle::Triangle};
+use rayon::prelude::*;
+use std::time::{Duration, Instant};
+
+use super::collapse::{append_part, collapse_leaves};
+use super::nodes::Node;
+use super::phases::BuildPhases;
+use super::quality::BuildQuality;
+
+/// The obvhs tree over the kept triangles: for the presets of [`BuildQuality::collapse_cost`],
+/// PLOC over the triangles' boxes and reinsertion, leaves of one triangle, left for
+/// [`collapse_leaves`]; otherwise obvhs' whole pipeline (pre-splits, collapse, reinsertion).
+/// Primitive indices count into `keep`.
+pub(crate) fn obvhs_tree(
+    tris: &[[Vec3; 3]],
+    keep: &[u32],
+    quality: BuildQuality,
+    phases: &mut BuildPhases,
+) -> Bvh2 {
+    let start = Instant::now();
+    let p = quality.params();
+    let corner = |i: u32| tris[i as usize].map(Vec3A::from);
+    if quality.collapse_cost().is_none() {
+        let input: Vec<Triangle> = keep
+            .par_iter()
+            .map(|&i| {
+                let [v0, v1, v2] = corner(i);
+                Triangle { v0, v1, v2 }
+            })
+            .collect();
+        let mut core = Duration::ZERO;
+        let b = build_bvh2_from_tris(&input, p, &mut core);
+        phases.ploc += start.elapsed();
+        return b;
+    }
+    // Boxes, not triangles: PLOC reads nothing else, and they take 32 bytes, not 48.
+    let boxes: Vec<Aabb> = keep
+        .par_iter()
+        .map(|&i| Aabb::from_points(&corner(i)))
+        .collect();
+    let mut b = PlocBuilder::with_capacity(boxes.len()).build(
+        p.ploc_search_distance,
+        &boxes,
+        (0..boxes.len() as u32).collect(),
+        p.sort_precision,
+        p.search_depth_threshold,
+    );
+    drop(boxes);
+    phases.ploc += start.elapsed();
+    let tr = Instant::now();
+    ReinsertionOptimizer::default().run(&mut b, p.reinsertion_batch_ratio, None);
+    phases.reinsertion += tr.elapsed();
+    b
+}
+
+/// Most triangles one obvhs build takes at a time. PLOC holds about 180 bytes per
+/// triangle while it runs (boxes, two node lists, Morton codes, the tree), so a larger
+/// input is first cut into parts of at most this many at centroid medians, each part built
+/// and collapsed on its own, and the parts joined under median nodes: at 4.2 M triangles
+/// four parts of 1.05 M. Inputs up to this size (the 1 M-triangle build among them) are one
+/// part, the tree obvhs alone would give.
+pub const MAX_PART: usize = 1 << 21;
+
+/// The tree over `keep` (permuted in place) for a preset with a leaf collapse (`preset`:
+/// the quality, its [`BuildQuality::collapse_cost`] and the part size, [`MAX_PART`]):
+/// its root is returned, every other node appended to `out` (which holds the root slot
+/// 0 and whole sibling pairs) and its triangles to `order`, as [`collapse_leaves`] lays
+/// them out.
+pub(crate) fn part_tree(
+    tris: &[[Vec3; 3]],
+    keep: &mut [u32],
+    preset: (BuildQuality, f32, usize),
+    (out, order): (&mut Vec<Node>, &mut Vec<u32>),
+    phases: &mut BuildPhases,
+) -> Node {
+    let (quality, cost, max_part) = preset;
+    if keep.len() <= max_part {
+        let tree = obvhs_tree(tris, keep, quality, phases);
+        let tc = Instant::now();
+        let (nodes, part) = collapse_leaves(&tree, keep, cost);
+        drop(tree);
+        phases.leaf_collapse += tc.elapsed();
+        return append_part(out, order, &nodes, &part);
+    }
+    let ts = Instant::now();
+    let mid = split_part(tris, keep);
+    phases.ploc += ts.elapsed();
+    let (left, right) = keep.split_at_mut(mid);
+    let pair = out.len();
+    out.extend([Node::default(); 2]);
+    let l = part_tree(tris, left, preset, (&mut *out, &mut *order), phases);
+    let r = part_tree(tris, right, preset, (&mut *out, &mut *order), phases);
+    (out[pair], out[pair + 1]) = (l, r);
+    Node {
+        min: Vec3::from(l.min).min(Vec3::from(r.min)).to_array(),
+        max: Vec3::from(l.max).max(Vec3::from(r.max)).to_array(),
+        first: pair as u32,
+        count: 0,
+    }
+}
+
+/// Bins of [`split_part`] per axis.
+pub(crate) const BINS: usize = 32;
+
+/// Reorders `keep` into two parts, `..mid` and `mid..`, and returns `mid`: the cheapest
+/// cut by the SAH (`Aₗ·Nₗ + Aᵣ·Nᵣ`, boxes of the triangles) among [`BINS`] centroid bins
+/// per axis, so that a large triangle (a floor under the teapot) is cut off by itself
+/// rather than dragging a half of the mesh into a box its size. Deterministic: ties go to
+/// the lower axis and bin; with all centroids in one bin, the index median.
+pub(crate) fn split_part(tris: &[[Vec3; 3]], keep: &mut [u32]) -> usize {
+    let centroid = |i: u32| (tris[i as usize][0] + tris[i as usize][1] + tris[i as usize][2]) / 3.0;
+    let (lo, hi) = keep
+        .iter()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
+            let c = centroid(i);
+            (lo.min(c), hi.max(c))
+        });
+    let scale = Vec3::splat(BINS as f32) / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
+    let bin = |i: u32, axis: usize| {
+        (((centroid(i)[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1)
+    };
+    // Per axis and bin: triangle count and box.
+    let mut bins = [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
+    for &i in keep.iter() {
+        let t = &tris[i as usize];
+        let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+        for (axis, bins) in bins.iter_mut().enumerate() {
+            let b = &mut bins[bin(i, axis)];
+            *b = (b.0 + 1, b.1.min(tlo), b.2.max(thi));
+        }
+    }
+    let area = |lo: Vec3, hi: Vec3| {
+        let d = (hi - lo).max(Vec3::ZERO);
+        d.x * d.y + d.y * d.z + d.z * d.x
+    };
+    let mut best = (f32::INFINITY, 0usize, 0usize); // (cost, axis, first bin of the right)
+    for (axis, bins) in bins.iter().enumerate() {
+        // Right-hand sweep first, then the left one meets it at every cut.
+        let mut right = [(0usize, 0.0f32); BINS];
+        let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for k in (1..BINS).rev() {
+            (n, blo, bhi) = (n + bins[k].0, blo.min(bins[k].1), bhi.max(bins[k].2));
+            right[k] = (n, area(blo, bhi));
+        }
+        let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for k in 1..BINS {
+            (n, blo, bhi) = (
+                n + bins[k - 1].0,
+                blo.min(bins[k - 1].1),
+                bhi.max(bins[k - 1].2),
+            );
+            let (nr, ar) = right[k];
+            if n > 0 && nr > 0 {
+                let cost = area(blo, bhi) * n as f32 + ar * nr as f32;
+                if cost < best.0 {
+                    best = (cost, axis, k);
+                }
+            }
+        }
+    }
+    if best.0.is_finite() {
+        let (axis, cut) = (best.1, best.2);
+        let mut mid = 0;
+        for j in 0..keep.len() {
+            if bin(keep[j], axis) < cut {
+                keep.swap(mid, j);
+                mid += 1;
+            }
+        }
+        return mid;
+    }
+    let mid = keep.len() / 2;
+    keep.select_nth_unstable(mid);
+    mid
+}
