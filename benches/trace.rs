@@ -9,7 +9,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use packtrace::accel::build::bvh::BuildQuality;
 use packtrace::accel::{Intersector, NativeIntersector};
 use packtrace::bench::{jobs, ray_set, Config};
-use packtrace::render::wavefront::sort_order;
+use packtrace::render::sort::sort_order;
 use packtrace::scene::{load, Limits, Scene};
 use std::path::Path;
 use std::time::Duration;

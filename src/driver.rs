@@ -61,7 +61,7 @@ impl RayPath<'_> {
 }
 
 /// Chunk `k` of the batch (rays `k · chunk ..`, `len` of them): its rays, its
-/// [`queue_order`](crate::render::wavefront::queue_order) when `sorted` (the wavefront's:
+/// [`queue_order`](crate::render::sort::queue_order) when `sorted` (the wavefront's:
 /// sorted unless coherent already), its coherence hint, decided from its own rays, and its
 /// path: its block's in `blocks` (given order), else picked from the chunk as ordered.
 fn chunk_of(
@@ -89,7 +89,7 @@ fn chunk_rays(
     let s = k * chunk_size(sorted);
     let part = rays.range(s, s + len);
     let order = if sorted {
-        crate::render::wavefront::queue_order(&part)
+        crate::render::sort::queue_order(&part)
     } else {
         None
     };

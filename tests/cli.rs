@@ -896,7 +896,7 @@ fn trace_stats_count_the_order_that_was_traced() {
     let o = run(&["rays", "random-hit", t, "-n", "16384", "-o", &rays]);
     assert!(o.status.success(), "{}", stderr(&o));
     let batch = packtrace::io::npy::read_rays(&std::fs::read(&rays).unwrap()).unwrap();
-    let order = packtrace::render::wavefront::queue_order(&batch).expect("random rays sort");
+    let order = packtrace::render::sort::queue_order(&batch).expect("random rays sort");
     let pre = p("pre.npy");
     std::fs::write(
         &pre,

@@ -4,7 +4,7 @@
 //! conversion into Embree's structs) is inside it.
 
 use crate::accel::{Coherence, HitBatch, Intersector, RayBatch, TraceMode};
-use crate::render::wavefront::queue_order;
+use crate::render::sort::queue_order;
 use std::time::{Duration, Instant};
 
 /// Rays per queue: the unit a thread takes. With 16 k rays the gens 2-4 set (472 k rays at

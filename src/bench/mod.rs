@@ -17,7 +17,7 @@ use crate::accel::build::bvh::{BuildPhases, BuildQuality};
 use crate::accel::stats::Counters;
 use crate::accel::{Coherence, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::rays::{make_rays, RayKind};
-use crate::render::wavefront::sort_order;
+use crate::render::sort::sort_order;
 use crate::scene::Scene;
 use jobs::{Job, Pass};
 use serde::Serialize;

@@ -1,5 +1,7 @@
 //! Tests of the wavefront renderer: queues, sort keys, orders and whole renders.
 use super::*;
+use crate::accel::RayBatch;
+use crate::render::sort::*;
 
 #[test]
 fn sort_groups_octants_and_is_a_permutation() {

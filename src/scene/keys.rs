@@ -1,7 +1,7 @@
 //! "Unknown keys are errors", per object type: which type-specific keys each object type
 //! takes, which keys exclude each other, and where in the text a key stands.
 
-use super::toml_scene::{Kind, RawObject};
+use super::raw::{Kind, RawObject};
 
 /// The type-specific keys each object type takes (every type also takes `name`,
 /// `material`, `translate`, `rotate`, `scale` and `normals`).

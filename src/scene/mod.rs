@@ -4,6 +4,7 @@
 pub mod bpt;
 pub mod error;
 mod keys;
+mod raw;
 mod toml_scene;
 
 use crate::accel::backends::native::NativeIntersector;

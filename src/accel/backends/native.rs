@@ -67,7 +67,7 @@ impl NativeIntersector {
     }
 
     /// Nearest hits, traced in the order `order` (a permutation of the batch, e.g. from
-    /// [`sort_order`](crate::render::wavefront::sort_order)): packets gather their lanes
+    /// [`sort_order`](crate::render::sort::sort_order)): packets gather their lanes
     /// through it, and `hits[i]` is still ray `i`'s hit.
     pub fn intersect_ordered_with<S: Stats>(
         &self,
