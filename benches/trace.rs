@@ -65,6 +65,7 @@ fn config() -> Config {
         random: 1_000_000,
         warmup: 0,
         reps: 1,
+        files: Vec::new(),
     }
 }
 

@@ -739,7 +739,7 @@ fn bench_runs_from_anywhere_and_reports_every_sample() {
     assert_eq!(j["version"]["package"], env!("CARGO_PKG_VERSION"));
     assert!(j["lanes"].as_u64().unwrap() >= 4);
     let scene = &j["scenes"][0];
-    assert_eq!(scene["scene"], "teapot (built in)");
+    assert_eq!(scene["scene"], "teapot alone (built in)");
     assert!(scene["build"]
         .as_array()
         .unwrap()
@@ -1260,4 +1260,82 @@ fn render_refine_changes_only_the_shading_of_patches() {
         "{differ} of {total} pixels differ"
     );
     assert_eq!(imgs[0].get_pixel(0, 0), imgs[1].get_pixel(0, 0));
+}
+
+/// `bench --rays FILE` measures a user's ray file exactly as a built-in kind: every
+/// backend and path, the samples and the ratio, nearest or (`--occluded`) any-hit; with no
+/// `--kinds`, only the files.
+#[test]
+fn bench_measures_a_users_ray_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let teapot = scenes_dir().join("teapot_alone.toml");
+    let (cam, rnd) = (dir.path().join("cam.npy"), dir.path().join("rnd.npy"));
+    for (kind, out) in [("primary", &cam), ("random-hit", &rnd)] {
+        let o = run(&[
+            "rays",
+            kind,
+            teapot.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--steps",
+            "6",
+            "--width",
+            "64",
+            "--height",
+            "36",
+            "-n",
+            "800",
+            "-q",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let list = format!("{},{}", cam.display(), rnd.display());
+    for occluded in [false, true] {
+        let mut args = vec![
+            "bench",
+            teapot.to_str().unwrap(),
+            "--steps",
+            "6",
+            "--rays",
+            &list,
+            "--warmup",
+            "0",
+            "--reps",
+            "2",
+            "--json",
+        ];
+        if occluded {
+            args.push("--occluded");
+        }
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let kinds = j["scenes"][0]["kinds"].as_array().unwrap();
+        assert_eq!(kinds.len(), 2, "only the two files, no built-in kind");
+        for (k, (file, n)) in kinds.iter().zip([(&cam, 64 * 36), (&rnd, 800)]) {
+            assert_eq!(k["file"], file.display().to_string());
+            assert_eq!(k["rays"], n);
+            assert_eq!(k["query"], if occluded { "occluded" } else { "nearest" });
+            let rows = k["rows"].as_array().unwrap();
+            assert!(rows
+                .iter()
+                .any(|r| r["backend"] == "native" && r["path"] == "packets"));
+            if cfg!(feature = "embree") {
+                assert!(rows
+                    .iter()
+                    .any(|r| r["backend"] == "embree" && r["path"] == "packets8"));
+                assert!(k["target"]["ratio"].as_f64().unwrap() > 0.0);
+                assert!(k["target"]["required"].is_null(), "a file has no target");
+            }
+        }
+    }
+    let o = run(&["bench", teapot.to_str().unwrap(), "--occluded"]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "--occluded without --rays is bad input"
+    );
+    let o = run(&["bench", teapot.to_str().unwrap(), "--rays", "no/such.npy"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no/such.npy"), "{}", stderr(&o));
 }

@@ -54,6 +54,19 @@ pub struct Config {
     pub warmup: u32,
     /// Timed rounds: one sample per configuration each.
     pub reps: u32,
+    /// Ray files to measure beside (or instead of) the kinds, as `bench --rays` gives them.
+    pub files: Vec<RaySet>,
+}
+
+/// A ray set from outside the harness (`bench --rays FILE`): measured exactly as a kind is,
+/// with no target of its own.
+#[derive(Clone, Debug)]
+pub struct RaySet {
+    /// How the report names it: the file's path.
+    pub name: String,
+    pub rays: RayBatch,
+    /// Time any-hit (occlusion) instead of the nearest hit.
+    pub occluded: bool,
 }
 
 /// Errors of the harness: bad input (a set too large, a scene that cannot be built) or a
@@ -162,7 +175,12 @@ pub struct Target {
 
 #[derive(Debug, Serialize)]
 pub struct KindReport {
-    pub kind: RayKind,
+    /// The kind's name (`primary`, ...), or the ray file's path.
+    pub kind: String,
+    /// The ray file, for a set of `bench --rays`; `null` for a built-in kind.
+    pub file: Option<String>,
+    /// `nearest` or `occluded`.
+    pub query: &'static str,
     pub rays: usize,
     pub rows: Vec<Row>,
     /// Native counters per ray (packets and single paths).
@@ -228,8 +246,7 @@ pub fn ray_set(scene: &Scene, kind: RayKind, cfg: &Config) -> Result<RayBatch, B
     make_rays(scene, kind, cfg.random, 1, cfg.size, 1).map_err(|e| BenchError::Input(e.to_string()))
 }
 
-/// Measures one kind on `scene`: every job of every backend, interleaved round by round so
-/// that a noisy spell on the shared machine hits them alike.
+/// Measures one kind on `scene` ([`bench_set`] on its [`ray_set`]).
 pub fn bench_kind(
     scene: &Scene,
     cfg: &Config,
@@ -238,9 +255,32 @@ pub fn bench_kind(
     kind: RayKind,
 ) -> Result<KindReport, BenchError> {
     let rays = ray_set(scene, kind, cfg)?;
-    let occ = kind.occlusion();
+    let set = RaySet {
+        name: kind.name().to_string(),
+        rays,
+        occluded: kind.occlusion(),
+    };
+    let mut r = bench_set(cfg, native, embree, &set);
+    if let Some(t) = &mut r.target {
+        t.required = required(kind);
+    }
+    Ok(r)
+}
+
+/// Measures one ray set: every job of every backend, interleaved round by round so that a
+/// noisy spell on the shared machine hits them alike; the target's `required` is left
+/// `None` (a kind sets its own).
+pub fn bench_set(
+    cfg: &Config,
+    native: &NativeIntersector,
+    embree: &[(&'static str, &'static str, Box<dyn Intersector>)],
+    set: &RaySet,
+) -> KindReport {
+    let (rays, occ) = (&set.rays, set.occluded);
     let mut report = KindReport {
-        kind,
+        kind: set.name.clone(),
+        file: None,
+        query: if occ { "occluded" } else { "nearest" },
         rays: rays.len(),
         rows: Vec::new(),
         packet_counters: PerRay::default(),
@@ -249,10 +289,10 @@ pub fn bench_kind(
         embree_coherent_speedup: None,
     };
     if rays.is_empty() {
-        return Ok(report); // nothing to time: an empty scene, or no hits to bounce from
+        return report; // nothing to time: an empty scene, or no hits to bounce from
     }
-    let given = jobs::queues(&rays);
-    let sorted = jobs::queues(&rays.permuted(&sort_order(&rays)));
+    let given = jobs::queues(rays);
+    let sorted = jobs::queues(&rays.permuted(&sort_order(rays)));
     let mut all: Vec<Job> = Vec::new();
     for &t in &cfg.threads {
         if cfg.native {
@@ -302,18 +342,18 @@ pub fn bench_kind(
             }
         })
         .collect();
-    let coh = Coherence::detect(&rays);
+    let coh = Coherence::detect(rays);
     report.packet_counters = PerRay::of(
-        native.count(&rays, None, TraceMode::Packets, coh, occ),
+        native.count(rays, None, TraceMode::Packets, coh, occ),
         rays.len(),
     );
     report.single_counters = PerRay::of(
-        native.count(&rays, None, TraceMode::Single, coh, occ),
+        native.count(rays, None, TraceMode::Single, coh, occ),
         rays.len(),
     );
-    report.target = target_for(kind, &report.rows);
+    report.target = target_for(&report.rows);
     report.embree_coherent_speedup = coherent_speedup(&report.rows);
-    Ok(report)
+    report
 }
 
 /// The fastest one-thread row that `f` accepts (by median).
@@ -333,15 +373,15 @@ pub fn describe(r: &Row) -> String {
 }
 
 /// Native at its best (any path) over Embree at its best (any call, order, query flag and
-/// scene flags), one thread.
-fn target_for(kind: RayKind, rows: &[Row]) -> Option<Target> {
+/// scene flags), one thread; `required` is the caller's to set.
+fn target_for(rows: &[Row]) -> Option<Target> {
     let n = fastest(rows, |r| r.backend == "native")?;
     let e = fastest(rows, |r| r.backend == "embree")?;
     Some(Target {
         native: describe(n),
         embree: describe(e),
         ratio: n.mrays_per_s / e.mrays_per_s,
-        required: required(kind),
+        required: None,
     })
 }
 
@@ -466,6 +506,12 @@ pub fn bench_scene(
     for &k in &cfg.kinds {
         progress(k.name());
         kinds.push(bench_kind(scene, cfg, &native, &embree, k)?);
+    }
+    for f in &cfg.files {
+        progress(&f.name);
+        let mut r = bench_set(cfg, &native, &embree, f);
+        r.file = Some(f.name.clone());
+        kinds.push(r);
     }
     Ok(SceneReport {
         scene: name.to_string(),

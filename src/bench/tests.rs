@@ -32,10 +32,10 @@ fn targets_take_the_fastest_of_each_side() {
         row("embree", "packets", "incoherent", 10.0),
         row("embree", "single", "incoherent", 12.0),
     ];
-    let t = target_for(RayKind::Primary, &rows).unwrap();
+    let t = target_for(&rows).unwrap();
     assert_eq!(t.ratio, 0.4);
     assert_eq!(t.native, "native packets given");
     assert!(t.embree.contains("coherent") && !t.embree.contains("incoherent"));
-    assert_eq!(t.required, Some(1.0));
+    assert_eq!(t.required, None);
     assert_eq!(coherent_speedup(&rows), Some(2.0));
 }

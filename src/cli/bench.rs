@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Scenes (.toml) or meshes (.obj); default: the teapot shipped inside the binary
-    /// (scenes/teapot.toml), so `packtrace bench` runs from any folder.
+    /// Scenes (.toml) or meshes (.obj); default: the object-only teapot shipped inside the
+    /// binary (scenes/teapot_alone.toml: no floor, so every ray set is the teapot's own),
+    /// so `packtrace bench` runs from any folder.
     pub scenes: Vec<PathBuf>,
     /// Backends to measure, comma-separated (default: every backend this build has).
     #[arg(long, value_delimiter = ',')]
@@ -19,9 +20,19 @@ pub struct BenchArgs {
     /// Also measure with this many threads (1: single-threaded only; 0: all cores).
     #[arg(long, default_value_t = 1, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=1024))]
     pub threads: usize,
-    /// Ray kinds to measure, comma-separated (default: all but edges).
+    /// Ray kinds to measure, comma-separated (default: all but edges; none when --rays is
+    /// given).
     #[arg(long, value_delimiter = ',')]
     pub kinds: Vec<RayKind>,
+    /// Also measure these ray files (RAYS.npy; repeatable, or a comma list), each exactly
+    /// as a kind: every backend, path, order and flag, the same warm-up, reps, table, JSON
+    /// and CSV. With --rays and no --kinds, only the files are measured.
+    #[arg(long, value_name = "RAYS.npy", value_delimiter = ',')]
+    pub rays: Vec<PathBuf>,
+    /// Time the --rays files as any-hit queries (occlusion: rtcOccluded1/8/16 against
+    /// native's occlusion paths) instead of nearest hits.
+    #[arg(long)]
+    pub occluded: bool,
     /// Image width of the camera-based ray sets (width × height is at most 2^25 rays).
     #[arg(long, default_value_t = 1920, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub width: u32,
@@ -103,8 +114,9 @@ impl From<BenchError> for CliError {
     }
 }
 
-/// The shipped teapot scene, inside the binary: the default when no scene is given.
-const TEAPOT_TOML: &str = include_str!("../../scenes/teapot.toml");
+/// The shipped object-only teapot scene, inside the binary: the default when no scene is
+/// given.
+const TEAPOT_TOML: &str = include_str!("../../scenes/teapot_alone.toml");
 const TEAPOT_BPT: &str = include_str!("../../scenes/teapot.bpt");
 
 /// Loads a scene given on the command line, or the built-in teapot (written to a private
@@ -128,7 +140,7 @@ fn load(path: Option<&Path>, load: &LoadArgs) -> Result<(String, crate::scene::S
         })
         .and_then(|()| super::load_scene(&dir.join("teapot.toml"), load));
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(("teapot (built in)".to_string(), scene?))
+    Ok(("teapot alone (built in)".to_string(), scene?))
 }
 
 /// The backends this build has.
@@ -138,6 +150,28 @@ fn default_backends() -> Vec<Backend> {
     } else {
         vec![Backend::Native]
     }
+}
+
+/// The `--rays` files, read whole, each at most [`MAX_SET`] rays.
+fn ray_files(a: &BenchArgs) -> Result<Vec<bench::RaySet>, CliError> {
+    a.rays
+        .iter()
+        .map(|p| {
+            let rays = crate::read_rays(p)?;
+            if rays.len() > MAX_SET {
+                return Err(CliError::input(format!(
+                    "{}: {} rays, more than the {MAX_SET} a benchmark set may hold (about 4 GiB): cut the file",
+                    p.display(),
+                    rays.len()
+                )));
+            }
+            Ok(bench::RaySet {
+                name: p.display().to_string(),
+                rays,
+                occluded: a.occluded,
+            })
+        })
+        .collect()
 }
 
 fn config(a: &BenchArgs) -> Config {
@@ -159,15 +193,16 @@ fn config(a: &BenchArgs) -> Config {
         native: backends.contains(&Backend::Native),
         embree: backends.contains(&Backend::Embree),
         threads,
-        kinds: if a.kinds.is_empty() {
-            bench::KINDS.to_vec()
-        } else {
-            a.kinds.clone()
+        kinds: match (a.kinds.is_empty(), a.rays.is_empty()) {
+            (true, true) => bench::KINDS.to_vec(),
+            (true, false) => Vec::new(),
+            _ => a.kinds.clone(),
         },
         size: (a.width, a.height),
         random: a.random,
         warmup: a.warmup,
         reps: a.reps,
+        files: Vec::new(),
     }
 }
 
@@ -175,14 +210,14 @@ fn print_kind(k: &KindReport) {
     if k.rays == 0 {
         println!(
             "  {}: 0 rays on this scene (nothing to bounce from, or no triangles): skipped",
-            k.kind.name()
+            k.kind
         );
         return;
     }
     let (p, s) = (&k.packet_counters, &k.single_counters);
     println!(
         "  {}: {} rays; native nodes/ray {:.1} (single {:.1}), tris/ray {:.1} (single {:.1}), mean active lanes {:.1}",
-        k.kind.name(), k.rays, p.nodes_per_ray, s.nodes_per_ray, p.tris_per_ray, s.tris_per_ray, p.mean_active_lanes
+        k.kind, k.rays, p.nodes_per_ray, s.nodes_per_ray, p.tris_per_ray, s.tris_per_ray, p.mean_active_lanes
     );
     for row in &k.rows {
         let sort = if row.sort_seconds > 0.0 {
@@ -259,10 +294,10 @@ fn csv(reports: &[SceneReport]) -> String {
             for row in &k.rows {
                 let samples: Vec<String> = row.samples.iter().map(|x| format!("{x:.4}")).collect();
                 out += &format!(
-                    "\"{}\",{},{},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{}\n",
+                    "\"{}\",{},\"{}\",{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{}\n",
                     r.scene.replace('"', "\"\""),
                     r.triangles,
-                    k.kind.name(),
+                    k.kind.replace('"', "\"\""),
                     k.rays,
                     row.backend,
                     row.path,
@@ -292,7 +327,7 @@ fn markdown(reports: &[SceneReport]) -> String {
             for row in &k.rows {
                 out += &format!(
                     "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |\n",
-                    k.kind.name(),
+                    k.kind,
                     row.backend,
                     row.path,
                     row.order,
@@ -307,7 +342,7 @@ fn markdown(reports: &[SceneReport]) -> String {
             if let Some(t) = &k.target {
                 out += &format!(
                     "\n{}: {} / {} = **{:.2}**{}\n\n",
-                    k.kind.name(),
+                    k.kind,
                     t.native,
                     t.embree,
                     t.ratio,
@@ -370,13 +405,19 @@ fn run_kernel(a: &BenchArgs, kind: RayKind, cfg: &Config) -> Result<(), CliError
 }
 
 pub fn run(a: BenchArgs) -> Result<(), CliError> {
-    let cfg = config(&a);
+    let mut cfg = config(&a);
+    if a.occluded && a.rays.is_empty() {
+        return Err(CliError::input(
+            "bench --occluded times the --rays files as any-hit queries: give --rays FILE (the built-in shadow kind is timed as occlusion already)",
+        ));
+    }
     if cfg.embree && !cfg!(feature = "embree") {
         return Err(CliError::input("bench: this build has no Embree backend (build with --features embree, or pass --backend native)"));
     }
     if let Some(k) = a.kernel {
         return run_kernel(&a, k, &cfg);
     }
+    cfg.files = ray_files(&a)?;
     let progress_on = !a.quiet && !a.json && std::io::stderr().is_terminal();
     let paths: Vec<Option<&Path>> = if a.scenes.is_empty() {
         vec![None]
