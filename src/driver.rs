@@ -20,6 +20,27 @@ fn chunk_size(sorted: bool) -> usize {
     }
 }
 
+/// One buffer set per worker thread of the current pool, each locked by its owner only:
+/// rayon's `map_init` makes a fresh value per split job, and with one task per chunk that
+/// is per chunk (a fresh 128 KB ray buffer and hit columns, faulted in, every 4 k rays).
+struct Workers<T>(Vec<std::sync::Mutex<T>>);
+
+impl<T: Default> Workers<T> {
+    fn new() -> Self {
+        Workers(
+            (0..rayon::current_num_threads().max(1))
+                .map(|_| Default::default())
+                .collect(),
+        )
+    }
+
+    /// The calling worker's buffers.
+    fn mine(&self) -> std::sync::MutexGuard<'_, T> {
+        let k = rayon::current_thread_index().unwrap_or(0) % self.0.len();
+        self.0[k].lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
 /// Rays per block of the per-block path choice of [`RayPath::Auto`]: one sorted chunk, or
 /// sixteen chunks in the given order.
 const BLOCK: usize = 1 << 16;
@@ -66,35 +87,33 @@ impl RayPath<'_> {
 /// path: its block's in `blocks` (given order), else picked from the chunk as ordered.
 fn chunk_of(
     rays: &RayBatch,
-    k: usize,
-    len: usize,
-    sorted: bool,
+    (k, len, sorted): (usize, usize, bool),
+    part: &mut RayBatch,
     (path, blocks, occ): (RayPath, &[TraceMode], bool),
-) -> (RayBatch, Option<Vec<u32>>, Coherence, TraceMode) {
-    let (part, order, coh) = chunk_rays(rays, k, len, sorted);
+) -> (Option<Vec<u32>>, Coherence, TraceMode) {
+    let (order, coh) = chunk_rays(rays, (k, len, sorted), part);
     let mode = match blocks.get(k * chunk_size(sorted) / BLOCK) {
         Some(&m) => m,
-        None => path.pick(&part, order.as_deref(), coh, occ),
+        None => path.pick(part, order.as_deref(), coh, occ),
     };
-    (part, order, coh, mode)
+    (order, coh, mode)
 }
 
-/// Chunk `k`'s rays, order and coherence hint, as [`chunk_of`] gives them.
+/// Chunk `k`'s rays (copied into `part`, a buffer its worker reuses), order and coherence
+/// hint, as [`chunk_of`] gives them.
 fn chunk_rays(
     rays: &RayBatch,
-    k: usize,
-    len: usize,
-    sorted: bool,
-) -> (RayBatch, Option<Vec<u32>>, Coherence) {
+    (k, len, sorted): (usize, usize, bool),
+    part: &mut RayBatch,
+) -> (Option<Vec<u32>>, Coherence) {
     let s = k * chunk_size(sorted);
-    let part = rays.range(s, s + len);
+    rays.copy_range_into(s, s + len, part);
     let order = if sorted {
-        crate::render::sort::queue_order(&part)
+        crate::render::sort::queue_order(part)
     } else {
         None
     };
-    let coh = Coherence::detect(&part);
-    (part, order, coh)
+    (order, Coherence::detect(part))
 }
 
 /// Rays traced singly among the chunks whose paths are `modes` (chunk `k` holds rays
@@ -123,22 +142,30 @@ pub fn trace_into(
     out: &mut HitBatch,
 ) -> Vec<TraceMode> {
     let chunk = chunk_size(sorted);
-    out.reset(rays.len());
+    // Every chunk writes all of its rays' hits, so a buffer of the right size is used as
+    // it is: a caller that traces again into the same columns (or sized them before its
+    // timer) pays no page faults and no fill here.
+    if out.len() != rays.len() {
+        out.reset(rays.len());
+    }
     let HitBatch { t, u, v, prim } = out;
     crate::pool::with_threads(threads, || {
         let blocks = path.given_blocks(rays, sorted, false);
+        let bufs: Workers<(HitBatch, RayBatch)> = Workers::new();
         t.par_chunks_mut(chunk)
             .zip(u.par_chunks_mut(chunk))
             .zip(v.par_chunks_mut(chunk))
             .zip(prim.par_chunks_mut(chunk))
             .enumerate()
             .with_max_len(1) // one task per chunk (see `bench::jobs::Job::run`)
-            .map_init(HitBatch::default, |h, (k, (((t, u), v), prim))| {
-                let (part, order, coh, mode) =
-                    chunk_of(rays, k, t.len(), sorted, (path, &blocks, false));
+            .map(|(k, (((t, u), v), prim))| {
+                let mut w = Workers::mine(&bufs);
+                let (h, part) = &mut *w;
+                let (order, coh, mode) =
+                    chunk_of(rays, (k, t.len(), sorted), part, (path, &blocks, false));
                 match order {
-                    Some(o) => accel.intersect_ordered(&part, &o, h, mode, coh),
-                    None => accel.intersect(&part, h, mode, coh),
+                    Some(o) => accel.intersect_ordered(part, &o, h, mode, coh),
+                    None => accel.intersect(part, h, mode, coh),
                 }
                 t.copy_from_slice(&h.t);
                 u.copy_from_slice(&h.u);
@@ -158,19 +185,24 @@ pub fn occlude_into(
     (path, threads, sorted): (RayPath, usize, bool),
     out: &mut Vec<bool>,
 ) -> Vec<TraceMode> {
-    out.clear();
-    out.resize(rays.len(), false);
+    if out.len() != rays.len() {
+        out.clear();
+        out.resize(rays.len(), false);
+    }
     crate::pool::with_threads(threads, || {
         let blocks = path.given_blocks(rays, sorted, true);
+        let bufs: Workers<(Vec<bool>, RayBatch)> = Workers::new();
         out.par_chunks_mut(chunk_size(sorted))
             .enumerate()
             .with_max_len(1) // one task per chunk (see `bench::jobs::Job::run`)
-            .map_init(Vec::new, |o, (k, dst)| {
-                let (part, order, coh, mode) =
-                    chunk_of(rays, k, dst.len(), sorted, (path, &blocks, true));
+            .map(|(k, dst)| {
+                let mut w = Workers::mine(&bufs);
+                let (o, part) = &mut *w;
+                let (order, coh, mode) =
+                    chunk_of(rays, (k, dst.len(), sorted), part, (path, &blocks, true));
                 match order {
-                    Some(ord) => accel.occluded_ordered(&part, &ord, o, mode, coh),
-                    None => accel.occluded(&part, o, mode, coh),
+                    Some(ord) => accel.occluded_ordered(part, &ord, o, mode, coh),
+                    None => accel.occluded(part, o, mode, coh),
                 }
                 dst.copy_from_slice(o);
                 mode
@@ -231,8 +263,10 @@ pub fn trace_stats(
 ) -> TraceStats {
     let chunk = chunk_size(sorted);
     let mut c = crate::accel::stats::Counters::default();
+    let mut part = RayBatch::default();
     for (k, s) in (0..rays.len()).step_by(chunk).enumerate() {
-        let (part, order, coh) = chunk_rays(rays, k, chunk.min(rays.len() - s), sorted);
+        let len = chunk.min(rays.len() - s);
+        let (order, coh) = chunk_rays(rays, (k, len, sorted), &mut part);
         let mode = modes.get(k).copied().unwrap_or_default();
         c.add(&native.count(&part, order.as_deref(), mode, coh, occluded));
     }

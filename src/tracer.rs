@@ -170,8 +170,9 @@ impl Tracer {
         hits
     }
 
-    /// [`Tracer::trace`] into the caller's columns (resized to the batch), with the path
-    /// each chunk took.
+    /// [`Tracer::trace`] into the caller's columns, with the path each chunk took. Columns
+    /// of the batch's length are written in place (no allocation, no page faults: size
+    /// them once and trace again); others are resized first.
     pub fn trace_into(
         &self,
         rays: &RayBatch,
@@ -195,8 +196,8 @@ impl Tracer {
         out
     }
 
-    /// [`Tracer::occluded`] into the caller's buffer (resized to the batch), with the path
-    /// each chunk took.
+    /// [`Tracer::occluded`] into the caller's buffer, written in place when it has the
+    /// batch's length (else resized first), with the path each chunk took.
     pub fn occluded_into(
         &self,
         rays: &RayBatch,

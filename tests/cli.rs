@@ -1304,8 +1304,11 @@ fn bench_measures_a_users_ray_files() {
             "2",
             "--json",
         ];
+        let svg = dir.path().join("b.svg");
         if occluded {
             args.push("--occluded");
+        } else {
+            args.extend(["--plot", svg.to_str().unwrap()]);
         }
         let o = run(&args);
         assert!(o.status.success(), "{}", stderr(&o));
@@ -1326,6 +1329,22 @@ fn bench_measures_a_users_ray_files() {
                     .any(|r| r["backend"] == "embree" && r["path"] == "packets8"));
                 assert!(k["target"]["ratio"].as_f64().unwrap() > 0.0);
                 assert!(k["target"]["required"].is_null(), "a file has no target");
+            }
+        }
+        if !occluded {
+            // The chart: an SVG with one bar per backend and group, and each ratio.
+            let text = std::fs::read_to_string(&svg).expect("bench --plot writes the SVG");
+            assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
+            assert!(
+                text.contains("cam.npy") && text.contains("rnd.npy"),
+                "group labels"
+            );
+            if cfg!(feature = "embree") {
+                let ratio = kinds[0]["target"]["ratio"].as_f64().unwrap();
+                assert!(
+                    text.contains(&format!("{ratio:.2}×")),
+                    "the ratio is labelled"
+                );
             }
         }
     }

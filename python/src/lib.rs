@@ -10,8 +10,55 @@ use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArray
 use packtrace::accel::{Ray, RayBatch};
 use packtrace::geometry::TriMesh;
 use packtrace::{Backend, Limits, RenderOptions, TraceOptions, Tracer};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyPermissionError, PyValueError};
 use pyo3::prelude::*;
+
+// pyo3 0.22's `create_exception!` tests a cfg of its own (`gil-refs`) that this crate
+// does not declare.
+#[allow(unexpected_cfgs)]
+mod exceptions {
+    use pyo3::exceptions::PyValueError;
+    pyo3::create_exception!(
+    packtrace,
+    SceneError,
+    PyValueError,
+    "A scene or mesh that does not parse: the command line's message, with `path`, `line` and `column` (1-based; None where unknown)."
+    );
+}
+use exceptions::SceneError;
+
+/// The Python exception of a front-door error: a file that cannot be read is an `OSError`
+/// (`FileNotFoundError`, `PermissionError`) with errno and filename; a scene or mesh that
+/// does not parse is a `SceneError` (a `ValueError`) carrying its file, line and column;
+/// anything else a `ValueError`.
+fn py_err(py: Python<'_>, e: packtrace::Error) -> PyErr {
+    let packtrace::Error::Scene(se) = &e else {
+        return value_err(e);
+    };
+    if let Some(io) = &se.io {
+        let args = (
+            io.errno.unwrap_or(0),
+            io.what.clone(),
+            io.file.display().to_string(),
+        );
+        return match io.kind {
+            std::io::ErrorKind::NotFound => PyFileNotFoundError::new_err(args),
+            std::io::ErrorKind::PermissionDenied => PyPermissionError::new_err(args),
+            _ => PyOSError::new_err(args),
+        };
+    }
+    let err = SceneError::new_err(e.to_string());
+    let v = err.value_bound(py);
+    let (line, column) = se.pos.unzip();
+    let set = v
+        .setattr("path", se.file.display().to_string())
+        .and_then(|()| v.setattr("line", line))
+        .and_then(|()| v.setattr("column", column));
+    match set {
+        Ok(()) => err,
+        Err(e) => e,
+    }
+}
 
 /// The columns (t, u, v, prim) of HITS.npy as NumPy arrays.
 type Columns<'py> = (
@@ -83,13 +130,13 @@ impl Scene {
             refine_all: refine,
             ..Default::default()
         };
-        py.allow_threads(|| {
+        let scene = py.allow_threads(|| {
             packtrace::with_threads(threads, || {
-                let s = packtrace::Scene::load(std::path::Path::new(path), &limits)
-                    .map_err(value_err)?;
-                Self::from_scene(s)
+                packtrace::Scene::load(std::path::Path::new(path), &limits)
             })
-        })
+        });
+        let scene = scene.map_err(|e| py_err(py, e))?;
+        py.allow_threads(|| packtrace::with_threads(threads, || Self::from_scene(scene)))
     }
 
     /// A scene of one mesh: vertices (V, 3) float32, faces (F, 3) int32 (0-based); its BVH
@@ -236,6 +283,7 @@ impl Scene {
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Scene>()?;
+    m.add("SceneError", m.py().get_type_bound::<SceneError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -83,7 +83,7 @@ def test_bad_arrays_are_value_errors():
         s.trace(np.zeros((4, 7), np.float32))
     with pytest.raises(ValueError, match="vertex index"):
         packtrace.Scene.from_mesh(np.zeros((3, 3), np.float32), np.array([[0, 1, 3]], np.int32))
-    with pytest.raises(ValueError):
+    with pytest.raises(FileNotFoundError):
         packtrace.Scene.load(ROOT / "scenes" / "no-such-scene.toml")
     with pytest.raises(ValueError):
         s.render(width=0, height=4)
@@ -133,3 +133,61 @@ def test_load_takes_steps_and_refine():
     assert moved.sum() > 100, moved.sum()
     with pytest.raises(ValueError):
         packtrace.Scene.load(TEAPOT, steps=0)
+
+
+def test_missing_and_unreadable_files_are_os_errors(tmp_path):
+    missing = tmp_path / "missing.toml"
+    with pytest.raises(FileNotFoundError) as e:
+        packtrace.Scene.load(missing)
+    assert e.value.filename == str(missing) and e.value.errno == 2
+    assert isinstance(e.value, OSError)
+    # A scene that names a missing file: the error names that file.
+    scene = tmp_path / "s.toml"
+    scene.write_text('[camera]\nposition = [0, 0, 5]\nlook_at = [0, 0, 0]\n'
+                     '[[objects]]\ntype = "mesh"\nfile = "gone.obj"\n')
+    with pytest.raises(FileNotFoundError) as e:
+        packtrace.Scene.load(scene)
+    assert e.value.filename == str(tmp_path / "gone.obj")
+    if os.geteuid() != 0:  # root reads any file
+        locked = tmp_path / "locked.toml"
+        locked.write_text("[camera]\n")
+        locked.chmod(0)
+        with pytest.raises(PermissionError):
+            packtrace.Scene.load(locked)
+
+
+def test_scene_errors_carry_file_line_and_column(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[camera]\nposition = [0, 0, 5]\nlook_at = [0, 0, 0]\nfov = "wide"\n')
+    with pytest.raises(packtrace.SceneError) as e:
+        packtrace.Scene.load(bad)
+    err = e.value
+    assert isinstance(err, ValueError)
+    assert (err.path, err.line) == (str(bad), 4) and err.column is not None and err.column >= 1
+    # The message is the command line's.
+    exe = ROOT / "target" / "release" / "packtrace"
+    if exe.exists():
+        cli = subprocess.run([str(exe), "export", str(bad), "-o", str(tmp_path / "x.obj")],
+                             capture_output=True, text=True)
+        assert cli.returncode == 2
+        assert cli.stderr.strip() == f"error: {err}"
+    # A mesh that does not parse is a SceneError too; a positionless one has None.
+    obj = tmp_path / "bad.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
+    with pytest.raises(packtrace.SceneError) as e:
+        packtrace.Scene.load(obj)
+    assert e.value.line == 3
+    # Bad rays are still ValueError, and not SceneError.
+    s = packtrace.Scene.load(TEAPOT, steps=4)
+    with pytest.raises(ValueError) as e:
+        s.trace(np.zeros((3, 7), np.float32))
+    assert not isinstance(e.value, packtrace.SceneError)
+
+
+def test_threads_bound_load_and_trace():
+    s = packtrace.Scene.load(TEAPOT, steps=16, threads=1)
+    rays = camera_rays(3000, seed=5)
+    a, b = s.trace(rays, threads=1), s.trace(rays, threads=2)
+    assert np.array_equal(a, b)
+    img = s.render(width=32, height=24, spp=1, threads=1)
+    assert img.shape == (24, 32, 3) and np.isfinite(img).all()

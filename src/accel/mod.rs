@@ -169,6 +169,24 @@ impl RayBatch {
     pub fn range(&self, start: usize, end: usize) -> RayBatch {
         self.map_columns(|c| c[start..end].to_vec())
     }
+    /// The rays `start .. end` copied into `dst`, whose columns keep their capacity: a
+    /// buffer reused chunk after chunk allocates (and faults in) nothing new.
+    pub fn copy_range_into(&self, start: usize, end: usize, dst: &mut RayBatch) {
+        let pairs = [
+            (&self.ox, &mut dst.ox),
+            (&self.oy, &mut dst.oy),
+            (&self.oz, &mut dst.oz),
+            (&self.dx, &mut dst.dx),
+            (&self.dy, &mut dst.dy),
+            (&self.dz, &mut dst.dz),
+            (&self.tnear, &mut dst.tnear),
+            (&self.tfar, &mut dst.tfar),
+        ];
+        for (src, d) in pairs {
+            d.clear();
+            d.extend_from_slice(&src[start..end]);
+        }
+    }
     /// The rays in the order `perm` gives (`out[i] = self[perm[i]]`).
     pub fn permuted(&self, perm: &[u32]) -> RayBatch {
         self.map_columns(|c| perm.iter().map(|&p| c[p as usize]).collect())

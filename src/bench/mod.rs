@@ -12,6 +12,7 @@
 //! Embree's sorted rows get (sorted outside the timing for both).
 
 pub mod jobs;
+pub mod plot;
 
 use crate::accel::build::bvh::{BuildPhases, BuildQuality};
 use crate::accel::stats::Counters;
@@ -357,7 +358,7 @@ pub fn bench_set(
 }
 
 /// The fastest one-thread row that `f` accepts (by median).
-fn fastest(rows: &[Row], f: impl Fn(&Row) -> bool) -> Option<&Row> {
+pub fn fastest(rows: &[Row], f: impl Fn(&Row) -> bool) -> Option<&Row> {
     rows.iter()
         .filter(|r| r.threads == 1 && f(r))
         .max_by(|a, b| a.mrays_per_s.total_cmp(&b.mrays_per_s))

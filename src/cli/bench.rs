@@ -67,6 +67,10 @@ pub struct BenchArgs {
     /// Also write the table as Markdown to this file.
     #[arg(long, value_name = "FILE")]
     pub export_markdown: Option<PathBuf>,
+    /// Also write a grouped bar chart as SVG to this file: Mrays/s per scene and kind, one
+    /// bar per backend at its best, the min-max spread as error bars, the ratio on top.
+    #[arg(long, value_name = "FILE.svg")]
+    pub plot: Option<PathBuf>,
     /// No progress line.
     #[arg(short, long)]
     pub quiet: bool,
@@ -442,6 +446,17 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
     }
     if let Some(f) = &a.export_markdown {
         super::write_atomic(f, markdown(&reports).as_bytes())?;
+    }
+    if let Some(f) = &a.plot {
+        let title = format!(
+            "packtrace bench {}: {}, {} lanes, median of {}",
+            env!("CARGO_PKG_VERSION"),
+            bench::cpu_name(),
+            crate::math::lanes::LANES,
+            cfg.reps
+        );
+        let svg = bench::plot::svg(&reports, &title).map_err(CliError::runtime)?;
+        super::write_atomic(f, svg.as_bytes())?;
     }
     if a.json {
         let j = serde_json::json!({

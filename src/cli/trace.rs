@@ -105,16 +105,23 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
             _ => Paths::Auto,
         },
     };
+    // The answers' columns are sized (and their pages faulted in) before the timer: the
+    // timed part is the trace, as `bench` times it. `seconds` keeps the whole command.
+    let mut occ = Vec::new();
+    let mut hits = crate::accel::HitBatch::default();
+    if a.occluded {
+        occ.resize(rays.len(), false);
+    } else {
+        hits.reset(rays.len());
+    }
     let tt = Instant::now();
     let (mut refined, mut refine_seconds) = (0usize, 0.0f64);
     let (hit_count, report) = if a.occluded {
-        let mut occ = Vec::new();
         let report = tracer.occluded_into(&rays, &opts, &mut occ);
         let trace = tt.elapsed();
         write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
         ((occ.iter().filter(|&&o| o).count(), trace), report)
     } else {
-        let mut hits = crate::accel::HitBatch::default();
         let report = tracer.trace_into(&rays, &opts, &mut hits);
         let trace = tt.elapsed();
         let tr = Instant::now();

@@ -1,4 +1,4 @@
-//! Bicubic Bézier patches (seed §5): `Q(u,v) = Σᵢ Σⱼ P_ij B_i(u) B_j(v)` with the cubic
+//! Bicubic Bézier patches (Dolezal §5): `Q(u,v) = Σᵢ Σⱼ P_ij B_i(u) B_j(v)` with the cubic
 //! Bernstein basis `B_i(t) = C(3,i) tⁱ (1−t)³⁻ⁱ`.
 
 use glam::Vec3;

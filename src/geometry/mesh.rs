@@ -26,7 +26,7 @@ pub enum NormalMode {
     /// From the surface itself (patch derivatives, sphere radius); meshes: as averaged.
     #[default]
     Analytic,
-    /// The seed's method: average of the adjacent triangles' normals (area-weighted,
+    /// Dolezal's method: average of the adjacent triangles' normals (area-weighted,
     /// vertices welded by exact position).
     Averaged,
     /// The triangle's own normal.

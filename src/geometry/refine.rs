@@ -1,4 +1,4 @@
-//! Hits moved onto the exact bicubic surface (the seed's first way to render patches, §5:
+//! Hits moved onto the exact bicubic surface (Dolezal's first way to render patches, §5:
 //! straight from the parametric description), starting from a hit on the tessellation.
 //!
 //! Newton's method on the ray–surface equation `G(u, v, t) = Q(u, v) − (o + t d) = 0`, in

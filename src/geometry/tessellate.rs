@@ -1,4 +1,4 @@
-//! Patch tessellation (seed §5): each patch is sampled on a grid and every grid cell becomes
+//! Patch tessellation (Dolezal §5): each patch is sampled on a grid and every grid cell becomes
 //! two triangles. Crack-free by construction:
 //!
 //! - every boundary vertex is computed from the boundary curve alone, in a canonical

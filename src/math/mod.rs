@@ -1,4 +1,4 @@
-//! Numeric floor of the project: SIMD lanes and the optics formulas of the seed paper.
+//! Numeric floor of the project: SIMD lanes and the optics formulas of Dolezal's paper.
 
 pub mod lanes;
 pub mod optics;

@@ -1,20 +1,20 @@
-//! Reflection and refraction directions (seed §3–4).
+//! Reflection and refraction directions (Dolezal §3–4).
 
 use glam::Vec3;
 
 /// Mirror direction of the unit incident direction `i` about the unit normal `n`
-/// (seed §3: `R = I + 2N cos α` with `cos α = -N·I`).
+/// (Dolezal §3: `R = I + 2N cos α` with `cos α = -N·I`).
 #[inline]
 pub fn reflect(i: Vec3, n: Vec3) -> Vec3 {
     let cos_a = -n.dot(i);
     i + 2.0 * cos_a * n
 }
 
-/// Refracted direction by Snell's law (seed §4: `sin α / sin β = n2 / n1`), for the unit
+/// Refracted direction by Snell's law (Dolezal §4: `sin α / sin β = n2 / n1`), for the unit
 /// incident direction `i`, the unit normal `n` on the incident side (`n·i < 0`) and
 /// `eta = n1 / n2`. `None` beyond the critical angle: total internal reflection.
 ///
-/// `T = eta I + (eta cos α − cos β) N`, `cos β = sqrt(1 − eta² (1 − cos² α))`, the seed's
+/// `T = eta I + (eta cos α − cos β) N`, `cos β = sqrt(1 − eta² (1 − cos² α))`, Dolezal's
 /// formula written with `eta = 1/n` of its notation.
 #[inline]
 pub fn refract(i: Vec3, n: Vec3, eta: f32) -> Option<Vec3> {

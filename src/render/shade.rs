@@ -1,4 +1,4 @@
-//! Whitted shading (seed §2–4):
+//! Whitted shading (Dolezal §2–4):
 //! `I = ka·C·I_a + Σ_visible lights (kd·C·(N·L) + ks·(R·V)ⁿ)·C_light + kR·I_R + kT·I_T`.
 //!
 //! This module turns one hit into its surface frame, its local terms per light and its

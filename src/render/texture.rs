@@ -1,4 +1,4 @@
-//! Solid (3D) textures (seed Pic. 5), evaluated at the object-space hit point, so a pattern
+//! Solid (3D) textures (Dolezal, Pic. 5), evaluated at the object-space hit point, so a pattern
 //! moves with its object and has no seams.
 
 use super::noise::turbulence;

@@ -10,6 +10,20 @@ pub struct SceneError {
     pub file: PathBuf,
     pub pos: Option<(usize, usize)>,
     pub msg: String,
+    /// When a file could not be read: the I/O error's kind, its OS error number and the
+    /// file that could not be read (the scene's own, or one it names), so that callers
+    /// (Python's `FileNotFoundError`) can tell a missing file from a bad one.
+    pub io: Option<Box<IoCause>>,
+}
+
+/// Why a file could not be read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IoCause {
+    pub kind: std::io::ErrorKind,
+    pub errno: Option<i32>,
+    /// The operating system's words for it ("No such file or directory").
+    pub what: String,
+    pub file: PathBuf,
 }
 
 impl SceneError {
@@ -18,7 +32,24 @@ impl SceneError {
             file: file.to_path_buf(),
             pos,
             msg: msg.into(),
+            io: None,
         }
+    }
+
+    /// This error, caused by `e` while reading `file`.
+    pub fn with_io(mut self, e: &std::io::Error, file: &Path) -> Self {
+        let text = e.to_string();
+        let what = match text.find(" (os error") {
+            Some(at) => text[..at].to_string(),
+            None => text,
+        };
+        self.io = Some(Box::new(IoCause {
+            kind: e.kind(),
+            errno: e.raw_os_error(),
+            what,
+            file: file.to_path_buf(),
+        }));
+        self
     }
 
     /// An error at byte offset `at` of `text`.

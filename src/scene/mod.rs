@@ -17,7 +17,7 @@ use crate::geometry::TriMesh;
 use glam::{Affine3A, Vec3};
 use std::path::Path;
 
-pub use error::SceneError;
+pub use error::{IoCause, SceneError};
 pub use toml_scene::{load_toml, parse_toml, Limits};
 
 /// Pinhole camera.
@@ -41,7 +41,7 @@ pub struct Settings {
     /// Paths whose weight (largest channel of the product of k's) falls below this end.
     pub min_weight: f32,
     pub background: Vec3,
-    /// Ambient light intensity (the seed's constant ambient term).
+    /// Ambient light intensity (Dolezal's constant ambient term).
     pub ambient: Vec3,
 }
 
@@ -52,7 +52,7 @@ pub struct Light {
     pub color: Vec3,
 }
 
-/// Solid texture kinds (seed Pic. 5), evaluated at the object-space hit point.
+/// Solid texture kinds (Dolezal, Pic. 5), evaluated at the object-space hit point.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TextureKind {
@@ -73,7 +73,7 @@ pub struct Texture {
     pub octaves: u32,
 }
 
-/// Phong material (seed §3–4).
+/// Phong material (Dolezal §3–4).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Material {
     pub color: Vec3,
@@ -333,8 +333,9 @@ pub fn load(path: &Path, limits: &Limits) -> Result<Scene, SceneError> {
 
 /// Reads a file to text with an error naming it.
 pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
-    std::fs::read_to_string(path)
-        .map_err(|e| SceneError::new(path, None, format!("cannot read the file: {e}")))
+    std::fs::read_to_string(path).map_err(|e| {
+        SceneError::new(path, None, format!("cannot read the file: {e}")).with_io(&e, path)
+    })
 }
 
 /// Reads an OBJ mesh.

@@ -268,7 +268,7 @@ fn object_mesh(
             let patches: Vec<Patch> = match (&o.file, &o.patches) {
                 (Some(f), None) => {
                     let p = resolve(dir, f.get_ref());
-                    let t = std::fs::read_to_string(&p).map_err(|e| SceneError::at(path, text, f.span().start, format!("cannot read '{}': {e}", p.display())))?;
+                    let t = std::fs::read_to_string(&p).map_err(|e| SceneError::at(path, text, f.span().start, format!("cannot read '{}': {e}", p.display())).with_io(&e, &p))?;
                     parse_bpt(&t).map_err(|e| SceneError::new(&p, Some((e.line, e.col)), e.msg))?
                 }
                 (None, Some(list)) => {
