@@ -1,0 +1,129 @@
+"""packtrace on a Dask cluster: one scene, rays spread over the workers, hits in ray order.
+
+    from dask.distributed import Client
+    import packtrace.distributed as ptd
+    client = Client("tcp://scheduler:8786")           # or LocalCluster(), a dask-jobqueue cluster
+    hits = ptd.trace(client, "scenes/teapot.toml", rays, chunk=1 << 20)
+    occ = ptd.occluded(client, "scenes/teapot.toml", rays)
+
+`rays` is an (N, 8) float32 NumPy array, split into chunks of `chunk` rays, one task each;
+or a `dask.array` of shape (N, 8), whose row chunks are the tasks and whose result is a
+`dask.array` of HIT_DTYPE (or uint8 for `occluded`), for inputs larger than one machine's
+memory. Each worker loads the scene and builds its BVH once and keeps it (keyed by path,
+options and the file's modification time, or by the arrays' digest), and traces a chunk
+with as many threads as it runs Dask threads. The hits are the same bits as one process's
+`Scene.load(path).trace(rays)`.
+
+Every worker needs the scene file at the same path (a shared file system), or else pass
+the scene as arrays: `scene=(vertices, faces)`, which are sent to the workers.
+
+Needs the optional extra: `pip install .[distributed]`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from typing import Any, Dict, Optional, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+from . import HIT_DTYPE, Scene
+
+SceneSource = Union[str, "os.PathLike[str]", Tuple[npt.ArrayLike, npt.ArrayLike]]
+
+#: The scenes this process has built, by key (one per worker process).
+_CACHE: Dict[Tuple[Any, ...], Scene] = {}
+_LOCK = threading.Lock()
+
+
+def _key(scene: SceneSource, steps: Optional[int], refine: bool) -> Tuple[Any, ...]:
+    """The cache key of a scene: its path, options and mtime; or its arrays' digest."""
+    if isinstance(scene, tuple):
+        v = np.ascontiguousarray(scene[0], dtype=np.float32)
+        f = np.ascontiguousarray(scene[1], dtype=np.int32)
+        h = hashlib.sha256(v.tobytes())
+        h.update(f.tobytes())
+        return ("arrays", h.hexdigest())
+    path = os.path.abspath(os.fspath(scene))
+    return ("file", path, steps, refine, os.stat(path).st_mtime_ns)
+
+
+def _scene(scene: SceneSource, steps: Optional[int], refine: bool) -> Scene:
+    """This worker's scene, loaded and built once (the load's threads: the worker's)."""
+    key = _key(scene, steps, refine)
+    with _LOCK:
+        s = _CACHE.get(key)
+        if s is None:
+            if isinstance(scene, tuple):
+                s = Scene.from_mesh(scene[0], scene[1])
+            else:
+                s = Scene.load(scene, steps=steps, refine=refine)
+            _CACHE[key] = s
+    return s
+
+
+def _threads() -> int:
+    """The Dask threads of the worker running this task (1 outside a worker)."""
+    try:
+        from distributed import get_worker
+
+        return max(1, int(get_worker().state.nthreads))
+    except (ImportError, ValueError, AttributeError):
+        return 1
+
+
+def _trace_chunk(
+    rays: npt.NDArray[np.float32], scene: SceneSource, steps: Optional[int], refine: bool
+) -> npt.NDArray[np.void]:
+    return _scene(scene, steps, refine).trace(rays, threads=_threads())
+
+
+def _occluded_chunk(
+    rays: npt.NDArray[np.float32], scene: SceneSource, steps: Optional[int], refine: bool
+) -> npt.NDArray[np.uint8]:
+    return _scene(scene, steps, refine).occluded(rays, threads=_threads())
+
+
+def _run(client: Any, fn: Any, scene: SceneSource, rays: Any, chunk: int,
+         steps: Optional[int], refine: bool, dtype: Any) -> Any:
+    if chunk < 1:
+        raise ValueError(f"chunk must be at least 1 ray, not {chunk}")
+    if not isinstance(scene, tuple):
+        scene = os.path.abspath(os.fspath(scene))
+        if not os.path.exists(scene):
+            raise FileNotFoundError(2, "No such file or directory", scene)
+    try:
+        import dask.array as da
+    except ImportError as e:  # pragma: no cover - the extra is missing
+        raise ImportError("packtrace.distributed needs Dask: pip install .[distributed]") from e
+    if isinstance(rays, da.Array):
+        if rays.ndim != 2 or rays.shape[1] != 8:
+            raise ValueError(f"rays must have shape (N, 8), not {rays.shape}")
+        r = rays.astype(np.float32).rechunk({1: 8})  # type: ignore[no-untyped-call]
+        return r.map_blocks(fn, scene, steps, refine, dtype=dtype, drop_axis=1)
+    r = np.ascontiguousarray(rays, dtype=np.float32)
+    if r.ndim != 2 or r.shape[1] != 8:
+        raise ValueError(f"rays must have shape (N, 8), not {r.shape}")
+    src = client.scatter(scene, broadcast=True) if isinstance(scene, tuple) else scene
+    parts = [r[s:s + chunk] for s in range(0, len(r), chunk)]
+    futures = client.map(fn, parts, scene=src, steps=steps, refine=refine, pure=False)
+    out = client.gather(futures)
+    return np.concatenate(out) if out else np.empty(0, dtype=dtype)
+
+
+def trace(client: Any, scene: SceneSource, rays: Any, chunk: int = 1 << 20,
+          steps: Optional[int] = None, refine: bool = False) -> Any:
+    """Nearest hits of `rays` on the cluster of `client`, in ray order: a structured array
+    of HIT_DTYPE (a dask.array of it for dask.array rays). `scene`: a scene or mesh path
+    every worker can read, or `(vertices, faces)`; `steps`, `refine` as `Scene.load`."""
+    return _run(client, _trace_chunk, scene, rays, chunk, steps, refine, HIT_DTYPE)
+
+
+def occluded(client: Any, scene: SceneSource, rays: Any, chunk: int = 1 << 20,
+             steps: Optional[int] = None, refine: bool = False) -> Any:
+    """Occlusion of `rays` on the cluster, in ray order: (N,) uint8 (a dask.array of it
+    for dask.array rays)."""
+    return _run(client, _occluded_chunk, scene, rays, chunk, steps, refine, np.uint8)
