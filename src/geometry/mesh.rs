@@ -156,11 +156,82 @@ pub struct ObjError {
 /// Parses OBJ text. Only positions and faces are read; other statements are skipped.
 /// Normals are the area-weighted average of the faces.
 pub fn parse_obj(text: &str) -> Result<TriMesh, ObjError> {
-    let mut m = TriMesh::default();
-    // One line's tokens and one face's vertex indices, reused from line to line.
-    let (mut line_toks, mut idx): (Vec<(usize, &str)>, Vec<u32>) = (Vec::new(), Vec::new());
+    let (mut m, mut idx) = (TriMesh::default(), Vec::new());
+    parse_lines(text, 1, &mut m, &mut idx)?;
+    Ok(with_normals(m))
+}
+
+/// An error of [`read_obj`]: the reader's, or the text's.
+#[derive(Debug)]
+pub enum ObjReadError {
+    Io(std::io::Error),
+    Parse(ObjError),
+}
+
+/// [`parse_obj`] of a stream, read in 1 MiB blocks: the text is never held whole (a
+/// 174 MB OBJ of 4.2 M triangles took its size again in memory while it was parsed).
+/// Bytes that are not UTF-8 are an error at their line.
+pub fn read_obj(mut r: impl std::io::Read) -> Result<TriMesh, ObjReadError> {
+    const BLOCK: usize = 1 << 20;
+    let (mut m, mut idx) = (TriMesh::default(), Vec::new());
+    let (mut buf, mut line) = (Vec::with_capacity(2 * BLOCK), 1usize);
+    loop {
+        let at = buf.len();
+        buf.resize(at + BLOCK, 0);
+        let n = loop {
+            match r.read(&mut buf[at..]) {
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                other => break other.map_err(ObjReadError::Io)?,
+            }
+        };
+        buf.truncate(at + n);
+        // Whole lines only, but all of it at the end of the stream.
+        let end = if n == 0 {
+            buf.len()
+        } else {
+            match buf.iter().rposition(|&b| b == b'\n') {
+                Some(i) => i + 1,
+                None => continue,
+            }
+        };
+        let text = std::str::from_utf8(&buf[..end]).map_err(|e| {
+            let bad = line
+                + buf[..e.valid_up_to()]
+                    .iter()
+                    .filter(|&&b| b == b'\n')
+                    .count();
+            ObjReadError::Parse(ObjError {
+                line: bad,
+                col: 1,
+                msg: "the line is not UTF-8 text".into(),
+            })
+        })?;
+        parse_lines(text, line, &mut m, &mut idx).map_err(ObjReadError::Parse)?;
+        line += text.bytes().filter(|&b| b == b'\n').count();
+        buf.drain(..end);
+        if n == 0 {
+            return Ok(with_normals(m));
+        }
+    }
+}
+
+/// The mesh with its averaged vertex normals.
+fn with_normals(mut m: TriMesh) -> TriMesh {
+    m.normals = vec![Vec3::Z; m.positions.len()];
+    m.average_normals();
+    m
+}
+
+fn parse_lines(
+    text: &str,
+    first_line: usize,
+    m: &mut TriMesh,
+    idx: &mut Vec<u32>,
+) -> Result<(), ObjError> {
+    // One line's tokens, reused from line to line.
+    let mut line_toks: Vec<(usize, &str)> = Vec::new();
     for (ln, line) in text.lines().enumerate() {
-        let line_no = ln + 1;
+        let line_no = first_line + ln;
         let body = tokens(line, &mut line_toks);
         let mut toks = line_toks.iter().copied();
         let Some((_, kw)) = toks.next() else { continue };
@@ -219,9 +290,7 @@ pub fn parse_obj(text: &str) -> Result<TriMesh, ObjError> {
             _ => {}
         }
     }
-    m.normals = vec![Vec3::Z; m.positions.len()];
-    m.average_normals();
-    Ok(m)
+    Ok(())
 }
 
 /// The whitespace-separated tokens (whitespace as `char::is_whitespace` has it) of `line`
@@ -292,6 +361,47 @@ pub fn write_obj(m: &TriMesh) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A reader that hands out a few bytes per call, so lines and characters straddle
+    /// the calls.
+    struct Trickle<'a>(&'a [u8], usize);
+    impl std::io::Read for Trickle<'_> {
+        fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+            let n = self.1.min(self.0.len()).min(out.len());
+            out[..n].copy_from_slice(&self.0[..n]);
+            self.0 = &self.0[n..];
+            Ok(n)
+        }
+    }
+
+    #[test]
+    fn the_streamed_reader_is_the_text_parser() {
+        let good = "v 0 0 0\r\nv 1\u{a0}0 0\nv 0 1 0 # é\n\nf 1 2 3\nv 1 1 1\nf -1 1 2";
+        for step in [1, 3, 7, 1 << 20] {
+            let m = read_obj(Trickle(good.as_bytes(), step)).unwrap();
+            let t = parse_obj(good).unwrap();
+            assert_eq!(
+                (m.positions, m.tris, m.normals),
+                (t.positions, t.tris, t.normals)
+            );
+        }
+        let bad = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 x\n";
+        let e = parse_obj(bad).unwrap_err();
+        for step in [2, 5] {
+            match read_obj(Trickle(bad.as_bytes(), step)) {
+                Err(ObjReadError::Parse(s)) => {
+                    assert_eq!((s.line, s.col, &s.msg), (e.line, e.col, &e.msg))
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        let mut bytes = b"v 0 0 0\nv 1 0 0\n".to_vec();
+        bytes.extend([b'v', b' ', 0xff, b'\n']);
+        match read_obj(Trickle(&bytes, 4)) {
+            Err(ObjReadError::Parse(e)) => assert_eq!(e.line, 3, "{e:?}"),
+            other => panic!("{other:?}"),
+        }
+    }
 
     #[test]
     fn obj_round_trips_bit_exactly() {

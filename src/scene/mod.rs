@@ -203,6 +203,20 @@ impl Scene {
         )
     }
 
+    /// Drops what answering ray queries does not read once the triangles are taken: the
+    /// shading normals always, and when no object refines its hits ([`Scene::refine_hits`]
+    /// reads the mesh, its patch parameters and the object of each triangle) the mesh and
+    /// the triangle-to-object map too. Rendering needs them all: call this only in a
+    /// caller that traces (`packtrace trace`: the 4.2 M-triangle teapot OBJ's peak drops
+    /// by the mesh, about 117 MB).
+    pub fn keep_only_for_queries(&mut self) {
+        self.mesh.normals = Vec::new();
+        if !self.refines() {
+            self.mesh = TriMesh::default();
+            self.tri_object = Vec::new();
+        }
+    }
+
     /// Whether any object refines its hits.
     pub fn refines(&self) -> bool {
         self.objects.iter().any(|o| o.refine)
@@ -340,7 +354,13 @@ pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
 
 /// Reads an OBJ mesh.
 pub fn load_obj(path: &Path) -> Result<TriMesh, SceneError> {
-    let text = read_text(path)?;
-    crate::geometry::mesh::parse_obj(&text)
-        .map_err(|e| SceneError::new(path, Some((e.line, e.col)), e.msg))
+    use crate::geometry::mesh::{read_obj, ObjReadError};
+    let io = |e: std::io::Error| {
+        SceneError::new(path, None, format!("cannot read the file: {e}")).with_io(&e, path)
+    };
+    let f = std::fs::File::open(path).map_err(io)?;
+    read_obj(f).map_err(|e| match e {
+        ObjReadError::Io(e) => io(e),
+        ObjReadError::Parse(e) => SceneError::new(path, Some((e.line, e.col)), e.msg),
+    })
 }
