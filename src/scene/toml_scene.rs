@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 /// Resource limits checked before any large allocation.
 #[derive(Clone, Debug)]
 pub struct Limits {
-    /// Most triangles a scene may tessellate to (a trace holds about 215 bytes each at its
+    /// Most triangles a scene may tessellate to (a trace holds about 165 bytes each at its
     /// peak, BVH build included: README, "Limits and errors").
     pub max_triangles: u64,
     /// Tessellate every Bézier object on a uniform grid of this many steps instead of its
