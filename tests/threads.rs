@@ -40,38 +40,30 @@ fn one_thread_trace_of_a_million_triangles_keeps_one_core_busy() {
     ]);
     assert!(r.status.success());
     // --steps 125: 1 M triangles, so the build is most of the command (about 0.5-1 s).
-    let j = json_of(&[
-        "trace",
-        &p(&teapot),
-        "--rays",
-        &p(&rays),
-        "-o",
-        &p(&hits),
-        "--steps",
-        "125",
-        "--threads",
-        "1",
-        "--json",
-    ]);
+    let trace = |threads: &str| {
+        let (t, r, h) = (p(&teapot), p(&rays), p(&hits));
+        let args = [
+            "trace",
+            &t,
+            "--rays",
+            &r,
+            "-o",
+            &h,
+            "--steps",
+            "125",
+            "--threads",
+            threads,
+        ];
+        json_of(&[&args[..], &["--json"]].concat())
+    };
+    let j = trace("1");
     assert!(j["triangles"].as_u64().unwrap() > 990_000, "{j}");
     let c = cores(&j);
     assert!(c <= 1.1, "trace --threads 1 kept {c:.2} cores busy: {j}");
     // The measurement can fail: two threads on a machine with two cores use more than one
     // (the build's PLOC and the trace chunks both spread).
     if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
-        let j2 = json_of(&[
-            "trace",
-            &p(&teapot),
-            "--rays",
-            &p(&rays),
-            "-o",
-            &p(&hits),
-            "--steps",
-            "125",
-            "--threads",
-            "2",
-            "--json",
-        ]);
+        let j2 = trace("2");
         assert!(
             cores(&j2) > 1.0,
             "--threads 2 kept only {:.2} cores busy",

@@ -2,7 +2,6 @@
 process's, byte for byte, for NumPy and dask.array rays, from a path and from arrays."""
 
 import os
-import pathlib
 
 import numpy as np
 import pytest
@@ -17,20 +16,8 @@ else:
     from dask.distributed import Client, LocalCluster
 
 import packtrace.distributed as ptd
-
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-TEAPOT = ROOT / "scenes" / "teapot.toml"
-
-
-def rays(n, seed):
-    g = np.random.default_rng(seed)
-    o = np.array([0.0, 4.6, 11.0], np.float32)
-    target = g.uniform([-3.5, -0.5, -2.5], [3.5, 3.5, 2.5], size=(n, 3)).astype(np.float32)
-    r = np.zeros((n, 8), np.float32)
-    r[:, 0:3] = o
-    r[:, 3:6] = target - o
-    r[:, 7] = np.inf
-    return r
+from test_packtrace import ROOT, TEAPOT
+from test_packtrace import camera_rays as rays
 
 
 @pytest.fixture(scope="module")
