@@ -108,7 +108,9 @@ def _run(client: Any, fn: Any, scene: SceneSource, rays: Any, chunk: int,
     if r.ndim != 2 or r.shape[1] != 8:
         raise ValueError(f"rays must have shape (N, 8), not {r.shape}")
     src = client.scatter(scene, broadcast=True) if isinstance(scene, tuple) else scene
-    parts = [r[s:s + chunk] for s in range(0, len(r), chunk)]
+    # The chunks go to the workers directly (scatter), not inside the task graph through
+    # the scheduler, which warns about and slows down graphs of tens of megabytes.
+    parts = client.scatter([r[s:s + chunk] for s in range(0, len(r), chunk)])
     futures = client.map(fn, parts, scene=src, steps=steps, refine=refine, pure=False)
     out = client.gather(futures)
     return np.concatenate(out) if out else np.empty(0, dtype=dtype)
