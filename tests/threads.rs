@@ -5,6 +5,10 @@
 mod common;
 use common::*;
 
+/// The tests of this file run one at a time: two at once would share the machine's cores,
+/// and a `--threads 2` run beside another could keep fewer than one busy.
+static ALONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// The JSON summary of a command that succeeded.
 fn json_of(args: &[&str]) -> serde_json::Value {
     let o = run(args);
@@ -24,6 +28,7 @@ fn cores(j: &serde_json::Value) -> f64 {
 
 #[test]
 fn one_thread_trace_of_a_million_triangles_keeps_one_core_busy() {
+    let _alone = ALONE.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let teapot = scenes_dir().join("teapot.toml");
     let (rays, hits) = (dir.path().join("r.npy"), dir.path().join("h.npy"));
@@ -74,6 +79,7 @@ fn one_thread_trace_of_a_million_triangles_keeps_one_core_busy() {
 
 #[test]
 fn one_thread_render_keeps_one_core_busy() {
+    let _alone = ALONE.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("i.png");
     let j = json_of(&[
