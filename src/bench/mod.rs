@@ -13,14 +13,15 @@
 
 pub mod jobs;
 pub mod plot;
+pub mod report;
 
-use crate::accel::build::bvh::{BuildPhases, BuildQuality};
-use crate::accel::stats::Counters;
+use crate::accel::build::bvh::BuildQuality;
 use crate::accel::{Coherence, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::rays::{make_rays, RayKind};
 use crate::render::sort::sort_order;
 use crate::scene::Scene;
 use jobs::{Job, Pass};
+pub use report::*;
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
@@ -90,133 +91,6 @@ pub fn required(kind: RayKind) -> Option<f64> {
         RayKind::RandomHit => Some(0.8),
         RayKind::Random | RayKind::Edges => None,
     }
-}
-
-/// Median, minimum and maximum of a set of samples.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct Spread {
-    pub median: f64,
-    pub min: f64,
-    pub max: f64,
-}
-
-impl Spread {
-    pub fn of(samples: &[f64]) -> Spread {
-        let mut v: Vec<f64> = samples.to_vec();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        if n == 0 {
-            return Spread::default();
-        }
-        let median = if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            0.5 * (v[n / 2 - 1] + v[n / 2])
-        };
-        Spread {
-            median,
-            min: v[0],
-            max: v[n - 1],
-        }
-    }
-}
-
-/// One measured configuration.
-#[derive(Clone, Debug, Serialize)]
-pub struct Row {
-    pub backend: &'static str,
-    /// `single`, `packets` or `wavefront` (native sort + packets).
-    pub path: &'static str,
-    /// `given` or `sorted` (rays pre-sorted by our key, sort not timed).
-    pub order: &'static str,
-    /// Embree scene flags (`robust`/`default`); `-` for native.
-    pub flags: &'static str,
-    /// Embree's query flag (`coherent`/`incoherent`); `auto` for native.
-    pub query: &'static str,
-    pub threads: usize,
-    /// Median rate over the samples, and its spread.
-    pub mrays_per_s: f64,
-    pub spread: Spread,
-    /// Every sample, Mrays/s, in the order measured.
-    pub samples: Vec<f64>,
-    /// Median time of one pass over the set, seconds.
-    pub seconds: f64,
-    /// Median share of the wavefront sort in `seconds` (wavefront path only).
-    pub sort_seconds: f64,
-}
-
-#[derive(Debug, Serialize, Default)]
-pub struct PerRay {
-    pub nodes_per_ray: f64,
-    pub tris_per_ray: f64,
-    /// Mean active lanes per node visit (packets).
-    pub mean_active_lanes: f64,
-}
-
-impl PerRay {
-    fn of(c: Counters, rays: usize) -> PerRay {
-        PerRay {
-            nodes_per_ray: c.nodes_per_ray(rays),
-            tris_per_ray: c.tris_per_ray(rays),
-            mean_active_lanes: c.mean_active_lanes(),
-        }
-    }
-}
-
-#[derive(Debug, Serialize)]
-pub struct Target {
-    /// The winning native configuration.
-    pub native: String,
-    /// The winning Embree configuration.
-    pub embree: String,
-    pub ratio: f64,
-    /// The ratio the target asks for; `null` where there is none.
-    pub required: Option<f64>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct KindReport {
-    /// The kind's name (`primary`, ...), or the ray file's path.
-    pub kind: String,
-    /// The ray file, for a set of `bench --rays`; `null` for a built-in kind.
-    pub file: Option<String>,
-    /// `nearest` or `occluded`.
-    pub query: &'static str,
-    pub rays: usize,
-    pub rows: Vec<Row>,
-    /// Native counters per ray (packets and single paths).
-    pub packet_counters: PerRay,
-    pub single_counters: PerRay,
-    /// Native at its best over Embree at its best, one thread, medians.
-    pub target: Option<Target>,
-    /// Embree's best coherent-flag packet rate over its best incoherent one (given order,
-    /// one thread): near 1 means the hint does not take effect.
-    pub embree_coherent_speedup: Option<f64>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct BuildRow {
-    pub backend: &'static str,
-    pub flags: &'static str,
-    pub threads: usize,
-    /// Median build time, and every sample.
-    pub seconds: f64,
-    pub samples: Vec<f64>,
-    /// Native only: the phases of the sample nearest the median (`trace --stats` gives
-    /// the same for one build).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub phases: Option<BuildPhases>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct SceneReport {
-    pub scene: String,
-    pub triangles: usize,
-    pub build: Vec<BuildRow>,
-    pub sah_cost: f64,
-    /// Embree robust HIGH build time over native's, one thread (≥ 1: native is faster).
-    pub build_target: Option<Target>,
-    pub kinds: Vec<KindReport>,
 }
 
 fn pool(threads: usize) -> rayon::ThreadPool {
@@ -355,48 +229,6 @@ pub fn bench_set(
     report.target = target_for(&report.rows);
     report.embree_coherent_speedup = coherent_speedup(&report.rows);
     report
-}
-
-/// The fastest one-thread row that `f` accepts (by median).
-pub fn fastest(rows: &[Row], f: impl Fn(&Row) -> bool) -> Option<&Row> {
-    rows.iter()
-        .filter(|r| r.threads == 1 && f(r))
-        .max_by(|a, b| a.mrays_per_s.total_cmp(&b.mrays_per_s))
-}
-
-/// A row's configuration in a few words.
-pub fn describe(r: &Row) -> String {
-    if r.backend == "native" {
-        format!("native {} {}", r.path, r.order)
-    } else {
-        format!("embree {} {} {} {}", r.path, r.order, r.flags, r.query)
-    }
-}
-
-/// Native at its best (any path) over Embree at its best (any call, order, query flag and
-/// scene flags), one thread; `required` is the caller's to set.
-fn target_for(rows: &[Row]) -> Option<Target> {
-    let n = fastest(rows, |r| r.backend == "native")?;
-    let e = fastest(rows, |r| r.backend == "embree")?;
-    Some(Target {
-        native: describe(n),
-        embree: describe(e),
-        ratio: n.mrays_per_s / e.mrays_per_s,
-        required: None,
-    })
-}
-
-/// Embree's coherent-flag packets over its incoherent ones, both at their best (given order).
-fn coherent_speedup(rows: &[Row]) -> Option<f64> {
-    let pk = |q: &'static str| {
-        fastest(rows, |r| {
-            r.backend == "embree"
-                && r.path.starts_with("packets")
-                && r.order == "given"
-                && r.query == q
-        })
-    };
-    Some(pk("coherent")?.mrays_per_s / pk("incoherent")?.mrays_per_s)
 }
 
 /// Intersectors by name (Embree's, one per scene-flag setting).
