@@ -176,10 +176,15 @@ impl Agreement {
         }
         // The t difference is held to the threshold unless it comes from Embree: Embree's
         // own t at least twice as far off the f64 plane t as native's (grazing shadow rays
-        // of the teapot: Embree 8.3e-6, native 2.8e-6, difference 1.1e-5). Native is held
-        // to the f64 t always.
-        let embree_t_off =
-            self.embree_t_ref_p999 >= 2.0 * self.native_t_ref_p999 && self.embree_t_ref_p999 > 0.0;
+        // of the teapot: Embree 8.3e-6, native 2.8e-6, difference 1.1e-5), or Embree's own
+        // t off f64 by more than the threshold while native's is closer (the glass teapot
+        // alone, shadow rays leaving its surface and meeting it again a hair away: Embree
+        // 1.05e-5, native 7.7e-6, difference 1.57e-5), as for barycentrics below. Native
+        // is held to the f64 t always.
+        let embree_t_off = self.embree_t_ref_p999 > 0.0
+            && (self.embree_t_ref_p999 >= 2.0 * self.native_t_ref_p999
+                || (self.embree_t_ref_p999 > th.t_err_p999
+                    && self.embree_t_ref_p999 > self.native_t_ref_p999));
         if !embree_t_off && self.t_err_p999 > th.t_err_p999 {
             f.push(format!(
                 "p99.9 t error {:.3e} > {:.1e}",
@@ -382,6 +387,44 @@ mod tests {
         assert_eq!(a.failures(&th), Vec::<String>::new(), "Embree's own error");
         let b = compare(&rays, &[tri], &off, &exact, &th, false);
         assert_eq!(b.failures(&th).len(), 2, "{:?}", b.failures(&th));
+    }
+
+    /// Both off the f64 t, on opposite sides: native within the threshold and the closer,
+    /// Embree past it. The difference (past the threshold) is Embree's; swapped, native is
+    /// past the threshold against f64 and fails.
+    #[test]
+    fn a_t_difference_beside_embree_past_the_threshold_is_embrees() {
+        let tri = [
+            Vec3::new(-1.0, -1.0, 2.0),
+            Vec3::new(1.0, -1.0, 2.0),
+            Vec3::new(0.0, 1.0, 2.0),
+        ];
+        let rays = RayBatch::from_rays(&[Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 10.0); 4]);
+        let at = |t| Hit {
+            t,
+            u: 0.25,
+            v: 0.5,
+            prim: 0,
+        };
+        let (mut native, mut embree) = (HitBatch::misses(4), HitBatch::misses(4));
+        for i in 0..4 {
+            native.set(i, at(2.0 * (1.0 - 8e-6)));
+            embree.set(i, at(2.0 * (1.0 + 1.2e-5)));
+        }
+        let th = Thresholds::default();
+        let a = compare(&rays, &[tri], &native, &embree, &th, false);
+        assert!(a.t_err_p999 > th.t_err_p999, "{a:?}");
+        assert!(a.native_t_ref_p999 < th.t_err_p999 && a.embree_t_ref_p999 > th.t_err_p999);
+        assert!(
+            a.embree_t_ref_p999 < 2.0 * a.native_t_ref_p999,
+            "not the 2x case"
+        );
+        assert_eq!(a.failures(&th), Vec::<String>::new());
+        let b = compare(&rays, &[tri], &embree, &native, &th, false);
+        assert!(
+            !b.failures(&th).is_empty(),
+            "native past the threshold fails"
+        );
     }
 
     #[test]
