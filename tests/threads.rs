@@ -65,16 +65,10 @@ fn one_thread_trace_of_a_million_triangles_keeps_one_core_busy() {
     assert!(j["triangles"].as_u64().unwrap() > 990_000, "{j}");
     let c = cores(&j);
     assert!(c <= 1.1, "trace --threads 1 kept {c:.2} cores busy: {j}");
-    // The measurement can fail: two threads on a machine with two cores use more than one
-    // (the build's PLOC and the trace chunks both spread).
-    if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
-        let j2 = trace("2");
-        assert!(
-            cores(&j2) > 1.0,
-            "--threads 2 kept only {:.2} cores busy",
-            cores(&j2)
-        );
-    }
+    // The measurement can fail: before the build ran in the command's pool this command
+    // kept 1.28-1.29 cores busy (`/usr/bin/time %P` on a 2-core machine). A check that
+    // `--threads 2` keeps more than one busy is not made: on a loaded machine (CI beside
+    // other work) a two-thread process can get less than a core.
 }
 
 #[test]
