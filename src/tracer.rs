@@ -15,6 +15,7 @@
 //! ```
 
 use crate::accel::build::bvh::BuildQuality;
+use crate::accel::build::source::{Indexed, Triangles};
 use crate::accel::{HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::driver::{self, RayPath, TraceStats};
 use crate::error::Error;
@@ -113,12 +114,38 @@ impl Tracer {
     /// ```
     pub fn new(tris: &[[Vec3; 3]], backend: Backend) -> Result<Tracer, Error> {
         match backend {
-            Backend::Native => Ok(Tracer::Native(Box::new(
-                NativeIntersector::new(tris, BuildQuality::default())
-                    .map_err(|e| Error::Input(e.to_string()))?,
-            ))),
+            Backend::Native => Self::native_over(tris),
             Backend::Embree => embree(tris).map(Tracer::Other),
         }
+    }
+
+    /// [`Tracer::new`] over an indexed mesh (prim `i` is face `i`): the native build reads
+    /// the mesh in place, so it holds no triangle list beside it (Embree is handed one).
+    /// Errors if a face names a missing position.
+    pub fn from_indexed(
+        positions: &[Vec3],
+        faces: &[[u32; 3]],
+        backend: Backend,
+    ) -> Result<Tracer, Error> {
+        let mesh = Indexed::new(positions, faces).ok_or_else(|| {
+            Error::Input(format!(
+                "a face names a vertex past the {} positions",
+                positions.len()
+            ))
+        })?;
+        match backend {
+            Backend::Native => Self::native_over(&mesh),
+            Backend::Embree => {
+                let tris: Vec<[Vec3; 3]> = (0..faces.len()).map(|i| mesh.tri(i)).collect();
+                embree(&tris).map(Tracer::Other)
+            }
+        }
+    }
+
+    fn native_over<T: Triangles + ?Sized>(tris: &T) -> Result<Tracer, Error> {
+        let n = NativeIntersector::from_triangles(tris, BuildQuality::default())
+            .map_err(|e| Error::Input(e.to_string()))?;
+        Ok(Tracer::Native(Box::new(n)))
     }
 
     /// The backend behind the trait.
@@ -257,9 +284,10 @@ impl Scene {
         Ok(crate::scene::load(path, limits)?)
     }
 
-    /// Builds `backend` over the scene's triangles ([`Tracer::new`]).
+    /// Builds `backend` over the scene's triangles ([`Tracer::new`]), read from its mesh
+    /// in place ([`Tracer::from_indexed`]).
     pub fn tracer(&self, backend: Backend) -> Result<Tracer, Error> {
-        Tracer::new(&self.triangles(), backend)
+        Tracer::from_indexed(&self.mesh.positions, &self.mesh.tris, backend)
     }
 
     /// Renders the scene through `tracer` (Whitted shading, sorted wavefronts), on

@@ -210,9 +210,18 @@ impl Scene {
     /// caller that traces (`packtrace trace`: the 4.2 M-triangle teapot OBJ's peak drops
     /// by the mesh, about 117 MB).
     pub fn keep_only_for_queries(&mut self) {
-        self.mesh.normals = Vec::new();
+        self.keep_only_for_queries_and_mesh();
         if !self.refines() {
             self.mesh = TriMesh::default();
+        }
+    }
+
+    /// [`Scene::keep_only_for_queries`] but for the mesh's positions and faces, which a
+    /// build reads in place ([`Scene::tracer`]): call it before the build, and
+    /// `keep_only_for_queries` after it.
+    pub fn keep_only_for_queries_and_mesh(&mut self) {
+        self.mesh.normals = Vec::new();
+        if !self.refines() {
             self.tri_object = Vec::new();
         }
     }

@@ -1,6 +1,7 @@
 //! The native backend: our BVH, single-ray and packet kernels behind [`Intersector`].
 
 use crate::accel::build::bvh::{BuildError, BuildQuality, Bvh};
+use crate::accel::build::source::Triangles;
 use crate::accel::build::wide::{collapse_mapped, WideNode};
 use crate::accel::stats::{Counters, NoStats, Stats};
 use crate::accel::traverse::frustum::{self, Frustum};
@@ -37,7 +38,15 @@ pub struct NativeIntersector {
 
 impl NativeIntersector {
     pub fn new(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Self, BuildError> {
-        Ok(Self::from_bvh(Bvh::build(tris, quality)?, tris.len()))
+        Self::from_triangles(tris, quality)
+    }
+
+    /// [`NativeIntersector::new`] over any [`Triangles`] (an indexed mesh read in place).
+    pub fn from_triangles<T: Triangles + ?Sized>(
+        tris: &T,
+        quality: BuildQuality,
+    ) -> Result<Self, BuildError> {
+        Ok(Self::from_bvh(Bvh::build_from(tris, quality)?, tris.len()))
     }
 
     /// The intersector over a built BVH of `count` input triangles (with the wide tree
@@ -46,6 +55,11 @@ impl NativeIntersector {
         let start = std::time::Instant::now();
         let (wide, wide_of) = collapse_mapped(&bvh);
         bvh.phases.wide = start.elapsed();
+        let r = &bvh.nodes[0];
+        let scale = (0..3)
+            .map(|a| r.max[a] - r.min[a])
+            .fold(0.0f32, f32::max)
+            .max(0.0);
         Self {
             bvh,
             wide,
@@ -161,7 +175,9 @@ impl NativeIntersector {
                     let n = (rays.len() - start).min(LANES);
                     let p = order.packet(rays, start, n);
                     stats.packet();
-                    let h = if let Some(f) = Frustum::for_packet(&p, coh) {
+                    let h = if let Some(f) =
+                        Frustum::for_packet(&p, coh).or_else(|| Frustum::if_tight(&p, self.scale))
+                    {
                         frustum::intersect(&self.bvh, &self.wide, &p, &f, stats)
                     } else {
                         let hand = packet::Handover {

@@ -3,6 +3,7 @@
 
 use crate::math::lanes::{F32s, Vec3s};
 
+use super::source::Triangles;
 use glam::Vec3;
 
 /// Triangles per block: one BVH leaf is one block (leaves hold at most this many).
@@ -30,7 +31,7 @@ pub struct TriangleSoa {
 impl TriangleSoa {
     /// One block per leaf, in the order given (leaf `k` is block `k`, first row `8k`); each
     /// leaf holds at most [`BLOCK`] indices into `tris`. Blocks are filled in parallel.
-    pub fn from_leaves(tris: &[[Vec3; 3]], leaves: &[&[u32]]) -> Self {
+    pub fn from_leaves<T: Triangles + ?Sized>(tris: &T, leaves: &[&[u32]]) -> Self {
         use rayon::prelude::*;
         let blocks: Vec<Block> = leaves
             .par_iter()
@@ -41,9 +42,10 @@ impl TriangleSoa {
                 );
                 let mut b = Block([[0.0; BLOCK]; 9]);
                 for (l, &i) in leaf.iter().enumerate() {
+                    let t = tris.tri(i as usize);
                     for v in 0..3 {
                         for a in 0..3 {
-                            b.0[3 * v + a][l] = tris[i as usize][v][a];
+                            b.0[3 * v + a][l] = t[v][a];
                         }
                     }
                 }

@@ -14,6 +14,7 @@ pub use super::obvhs_tree::MAX_PART;
 use super::obvhs_tree::{obvhs_tree, part_tree};
 pub use super::phases::BuildPhases;
 pub use super::quality::BuildQuality;
+use super::source::Triangles;
 
 /// The acceleration structure: nodes, and the triangles in leaf order.
 #[derive(Clone, Debug)]
@@ -63,12 +64,20 @@ impl Bvh {
     /// test could otherwise "hit" through rounding (a ray along a collinear triangle's line
     /// once hit it at t = 2e-9).
     pub fn build(tris: &[[Vec3; 3]], quality: BuildQuality) -> Result<Bvh, BuildError> {
+        Self::build_from(tris, quality)
+    }
+
+    /// [`Bvh::build`] over any [`Triangles`], e.g. an indexed mesh read in place.
+    pub fn build_from<T: Triangles + ?Sized>(
+        tris: &T,
+        quality: BuildQuality,
+    ) -> Result<Bvh, BuildError> {
         Self::build_in_parts(tris, quality, MAX_PART)
     }
 
     /// [`Bvh::build`] with obvhs builds of at most `max_part` triangles ([`MAX_PART`]).
-    fn build_in_parts(
-        tris: &[[Vec3; 3]],
+    fn build_in_parts<T: Triangles + ?Sized>(
+        tris: &T,
         quality: BuildQuality,
         max_part: usize,
     ) -> Result<Bvh, BuildError> {
@@ -77,7 +86,7 @@ impl Bvh {
         let mut keep: Vec<u32> = (0..tris.len() as u32)
             .into_par_iter()
             .filter(|&i| {
-                let t = &tris[i as usize];
+                let t = &tris.tri(i as usize);
                 t.iter().all(|p| p.is_finite()) && has_area(t)
             })
             .collect();

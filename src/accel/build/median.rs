@@ -4,10 +4,11 @@
 use glam::Vec3;
 
 use super::nodes::Node;
+use super::source::Triangles;
 
 /// Top-down build splitting at the centroid median of the widest axis (ties broken by
 /// index), leaves of at most 4. Used only when the PLOC tree is too deep.
-pub(crate) fn median_build(tris: &[[Vec3; 3]], order: &mut [u32]) -> Vec<Node> {
+pub(crate) fn median_build<T: Triangles + ?Sized>(tris: &T, order: &mut [u32]) -> Vec<Node> {
     let mut nodes = vec![Node::default()];
     let mut work = vec![(0usize, 0usize, order.len())];
     while let Some((ni, lo, hi)) = work.pop() {
@@ -15,7 +16,7 @@ pub(crate) fn median_build(tris: &[[Vec3; 3]], order: &mut [u32]) -> Vec<Node> {
         let mut mx = Vec3::NEG_INFINITY;
         let (mut cmn, mut cmx) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
         for &i in &order[lo..hi] {
-            let t = &tris[i as usize];
+            let t = &tris.tri(i as usize);
             for p in t {
                 mn = mn.min(*p);
                 mx = mx.max(*p);
@@ -35,7 +36,7 @@ pub(crate) fn median_build(tris: &[[Vec3; 3]], order: &mut [u32]) -> Vec<Node> {
         }
         let axis = (cmx - cmn).max_position();
         let key = |i: &u32| {
-            let t = &tris[*i as usize];
+            let t = &tris.tri(*i as usize);
             (t[0][axis] + t[1][axis] + t[2][axis], *i)
         };
         order[lo..hi].sort_by(|a, b| {

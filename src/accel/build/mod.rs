@@ -1,7 +1,7 @@
 //! BVH construction: obvhs' build into our BVH2 ([`bvh`]: [`obvhs_tree`], [`collapse`],
 //! [`nodes`], with [`median`] as the fallback), its leaves as 288-byte triangle blocks
 //! ([`blocks`]), and the SAH-optimal 8-wide collapse ([`wide`]); [`quality`] holds the
-//! presets and [`phases`] the timings.
+//! presets, [`phases`] the timings and [`source`] where the triangles are read from.
 
 pub mod blocks;
 pub mod bvh;
@@ -11,4 +11,5 @@ pub mod nodes;
 pub mod obvhs_tree;
 pub mod phases;
 pub mod quality;
+pub mod source;
 pub mod wide;

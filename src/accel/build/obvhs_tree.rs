@@ -1,6 +1,7 @@
 //! The obvhs adapter: PLOC and reinsertion over the kept triangles, inputs larger than
 //! [`MAX_PART`] cut into parts at centroid medians first, obvhs' nodes turned into ours.
 
+use super::source::Triangles;
 use glam::{Vec3, Vec3A};
 use obvhs::aabb::Aabb;
 use obvhs::bvh2::{builder::build_bvh2_from_tris, reinsertion::ReinsertionOptimizer, Bvh2};
@@ -17,15 +18,15 @@ use super::quality::BuildQuality;
 /// PLOC over the triangles' boxes and reinsertion, leaves of one triangle, left for
 /// [`collapse_leaves`]; otherwise obvhs' whole pipeline (pre-splits, collapse, reinsertion).
 /// Primitive indices count into `keep`.
-pub(crate) fn obvhs_tree(
-    tris: &[[Vec3; 3]],
+pub(crate) fn obvhs_tree<T: Triangles + ?Sized>(
+    tris: &T,
     keep: &[u32],
     quality: BuildQuality,
     phases: &mut BuildPhases,
 ) -> Bvh2 {
     let start = Instant::now();
     let p = quality.params();
-    let corner = |i: u32| tris[i as usize].map(Vec3A::from);
+    let corner = |i: u32| tris.tri(i as usize).map(Vec3A::from);
     if quality.collapse_cost().is_none() {
         let input: Vec<Triangle> = keep
             .par_iter()
@@ -72,8 +73,8 @@ pub const MAX_PART: usize = 1 << 21;
 /// its root is returned, every other node appended to `out` (which holds the root slot
 /// 0 and whole sibling pairs) and its triangles to `order`, as [`collapse_leaves`] lays
 /// them out.
-pub(crate) fn part_tree(
-    tris: &[[Vec3; 3]],
+pub(crate) fn part_tree<T: Triangles + ?Sized>(
+    tris: &T,
     keep: &mut [u32],
     preset: (BuildQuality, f32, usize),
     (out, order): (&mut Vec<Node>, &mut Vec<u32>),
@@ -113,8 +114,11 @@ pub(crate) const BINS: usize = 32;
 /// per axis, so that a large triangle (a floor under the teapot) is cut off by itself
 /// rather than dragging a half of the mesh into a box its size. Deterministic: ties go to
 /// the lower axis and bin; with all centroids in one bin, the index median.
-pub(crate) fn split_part(tris: &[[Vec3; 3]], keep: &mut [u32]) -> usize {
-    let centroid = |i: u32| (tris[i as usize][0] + tris[i as usize][1] + tris[i as usize][2]) / 3.0;
+pub(crate) fn split_part<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32]) -> usize {
+    let centroid = |i: u32| {
+        let t = tris.tri(i as usize);
+        (t[0] + t[1] + t[2]) / 3.0
+    };
     let (lo, hi) = keep
         .iter()
         .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
@@ -128,7 +132,7 @@ pub(crate) fn split_part(tris: &[[Vec3; 3]], keep: &mut [u32]) -> usize {
     // Per axis and bin: triangle count and box.
     let mut bins = [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
     for &i in keep.iter() {
-        let t = &tris[i as usize];
+        let t = &tris.tri(i as usize);
         let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
         for (axis, bins) in bins.iter_mut().enumerate() {
             let b = &mut bins[bin(i, axis)];
