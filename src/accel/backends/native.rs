@@ -34,6 +34,9 @@ pub struct NativeIntersector {
     /// For each BVH2 node, the wide node of the same subtree (or `EMPTY`).
     pub wide_of: Vec<u32>,
     count: usize,
+    /// The root box's largest extent: the length that [`Frustum::if_tight`] measures a
+    /// packet's origins against.
+    scale: f32,
 }
 
 impl NativeIntersector {
@@ -65,6 +68,7 @@ impl NativeIntersector {
             wide,
             wide_of,
             count,
+            scale,
         }
     }
 

@@ -70,17 +70,52 @@ enum Apex {
 /// (see [`Frustum::converging`]).
 const APEX_MARGIN: f32 = 1.0 / 16384.0;
 
+/// Largest spread of a packet's origins, per axis, as a share of the tree's largest
+/// extent, for [`Frustum::if_tight`] to bound it: 1/50. And the largest spread of its
+/// direction components, as a share of the longest: 0.2. AVX2, one thread, 262 k-triangle
+/// teapot, kernel loops in turn (4 pairs): object-only refraction rays 1.15-1.34× faster
+/// (median 1.27), mirror rays 1.14-1.43× (1.30); with the floor, mirror rays 1.02× and
+/// gens 2-4 1.09×. Twice these bounds (1/20, 0.5) took the floor scene's gens 2-4 to
+/// 0.83×, half of them gave 0.92-0.99× of these; every packet bounded, 0.26×.
+pub const TIGHT_ORIGINS: f32 = 0.02;
+pub const TIGHT_DIRECTIONS: f32 = 0.2;
+
 impl Frustum {
     /// The bound of a packet the caller marks coherent ([`Coherence::Coherent`]: camera
     /// rays, tiles of them); `None` for incoherent batches, whose nearest hits take the BVH2
-    /// packet walk. Rays that start on a surface span a cloud of origins that the bound
-    /// cannot split, so the frustum walk would visit every leaf near it (docs/PERFORMANCE.md,
-    /// "Frustum culling").
+    /// packet walk unless the packet is tight ([`Frustum::if_tight`]). Rays that start on a
+    /// surface may span a cloud of origins that the bound cannot split, and then the frustum
+    /// walk visits every leaf near it (docs/PERFORMANCE.md, "Frustum culling").
     #[inline(always)]
     pub fn for_packet(p: &Packet, coh: Coherence) -> Option<Frustum> {
         match coh {
             Coherence::Coherent => Self::new(p),
             Coherence::Incoherent => None,
+        }
+    }
+
+    /// The bound of a packet the caller calls incoherent, when its lanes are tight enough
+    /// for the bound to pay: origins within [`TIGHT_ORIGINS`] of `scale` (the tree's
+    /// largest extent) of each other on every axis, direction components within
+    /// [`TIGHT_DIRECTIONS`] of the largest, one octant. Mirror and refraction rays off a
+    /// curved object, sorted or in pixel order, mostly are; bounces between a floor and
+    /// an object, spread by sorting, mostly are not.
+    #[inline(always)]
+    pub fn if_tight(p: &Packet, scale: f32) -> Option<Frustum> {
+        let v = p.valid;
+        if v == 0 {
+            return None;
+        }
+        let range = |c: F32s| max_in(c, v) - min_in(c, v);
+        let spread = |c: [F32s; 3]| range(c[0]).max(range(c[1])).max(range(c[2]));
+        let origins = spread([p.o.x, p.o.y, p.o.z]);
+        let dirs = spread([p.d.x, p.d.y, p.d.z]);
+        let longest = max_in(p.d.x.abs().fast_max(p.d.y.abs()).fast_max(p.d.z.abs()), v);
+        // NaN (a non-finite lane) fails both comparisons.
+        if origins <= TIGHT_ORIGINS * scale && dirs <= TIGHT_DIRECTIONS * longest {
+            Self::new(p)
+        } else {
+            None
         }
     }
 

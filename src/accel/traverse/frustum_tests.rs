@@ -345,3 +345,61 @@ fn frustum_packets_find_the_hits_of_plain_packets() {
         "{hits} hits, {blocked} blocked"
     );
 }
+
+/// Packets from a surface (origins spread over a patch of a sphere, directions fanned
+/// out around its normal, as mirror rays off a curved object): the tight ones get a
+/// bound ([`Frustum::if_tight`]), and with it the frustum walk finds the per-lane BVH2
+/// walk's nearest hits; packets whose origins or directions spread further get none.
+#[test]
+fn tight_surface_packets_are_bounded_and_find_the_plain_packets_hits() {
+    let mut r = SplitMix(12);
+    let tris: Vec<[Vec3; 3]> = (0..6000)
+        .map(|_| {
+            let c = v3(&mut r) * 20.0 - 10.0;
+            let mut q = || c + (v3(&mut r) - 0.5) * 0.8;
+            [q(), q(), q()]
+        })
+        .collect();
+    let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+    let wide = collapse(&bvh);
+    let scale = 20.0;
+    let (mut bounded, mut loose, mut hits) = (0, 0, 0);
+    for k in 0..400 {
+        // Spread of origins and directions: inside the bounds for k % 4 < 2.
+        let (so, sd) = [(0.1, 0.05), (0.3, 0.08), (2.0, 0.05), (0.1, 0.8)][k % 4];
+        let n = (v3(&mut r) - 0.5).normalize();
+        let centre = n * 3.0;
+        let mut rays = RayBatch::default();
+        for _ in 0..LANES {
+            let o = centre + (v3(&mut r) - 0.5) * so;
+            let d = n + (v3(&mut r) - 0.5) * sd;
+            rays.push(Ray::new(o, d, 1e-3, f32::INFINITY));
+        }
+        let p = Packet::load(&rays, 0, LANES);
+        let Some(f) = Frustum::if_tight(&p, scale) else {
+            assert!(
+                k % 4 >= 2 || Frustum::new(&p).is_none(),
+                "packet {k}: tight, not bounded"
+            );
+            loose += 1;
+            continue;
+        };
+        assert!(k % 4 < 2, "packet {k}: bounded though spread");
+        bounded += 1;
+        let want = packet::intersect(&bvh, &p, &mut NoStats);
+        let got = intersect(&bvh, &wide, &p, &f, &mut NoStats);
+        for l in 0..LANES {
+            assert_eq!(got.row[l] >= 0, want.row[l] >= 0, "packet {k} lane {l}");
+            if want.row[l] >= 0 {
+                let (a, b) = (got.t.as_array()[l], want.t.as_array()[l]);
+                assert_eq!(a.to_bits(), b.to_bits(), "packet {k} lane {l}: t");
+                hits += 1;
+            }
+        }
+    }
+    assert!(
+        bounded > 150 && loose > 150,
+        "{bounded} bounded, {loose} loose"
+    );
+    assert!(hits > 300, "{hits} hits");
+}
