@@ -14,11 +14,12 @@
 //! # Ok::<(), packtrace::Error>(())
 //! ```
 
-use crate::accel::build::bvh::BuildQuality;
+use crate::accel::build::bvh::{BuildQuality, Bvh};
 use crate::accel::build::source::{Indexed, Triangles};
 use crate::accel::{HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::driver::{self, RayPath, TraceStats};
 use crate::error::Error;
+use crate::geometry::mesh::TriMesh;
 use crate::render::{film::Film, RenderOptions, RenderStats};
 use crate::scene::{Limits, Scene};
 use glam::Vec3;
@@ -140,6 +141,25 @@ impl Tracer {
                 embree(&tris).map(Tracer::Other)
             }
         }
+    }
+
+    /// [`Tracer::from_indexed`] over a mesh it takes, freed as soon as the native build
+    /// has read it into its triangle blocks, before the 8-wide collapse: the peak of a
+    /// trace of a large mesh holds the mesh or the collapse's working set, not both.
+    pub fn from_mesh(mesh: TriMesh, backend: Backend) -> Result<Tracer, Error> {
+        if backend != Backend::Native {
+            return Self::from_indexed(&mesh.positions, &mesh.tris, backend);
+        }
+        let n = mesh.tris.len();
+        let bvh = {
+            let m = Indexed::new(&mesh.positions, &mesh.tris)
+                .ok_or_else(|| Error::Input("a face names a vertex past the positions".into()))?;
+            Bvh::build_from(&m, BuildQuality::default()).map_err(|e| Error::Input(e.to_string()))?
+        };
+        drop(mesh);
+        Ok(Tracer::Native(Box::new(NativeIntersector::from_bvh(
+            bvh, n,
+        ))))
     }
 
     fn native_over<T: Triangles + ?Sized>(tris: &T) -> Result<Tracer, Error> {

@@ -93,12 +93,16 @@ pub fn cmd_trace(a: TraceArgs) -> Result<()> {
     let cpu0 = crate::pool::cpu_seconds();
     let mut scene = load_scene_refined(&a.input, &a.load, a.refine)?;
     // Memory: the peak is the build's. Before it, the scene gives up what tracing does not
-    // read but the mesh, which the native build reads in place (no triangle list), and
-    // the mesh after it; the rays are read after it, into memory the build has freed. (4.2 M-triangle OBJ, 2 M rays: peak resident
+    // read but the mesh, which the native build reads in place (no triangle list) and
+    // frees before its 8-wide collapse (unless hits are refined, which reads it); the rays are read after it, into memory the build has freed. (4.2 M-triangle OBJ, 2 M rays: peak resident
     // 828 MB -> see docs/PERFORMANCE.md, "Memory".)
     let tb = Instant::now();
     scene.keep_only_for_queries_and_mesh();
-    let tracer = scene.tracer(a.backend)?;
+    let tracer = if scene.refines() {
+        scene.tracer(a.backend)?
+    } else {
+        crate::Tracer::from_mesh(std::mem::take(&mut scene.mesh), a.backend)?
+    };
     scene.keep_only_for_queries();
     let build = tb.elapsed().as_secs_f64();
     let rays = read_rays_file(&a.rays)?;
