@@ -6,7 +6,9 @@
 //! the thread count, and are the same bits for any of them (each chunk's path and hint
 //! are decided from its own rays, not from timings).
 
-use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, RayBatch, TraceMode};
+use crate::accel::{
+    Coherence, HitBatch, HitsMut, Intersector, NativeIntersector, RayBatch, TraceMode,
+};
 use rayon::prelude::*;
 
 /// Rays per chunk of [`trace_into`] and [`occlude_into`]. Sorted queues are sorted one
@@ -71,11 +73,17 @@ impl RayPath<'_> {
         if sorted {
             return Vec::new();
         }
+        // Read in place: a copy of every block (the whole file, in fresh pages) to sample
+        // 16 packets of each cost `trace` more than the samples.
         (0..rays.len().div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
-                let part = rays.range(b * BLOCK, ((b + 1) * BLOCK).min(rays.len()));
-                self.pick(&part, None, Coherence::detect(&part), occ)
+                let range = b * BLOCK..((b + 1) * BLOCK).min(rays.len());
+                let coh = Coherence::detect_in(rays, range.clone());
+                match *self {
+                    RayPath::Fixed(m) => m,
+                    RayPath::Auto(n) => n.preferred_mode_in(rays, (range, None), coh, occ),
+                }
             })
             .collect()
     }
@@ -159,6 +167,15 @@ pub fn trace_into(
             .enumerate()
             .with_max_len(1) // one task per chunk (see `bench::jobs::Job::run`)
             .map(|(k, (((t, u), v), prim))| {
+                if let (false, Some(native)) = (sorted, accel.as_native()) {
+                    // In the given order the native kernels read the chunk's rays in place
+                    // and write its hits straight into the output: no copy either way.
+                    let range = k * chunk..k * chunk + t.len();
+                    let coh = Coherence::detect_in(rays, range.clone());
+                    let mode = blocks[range.start / BLOCK];
+                    native.intersect_range(rays, range, HitsMut { t, u, v, prim }, mode, coh);
+                    return mode;
+                }
                 let mut w = Workers::mine(&bufs);
                 let (h, part) = &mut *w;
                 let (order, coh, mode) =

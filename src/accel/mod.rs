@@ -277,6 +277,50 @@ impl HitBatch {
     }
 }
 
+/// Hit columns to write into, borrowed: a whole [`HitBatch`] ([`HitBatch::as_mut`]) or
+/// the slots of one chunk of a caller's output. Invariant: the four columns have one length.
+pub struct HitsMut<'a> {
+    pub t: &'a mut [f32],
+    pub u: &'a mut [f32],
+    pub v: &'a mut [f32],
+    pub prim: &'a mut [i32],
+}
+
+impl HitsMut<'_> {
+    /// Every slot a miss (t = ∞, u = v = 0, prim = −1).
+    pub fn reset(&mut self) {
+        self.t.fill(f32::INFINITY);
+        self.u.fill(0.0);
+        self.v.fill(0.0);
+        self.prim.fill(-1);
+    }
+    #[inline]
+    pub fn set(&mut self, i: usize, h: Hit) {
+        self.t[i] = h.t;
+        self.u[i] = h.u;
+        self.v[i] = h.v;
+        self.prim[i] = h.prim;
+    }
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+}
+
+impl HitBatch {
+    /// The columns, borrowed.
+    pub fn as_mut(&mut self) -> HitsMut<'_> {
+        HitsMut {
+            t: &mut self.t,
+            u: &mut self.u,
+            v: &mut self.v,
+            prim: &mut self.prim,
+        }
+    }
+}
+
 /// How a batch is traced: as SIMD packets of [`crate::math::lanes::LANES`] rays, or ray by
 /// ray (the single-ray kernel). Both give the same hits up to ties.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -312,8 +356,15 @@ impl Coherence {
     /// the frustum bound of such a packet is loose (see `frustum::Frustum::for_packet`).
     #[must_use]
     pub fn detect(rays: &RayBatch) -> Coherence {
+        Self::detect_in(rays, 0..rays.len())
+    }
+
+    /// [`Coherence::detect`] of the rays `range` of the batch, read in place (the same
+    /// decision as on a copy of them).
+    #[must_use]
+    pub fn detect_in(rays: &RayBatch, range: std::ops::Range<usize>) -> Coherence {
         let lanes = crate::math::lanes::LANES;
-        let packets = rays.len() / lanes;
+        let packets = range.len() / lanes;
         if packets == 0 {
             return Coherence::Incoherent;
         }
@@ -321,7 +372,7 @@ impl Coherence {
         let (mut seen, mut coherent) = (0usize, 0usize);
         for p in (0..packets).step_by(step).take(Self::SAMPLES) {
             seen += 1;
-            coherent += Self::packet_is_coherent(rays, p * lanes, lanes) as usize;
+            coherent += Self::packet_is_coherent(rays, range.start + p * lanes, lanes) as usize;
         }
         if coherent * 8 >= seen * 7 {
             Coherence::Coherent
@@ -350,6 +401,11 @@ impl Coherence {
 pub trait Intersector: Sync {
     /// Backend name, as the CLI spells it.
     fn name(&self) -> &'static str;
+    /// The native backend itself, for the drivers' in-place paths
+    /// ([`NativeIntersector::intersect_range`]); `None` for any other backend.
+    fn as_native(&self) -> Option<&NativeIntersector> {
+        None
+    }
     /// Number of triangles.
     fn triangle_count(&self) -> usize;
     /// Nearest hit of one ray.

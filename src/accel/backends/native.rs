@@ -9,7 +9,7 @@ use crate::accel::traverse::packet::{self, Packet};
 use crate::accel::traverse::triangle::{refine_bary8, refine_bary8_lanes};
 use crate::accel::traverse::wide_packet;
 use crate::accel::{
-    check_order, traverse::single, unpermute, unpermute_hits, Coherence, Hit, HitBatch,
+    check_order, traverse::single, unpermute, unpermute_hits, Coherence, Hit, HitBatch, HitsMut,
     Intersector, Ray, RayBatch, TraceMode,
 };
 use crate::math::lanes::{F32s, I32s, Mask, LANES};
@@ -81,7 +81,16 @@ impl NativeIntersector {
         coh: Coherence,
         stats: &mut S,
     ) {
-        self.intersect_in(rays, Order::Given, hits, mode, coh, stats)
+        hits.reset(rays.len());
+        let n = rays.len();
+        self.intersect_in(
+            rays,
+            (Order::Given, n),
+            &mut hits.as_mut(),
+            mode,
+            coh,
+            stats,
+        )
     }
 
     /// Nearest hits, traced in the order `order` (a permutation of the batch, e.g. from
@@ -128,46 +137,62 @@ impl NativeIntersector {
         Q::trace(self, rays, Order::By(order), out, mode, coh, stats)
     }
 
+    /// Nearest hits of rays `range` of the batch, read in place, into `out` (`range.len()`
+    /// slots, slot `j` for ray `range.start + j`): how the driver traces a chunk in the
+    /// given order, with no copy of its rays in or of its hits out. The same hits, bit
+    /// for bit, as [`Intersector::intersect`] of a copy of those rays.
+    pub fn intersect_range(
+        &self,
+        rays: &RayBatch,
+        range: std::ops::Range<usize>,
+        mut out: HitsMut,
+        mode: TraceMode,
+        coh: Coherence,
+    ) {
+        assert!(
+            range.end <= rays.len() && out.len() == range.len(),
+            "a chunk of the batch"
+        );
+        out.reset();
+        let (order, n) = (Order::From(range.start), range.len());
+        self.intersect_in(rays, (order, n), &mut out, mode, coh, &mut NoStats)
+    }
+
+    /// Nearest hits of `n` rays traced in the order `order`, into `hits` (reset to misses
+    /// by the caller): slot `order.slot(j)` for the `j`-th ray traced.
     fn intersect_in<S: Stats>(
         &self,
         rays: &RayBatch,
-        order: Order,
-        hits: &mut HitBatch,
+        (order, n): (Order, usize),
+        hits: &mut HitsMut,
         mode: TraceMode,
         coh: Coherence,
         stats: &mut S,
     ) {
-        hits.reset(rays.len());
         if self.bvh.tris.is_empty() {
             return; // the empty scene: every ray misses (its BVH2 root has no child pair)
         }
-        // Hits whose barycentrics are refined at the end, eight at a time: (ray, SoA row).
+        // Hits whose barycentrics are refined at the end, eight at a time: (slot, SoA row).
         let mut pending: Vec<(u32, u32)> = Vec::new();
         match mode {
             TraceMode::Single if self.tree_bytes() >= single::STREAM_MIN_BYTES => {
                 let ray = |j: usize| rays.get(order.ray(j));
                 let out = |j: usize, h: Hit, row: i64| {
                     if row >= 0 {
-                        let i = order.ray(j);
+                        let i = order.slot(j);
                         hits.set(i, h);
                         pending.push((i as u32, row as u32));
                     }
                 };
                 let (bvh, wide) = (&self.bvh, &self.wide);
-                single::nearest_stream::<{ single::STREAM }, _>(
-                    bvh,
-                    wide,
-                    rays.len(),
-                    ray,
-                    out,
-                    stats,
-                );
+                single::nearest_stream::<{ single::STREAM }, _>(bvh, wide, n, ray, out, stats);
             }
             TraceMode::Single => {
-                for j in 0..rays.len() {
-                    let i = order.ray(j);
-                    let (h, row) = single::nearest(&self.bvh, &self.wide, &rays.get(i), stats);
+                for j in 0..n {
+                    let ray = rays.get(order.ray(j));
+                    let (h, row) = single::nearest(&self.bvh, &self.wide, &ray, stats);
                     if row >= 0 {
+                        let i = order.slot(j);
                         hits.set(i, h);
                         pending.push((i as u32, row as u32));
                     }
@@ -175,8 +200,9 @@ impl NativeIntersector {
             }
             TraceMode::Packets => {
                 let switch = packet::switch_for(self.tree_bytes());
-                for start in (0..rays.len()).step_by(LANES) {
-                    let n = (rays.len() - start).min(LANES);
+                let total = n;
+                for start in (0..total).step_by(LANES) {
+                    let n = (total - start).min(LANES);
                     let p = order.packet(rays, start, n);
                     stats.packet();
                     let h = if let Some(f) =
@@ -195,7 +221,7 @@ impl NativeIntersector {
                 }
             }
         }
-        self.refine(rays, &pending, hits);
+        self.refine(rays, order, &pending, hits);
     }
 
     /// The f64 barycentrics of a packet's hits, eight lanes per [`refine_bary8_lanes`]
@@ -238,10 +264,10 @@ impl NativeIntersector {
         n: usize,
         h: &packet::PacketHits,
         (u, v): (F32s, F32s),
-        hits: &mut HitBatch,
+        hits: &mut HitsMut,
     ) {
         let prim = &self.bvh.tris.prim;
-        if let (Order::Given, LANES) = (order, n) {
+        if order.slots_in_order() && n == LANES {
             let hit: Mask = wide::bytemuck::cast(I32s::new(h.row).simd_gt(I32s::splat(-1)));
             let zero = F32s::splat(0.0);
             let s = start..start + LANES;
@@ -266,7 +292,7 @@ impl NativeIntersector {
                     v: v[l],
                     prim: prim[row as usize],
                 };
-                hits.set(order.ray(start + l), hit);
+                hits.set(order.slot(start + l), hit);
             }
         }
     }
@@ -279,7 +305,7 @@ impl NativeIntersector {
     /// first copied into f32 columns, then read back eight lanes at a time. Filling the
     /// f64 lanes straight from scalar stores made every vector load wait on a failed
     /// store-to-load forwarding: 12.5 % of the primary packet kernel sat on one such load.
-    fn refine(&self, rays: &RayBatch, pending: &[(u32, u32)], hits: &mut HitBatch) {
+    fn refine(&self, rays: &RayBatch, order: Order, pending: &[(u32, u32)], hits: &mut HitsMut) {
         if pending.is_empty() {
             return; // packets refine their own hits (`refine_packet`)
         }
@@ -291,10 +317,10 @@ impl NativeIntersector {
         for block in pending.chunks(REFINE_BLOCK) {
             // Pass 1: the block's rays, triangles and fallbacks into the columns.
             for (k, &(i, row)) in block.iter().enumerate() {
-                let i = i as usize;
+                let (i, r) = (i as usize, order.ray_of_slot(i as usize));
                 let tri = self.bvh.tris.row(row as usize);
                 let ray = [
-                    rays.ox[i], rays.oy[i], rays.oz[i], rays.dx[i], rays.dy[i], rays.dz[i],
+                    rays.ox[r], rays.oy[r], rays.oz[r], rays.dx[r], rays.dy[r], rays.dz[r],
                 ];
                 for (c, x) in ray.into_iter().enumerate() {
                     col[c][k] = x;
@@ -367,8 +393,8 @@ impl NativeIntersector {
         match mode {
             TraceMode::Single => {
                 for j in 0..rays.len() {
-                    let i = order.ray(j);
-                    out[i] = single::occluded(&self.bvh, &self.wide, &rays.get(i), stats);
+                    let ray = rays.get(order.ray(j));
+                    out[order.slot(j)] = single::occluded(&self.bvh, &self.wide, &ray, stats);
                 }
             }
             TraceMode::Packets => {
@@ -409,7 +435,19 @@ impl NativeIntersector {
         coh: Coherence,
         occlusion: bool,
     ) -> TraceMode {
-        let packets = rays.len() / LANES;
+        self.preferred_mode_in(rays, (0..rays.len(), order), coh, occlusion)
+    }
+
+    /// [`Self::preferred_mode`] of the rays `range` of the batch (in the order `order` of
+    /// that range, if given), read in place: the same choice as on a copy of them.
+    pub fn preferred_mode_in(
+        &self,
+        rays: &RayBatch,
+        (range, order): (std::ops::Range<usize>, Option<&[u32]>),
+        coh: Coherence,
+        occlusion: bool,
+    ) -> TraceMode {
+        let packets = range.len() / LANES;
         if packets == 0 {
             return TraceMode::Packets;
         }
@@ -417,7 +455,7 @@ impl NativeIntersector {
         let mut sample = RayBatch::with_capacity(Self::MODE_SAMPLES * LANES);
         for p in (0..packets).step_by(step).take(Self::MODE_SAMPLES) {
             for j in p * LANES..(p + 1) * LANES {
-                sample.push(rays.get(order.map_or(j, |o| o[j] as usize)));
+                sample.push(rays.get(range.start + order.map_or(j, |o| o[j] as usize)));
             }
         }
         let packet = self.count(&sample, None, TraceMode::Packets, coh, occlusion);
@@ -485,7 +523,15 @@ impl Query for Nearest {
         coh: Coherence,
         stats: &mut S,
     ) {
-        acc.intersect_in(rays, order, out, mode, coh, stats)
+        out.reset(rays.len());
+        acc.intersect_in(
+            rays,
+            (order, rays.len()),
+            &mut out.as_mut(),
+            mode,
+            coh,
+            stats,
+        )
     }
     fn unpermute(order: &[u32], sorted: &HitBatch, out: &mut HitBatch) {
         unpermute_hits(order, sorted, out)
@@ -515,6 +561,9 @@ impl Query for Occlusion {
 impl Intersector for NativeIntersector {
     fn name(&self) -> &'static str {
         "native"
+    }
+    fn as_native(&self) -> Option<&NativeIntersector> {
+        Some(self)
     }
     fn triangle_count(&self) -> usize {
         self.count

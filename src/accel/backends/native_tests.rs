@@ -538,3 +538,34 @@ fn two_blocks_names_the_blocks_of_the_hit_rows() {
     assert_eq!(two_blocks(&[9, 17, 3, 16, 0, m, 7, 20]), None);
     assert_eq!(two_blocks(&[m, m, m, m, m, m, m, 800]), Some((100, 100)));
 }
+
+/// A chunk traced in place ([`NativeIntersector::intersect_range`], the driver's given-order
+/// path) gets the hits, bit for bit, of the same rays copied out and traced as a batch:
+/// chunks that start off a packet boundary and end short of one, on both paths and hints,
+/// into an output that held stale hits.
+#[test]
+fn a_chunk_traced_in_place_has_the_hits_of_its_copy() {
+    let tris = soup(3000, 17);
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let rays = random_rays(5000, 23);
+    for (s, e) in [
+        (0, 5000),
+        (3, 1000),
+        (977, 977 + LANES + 5),
+        (4990, 5000),
+        (100, 100),
+    ] {
+        for mode in [TraceMode::Single, TraceMode::Packets] {
+            for coh in [Coherence::Coherent, Coherence::Incoherent] {
+                let mut want = HitBatch::default();
+                acc.intersect(&rays.range(s, e), &mut want, mode, coh);
+                let mut got = HitBatch::default();
+                got.reset(e - s);
+                got.t.fill(1.5);
+                got.prim.fill(7);
+                acc.intersect_range(&rays, s..e, got.as_mut(), mode, coh);
+                assert_eq!(got, want, "rays {s}..{e}, {mode:?}, {coh:?}");
+            }
+        }
+    }
+}

@@ -5,11 +5,14 @@ use crate::accel::traverse::packet::Packet;
 use crate::accel::RayBatch;
 use crate::math::lanes::LANES;
 
-/// The order in which a batch is traced: as given, or through a permutation.
+/// The order in which a batch is traced: as given, through a permutation, or the rays
+/// from an offset on as given (one chunk of a caller's batch, read in place, whose
+/// answers go to slots counted from the chunk's start).
 #[derive(Clone, Copy)]
 pub(crate) enum Order<'a> {
     Given,
     By(&'a [u32]),
+    From(usize),
 }
 
 impl Order<'_> {
@@ -19,14 +22,37 @@ impl Order<'_> {
         match self {
             Order::Given => j,
             Order::By(o) => o[j] as usize,
+            Order::From(b) => b + j,
         }
+    }
+    /// The answer slot of the `j`-th ray traced.
+    #[inline(always)]
+    pub(crate) fn slot(self, j: usize) -> usize {
+        match self {
+            Order::Given => j,
+            Order::By(o) => o[j] as usize,
+            Order::From(_) => j,
+        }
+    }
+    /// The batch index of the ray whose answer goes to slot `i`.
+    #[inline(always)]
+    pub(crate) fn ray_of_slot(self, i: usize) -> usize {
+        match self {
+            Order::Given | Order::By(_) => i,
+            Order::From(b) => b + i,
+        }
+    }
+    /// Whether the slots of the rays traced `start .. start + n` are those same numbers.
+    #[inline(always)]
+    pub(crate) fn slots_in_order(self) -> bool {
+        !matches!(self, Order::By(_))
     }
     /// Bit `l` of `bits` into the slot of traced ray `start + l`, for `l < n`. In the given
     /// order the packet's slots are one slice: one bounds check, not one a lane.
     #[inline(always)]
     pub(crate) fn store_bits(self, out: &mut [bool], start: usize, n: usize, bits: u32) {
         match self {
-            Order::Given => {
+            Order::Given | Order::From(_) => {
                 for (l, o) in out[start..start + n].iter_mut().enumerate() {
                     *o = bits >> l & 1 == 1;
                 }
@@ -43,6 +69,7 @@ impl Order<'_> {
     pub(crate) fn packet(self, rays: &RayBatch, start: usize, n: usize) -> Packet {
         match self {
             Order::Given => Packet::load(rays, start, n),
+            Order::From(b) => Packet::load(rays, b + start, n),
             Order::By(o) => {
                 let idx = &o[start..start + n];
                 // A sorted coherent queue keeps long runs of consecutive rays (the sort is
