@@ -1,5 +1,6 @@
 //! The [`Intersector`](super::Intersector) backends: [`native`] (our BVH and kernels, with
-//! [`order`], [`f64_lanes`] and its counting twin [`counting`]) and, with the `embree`
+//! [`order`], [`f64_lanes`], the barycentric stage [`refine`] and its counting twin
+//! [`counting`]) and, with the `embree`
 //! feature, `embree` (Intel Embree 4, the project's only FFI).
 
 pub mod counting;
@@ -12,3 +13,4 @@ pub mod embree_packets;
 pub mod f64_lanes;
 pub mod native;
 pub mod order;
+pub mod refine;

@@ -1,5 +1,7 @@
 //! Tests of the native backend: every path against brute force and against each other.
+use super::super::f64_lanes::{rows_f64, widen};
 use super::*;
+use crate::accel::traverse::packet::Packet;
 use crate::accel::traverse::triangle::intersect_one;
 use crate::math::rng::SplitMix;
 
