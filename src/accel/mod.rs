@@ -270,10 +270,7 @@ impl HitBatch {
     }
     #[inline]
     pub fn set(&mut self, i: usize, h: Hit) {
-        self.t[i] = h.t;
-        self.u[i] = h.u;
-        self.v[i] = h.v;
-        self.prim[i] = h.prim;
+        self.as_mut().set(i, h)
     }
 }
 
