@@ -59,11 +59,17 @@ pub enum RayPath<'a> {
 }
 
 impl RayPath<'_> {
-    /// The path of `rays` traced in the order `order`.
-    fn pick(&self, rays: &RayBatch, order: Option<&[u32]>, coh: Coherence, occ: bool) -> TraceMode {
+    /// The path of the rays `range` of the batch (read in place), traced in the order
+    /// `order` of that range if given.
+    fn pick(
+        &self,
+        (rays, range, order): (&RayBatch, std::ops::Range<usize>, Option<&[u32]>),
+        coh: Coherence,
+        occ: bool,
+    ) -> TraceMode {
         match *self {
             RayPath::Fixed(m) => m,
-            RayPath::Auto(n) => n.preferred_mode(rays, order, coh, occ),
+            RayPath::Auto(n) => n.preferred_mode_in(rays, (range, order), coh, occ),
         }
     }
 
@@ -80,10 +86,7 @@ impl RayPath<'_> {
             .map(|b| {
                 let range = b * BLOCK..((b + 1) * BLOCK).min(rays.len());
                 let coh = Coherence::detect_in(rays, range.clone());
-                match *self {
-                    RayPath::Fixed(m) => m,
-                    RayPath::Auto(n) => n.preferred_mode_in(rays, (range, None), coh, occ),
-                }
+                self.pick((rays, range, None), coh, occ)
             })
             .collect()
     }
@@ -102,7 +105,7 @@ fn chunk_of(
     let (order, coh) = chunk_rays(rays, (k, len, sorted), part);
     let mode = match blocks.get(k * chunk_size(sorted) / BLOCK) {
         Some(&m) => m,
-        None => path.pick(part, order.as_deref(), coh, occ),
+        None => path.pick((part, 0..part.len(), order.as_deref()), coh, occ),
     };
     (order, coh, mode)
 }

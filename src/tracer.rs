@@ -128,12 +128,7 @@ impl Tracer {
         faces: &[[u32; 3]],
         backend: Backend,
     ) -> Result<Tracer, Error> {
-        let mesh = Indexed::new(positions, faces).ok_or_else(|| {
-            Error::Input(format!(
-                "a face names a vertex past the {} positions",
-                positions.len()
-            ))
-        })?;
+        let mesh = indexed(positions, faces)?;
         match backend {
             Backend::Native => Self::native_over(&mesh),
             Backend::Embree => {
@@ -152,8 +147,7 @@ impl Tracer {
         }
         let n = mesh.tris.len();
         let bvh = {
-            let m = Indexed::new(&mesh.positions, &mesh.tris)
-                .ok_or_else(|| Error::Input("a face names a vertex past the positions".into()))?;
+            let m = indexed(&mesh.positions, &mesh.tris)?;
             Bvh::build_from(&m, BuildQuality::default()).map_err(|e| Error::Input(e.to_string()))?
         };
         drop(mesh);
@@ -281,6 +275,17 @@ impl Tracer {
 
 /// The Embree backend with robust scene flags, its device on the current pool's thread
 /// count, so that `--threads` bounds its build too.
+/// The indexed triangles of a mesh, or the input error of a face that names a missing
+/// position.
+fn indexed<'a>(positions: &'a [Vec3], faces: &'a [[u32; 3]]) -> Result<Indexed<'a>, Error> {
+    Indexed::new(positions, faces).ok_or_else(|| {
+        Error::Input(format!(
+            "a face names a vertex past the {} positions",
+            positions.len()
+        ))
+    })
+}
+
 #[cfg(feature = "embree")]
 fn embree(tris: &[[Vec3; 3]]) -> Result<Box<dyn Intersector + Send>, Error> {
     use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
