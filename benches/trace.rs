@@ -66,6 +66,7 @@ fn config() -> Config {
         warmup: 0,
         reps: 1,
         files: Vec::new(),
+        embree_isa: None,
     }
 }
 

@@ -15,6 +15,7 @@ pub mod jobs;
 pub mod plot;
 pub mod report;
 
+use crate::accel::backends::isa::{native_isa, DeviceConfig, EmbreeIsa};
 use crate::accel::build::bvh::BuildQuality;
 use crate::accel::{Coherence, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::rays::{make_rays, RayKind};
@@ -58,6 +59,8 @@ pub struct Config {
     pub reps: u32,
     /// Ray files to measure beside (or instead of) the kinds, as `bench --rays` gives them.
     pub files: Vec<RaySet>,
+    /// The highest ISA Embree's devices may use (`bench --embree-isa`; None: the CPU's best).
+    pub embree_isa: Option<EmbreeIsa>,
 }
 
 /// A ray set from outside the harness (`bench --rays FILE`): measured exactly as a kind is,
@@ -231,7 +234,6 @@ pub fn bench_set(
     report
 }
 
-/// Intersectors by name (Embree's, one per scene-flag setting).
 /// Embree's traced scenes: (scene flags, packet path name, intersector).
 pub type Named = Vec<(&'static str, &'static str, Box<dyn Intersector>)>;
 
@@ -242,8 +244,13 @@ fn embree_scenes(
     tris: &[[glam::Vec3; 3]],
     cfg: &Config,
     build: &mut Vec<BuildRow>,
+    isa: &mut Isa,
 ) -> Result<Named, BenchError> {
     use crate::accel::backends::embree::{EmbreeAt, EmbreeIntersector, SceneFlags};
+    let device = |threads| DeviceConfig {
+        threads,
+        max_isa: cfg.embree_isa,
+    };
     let all_flags = [
         ("robust", SceneFlags::Robust),
         ("default", SceneFlags::Default),
@@ -254,7 +261,7 @@ fn embree_scenes(
         for &t in &cfg.threads {
             let s = samples(cfg.warmup, cfg.reps, || {
                 // Scene build and commit only (device creation is outside Embree's timing).
-                let e = EmbreeIntersector::with_threads(tris, flags, Some(t));
+                let e = EmbreeIntersector::with_config(tris, flags, &device(Some(t)));
                 e.map_or(Duration::MAX, |e| e.build_time)
             });
             build.push(BuildRow {
@@ -273,7 +280,9 @@ fn embree_scenes(
         // "threads=1" devices alive, the TBB worker that a 2-thread build started spun in
         // sched_yield for the rest of the run, a whole core taken from every later
         // measurement of both backends (rtcIntersect* runs on the caller's thread anyway).
-        let e = EmbreeIntersector::with_threads(tris, flags, None).map_err(BenchError::Runtime)?;
+        let e = EmbreeIntersector::with_config(tris, flags, &device(None))
+            .map_err(BenchError::Runtime)?;
+        isa.embree_native_packets = Some(e.native_packets());
         out.extend(EmbreeAt::each_width(e).map(|(path, acc)| (name, path, acc)));
     }
     Ok(out)
@@ -284,6 +293,7 @@ fn embree_scenes(
     _: &[[glam::Vec3; 3]],
     _: &Config,
     _: &mut Vec<BuildRow>,
+    _: &mut Isa,
 ) -> Result<Named, BenchError> {
     Err(BenchError::Input(
         "bench: this build has no Embree backend (build with --features embree, or pass --backend native)".into(),
@@ -329,8 +339,15 @@ pub fn bench_scene(
     let native = NativeIntersector::new(&tris, BuildQuality::default())
         .map_err(|e| BenchError::Input(e.to_string()))?;
     let sah_cost = native.bvh.sah_cost();
+    let (native_isa, native_lanes) = native_isa();
+    let mut isa = Isa {
+        native: native_isa,
+        native_lanes,
+        embree_max_isa: cfg.embree_isa.map(EmbreeIsa::name),
+        embree_native_packets: None,
+    };
     let embree = if cfg.embree {
-        embree_scenes(&tris, cfg, &mut build)?
+        embree_scenes(&tris, cfg, &mut build, &mut isa)?
     } else {
         Vec::new()
     };
@@ -352,6 +369,7 @@ pub fn bench_scene(
         build,
         sah_cost,
         build_target,
+        isa,
         kinds,
     })
 }

@@ -130,7 +130,39 @@ pub struct SceneReport {
     pub sah_cost: f64,
     /// Embree robust HIGH build time over native's, one thread (≥ 1: native is faster).
     pub build_target: Option<Target>,
+    /// The ISA and lane width each backend ran.
+    pub isa: Isa,
     pub kinds: Vec<KindReport>,
+}
+
+/// The ISA and lane width each backend of a report ran.
+#[derive(Clone, Debug, Serialize)]
+pub struct Isa {
+    /// What the native kernels were compiled for (`-C target-cpu`), and their lanes.
+    pub native: &'static str,
+    pub native_lanes: usize,
+    /// Embree's `max_isa` (`bench --embree-isa`), None: the best this CPU has.
+    pub embree_max_isa: Option<&'static str>,
+    /// The packet widths Embree's device has kernels for (its
+    /// `RTC_DEVICE_PROPERTY_NATIVE_RAY*_SUPPORTED`): `[4, 8, 16]` at AVX-512, `[4, 8]` below;
+    /// None without Embree.
+    pub embree_native_packets: Option<Vec<u32>>,
+}
+
+impl Isa {
+    /// One line for the table: `native avx512 (16 lanes); embree max_isa avx2, packet kernels 4/8`.
+    pub fn line(&self) -> String {
+        let mut s = format!("native {} ({} lanes)", self.native, self.native_lanes);
+        if let Some(p) = &self.embree_native_packets {
+            let w: Vec<String> = p.iter().map(|w| w.to_string()).collect();
+            s += &format!(
+                "; embree max_isa {}, packet kernels {}",
+                self.embree_max_isa.unwrap_or("(the CPU's best)"),
+                w.join("/")
+            );
+        }
+        s
+    }
 }
 
 /// The fastest one-thread row that `f` accepts (by median).

@@ -2,6 +2,7 @@
 //! harness in [`crate::bench`].
 
 use super::{Backend, CliError, LoadArgs, RayKind};
+use crate::accel::backends::isa::EmbreeIsa;
 use crate::bench::jobs::Path as JobPath;
 use crate::bench::{self, BenchError, Config, KindReport, SceneReport, MAX_SET};
 use clap::{Args, ValueEnum};
@@ -49,6 +50,12 @@ pub struct BenchArgs {
     /// backends; the table shows the median and the min-max spread.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub reps: u32,
+    /// The highest ISA Embree may use (its device config's `max_isa`): with an x86-64-v3
+    /// build of packtrace, `--embree-isa avx2` measures the AVX2 table on an AVX-512
+    /// machine. The table and the JSON say which ISA and lane width each backend ran, and
+    /// the packet widths Embree then has kernels for (default: the CPU's best).
+    #[arg(long, value_name = "ISA", value_parser = embree_isa)]
+    pub embree_isa: Option<EmbreeIsa>,
     /// Loop one kernel of this kind for `--seconds`, for a profiler (first backend given).
     #[arg(long)]
     pub kernel: Option<RayKind>,
@@ -88,6 +95,11 @@ fn seconds(s: &str) -> Result<f64, String> {
     } else {
         Err(format!("{s} is not a duration in (0, 86400] seconds"))
     }
+}
+
+/// `--embree-isa`: one of Embree's ISA names.
+fn embree_isa(s: &str) -> Result<EmbreeIsa, String> {
+    s.parse()
 }
 
 /// The path a `--kernel` loop runs.
@@ -207,6 +219,7 @@ fn config(a: &BenchArgs) -> Config {
         warmup: a.warmup,
         reps: a.reps,
         files: Vec::new(),
+        embree_isa: a.embree_isa,
     }
 }
 
@@ -259,8 +272,11 @@ fn print_kind(k: &KindReport) {
 
 fn print_table(r: &SceneReport) {
     println!(
-        "\n{} — {} triangles, SAH cost {:.1}",
-        r.scene, r.triangles, r.sah_cost
+        "\n{} — {} triangles, SAH cost {:.1}; {}",
+        r.scene,
+        r.triangles,
+        r.sah_cost,
+        r.isa.line()
     );
     for b in &r.build {
         let (lo, hi) = b
@@ -324,7 +340,12 @@ fn csv(reports: &[SceneReport]) -> String {
 fn markdown(reports: &[SceneReport]) -> String {
     let mut out = String::new();
     for r in reports {
-        out += &format!("## {} ({} triangles)\n\n", r.scene, r.triangles);
+        out += &format!(
+            "## {} ({} triangles)\n\n{}\n\n",
+            r.scene,
+            r.triangles,
+            r.isa.line()
+        );
         out += "| kind | backend | path | order | flags | query | threads | Mrays/s (median) | min | max |\n";
         out += "|---|---|---|---|---|---|---|---:|---:|---:|\n";
         for k in &r.kinds {
@@ -419,6 +440,11 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
         return Err(CliError::input("bench: this build has no Embree backend (build with --features embree, or pass --backend native)"));
     }
     if let Some(k) = a.kernel {
+        if a.embree_isa.is_some() {
+            return Err(CliError::input(
+                "bench --embree-isa holds the table's Embree devices to an ISA; the --kernel loop runs Embree at the CPU's best: drop one of the two",
+            ));
+        }
         return run_kernel(&a, k, &cfg);
     }
     cfg.files = ray_files(&a)?;

@@ -8,6 +8,7 @@ use embree4_sys as sys;
 use glam::Vec3;
 
 pub use super::embree_layout::*;
+pub use super::isa::{DeviceConfig, EmbreeIsa};
 
 /// Oldest and newest library versions whose hit layout matches the structs above.
 const VERSION_MIN: isize = 40300;
@@ -90,9 +91,23 @@ impl EmbreeIntersector {
         flags: SceneFlags,
         threads: Option<usize>,
     ) -> Result<Self, String> {
-        let cfg =
-            std::ffi::CString::new(threads.map(|t| format!("threads={t}")).unwrap_or_default())
-                .expect("no NUL");
+        Self::with_config(
+            tris,
+            flags,
+            &DeviceConfig {
+                threads,
+                max_isa: None,
+            },
+        )
+    }
+
+    /// As [`Self::new`], on a device made with `config` (build threads, highest ISA).
+    pub fn with_config(
+        tris: &[[Vec3; 3]],
+        flags: SceneFlags,
+        config: &DeviceConfig,
+    ) -> Result<Self, String> {
+        let cfg = std::ffi::CString::new(config.to_string()).expect("no NUL");
         // SAFETY: cfg is a valid NUL-terminated string for the duration of the call.
         let device = unsafe { sys::rtcNewDevice(cfg.as_ptr()) };
         if device.is_null() {
@@ -166,7 +181,7 @@ impl EmbreeIntersector {
             }
             return Err(format!("Embree: scene build failed: {err:?}"));
         }
-        Ok(Self {
+        let mut e = Self {
             device,
             scene,
             count: tris.len(),
@@ -174,7 +189,11 @@ impl EmbreeIntersector {
             flags,
             width: PacketWidth::native(),
             build_time,
-        })
+        };
+        if !e.native_packets().contains(&16) {
+            e.width = PacketWidth::W8; // held below AVX-512 by max_isa
+        }
+        Ok(e)
     }
 
     /// Ray-query flags (the coherence hint) and the all-features mask, shared by both
@@ -186,6 +205,23 @@ impl EmbreeIntersector {
             Coherence::Incoherent => sys::RTCRayQueryFlags::INCOHERENT,
         };
         (flags, sys::RTCFeatureFlags::RTC_FEATURE_FLAG_ALL)
+    }
+
+    /// The packet widths among 4, 8 and 16 that this device traces with packet kernels of
+    /// its own (`RTC_DEVICE_PROPERTY_NATIVE_RAY*_SUPPORTED`): the proof that a `max_isa`
+    /// took effect (16 is gone below AVX-512; wider calls then run as single rays).
+    pub fn native_packets(&self) -> Vec<u32> {
+        use sys::RTCDeviceProperty as P;
+        [
+            (4, P::NATIVE_RAY4_SUPPORTED),
+            (8, P::NATIVE_RAY8_SUPPORTED),
+            (16, P::NATIVE_RAY16_SUPPORTED),
+        ]
+        .into_iter()
+        // SAFETY: self.device is a live device handle; the properties are read-only.
+        .filter(|&(_, p)| unsafe { sys::rtcGetDeviceProperty(self.device, p) } != 0)
+        .map(|(w, _)| w)
+        .collect()
     }
 
     /// The scene flags Embree reports for the committed scene (`rtcGetSceneFlags`).

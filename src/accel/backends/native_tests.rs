@@ -533,6 +533,7 @@ fn rows_f64_and_widen_read_the_exact_lanes() {
 #[cfg(all(target_feature = "avx512f", target_feature = "avx512vl"))]
 #[test]
 fn two_blocks_names_the_blocks_of_the_hit_rows() {
+    use super::super::f64_lanes::two_blocks;
     let m = -1;
     assert_eq!(two_blocks(&[m; 8]), None);
     assert_eq!(two_blocks(&[m, 17, m, 16, 23, m, m, 20]), Some((2, 2)));
