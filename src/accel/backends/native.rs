@@ -207,15 +207,15 @@ impl NativeIntersector {
                         };
                         packet::intersect_hybrid(&self.bvh, Some((hand, switch)), &p, stats)
                     };
-                    let uv = self.refine_packet(&p, &h);
-                    self.store_packet(order, start, n, &h, uv, hits);
+                    let tuv = self.refine_packet(&p, &h);
+                    self.store_packet(order, start, n, &h, tuv, hits);
                 }
             }
         }
         self.refine(rays, order, &pending, hits);
     }
 
-    /// Stores a packet's hits (`u`, `v` refined) into the slots of traced rays
+    /// Stores a packet's hits (`t`, `u`, `v` refined) into the slots of traced rays
     /// `start .. start + n`. A full packet in the given order is three vector stores and
     /// its hit rows' prim ids (the batch is reset to misses, which the selects restore);
     /// lane-by-lane stores, each behind a branch, were 10 % of the recursive scene's
@@ -227,7 +227,7 @@ impl NativeIntersector {
         start: usize,
         n: usize,
         h: &packet::PacketHits,
-        (u, v): (F32s, F32s),
+        (t, u, v): (F32s, F32s, F32s),
         hits: &mut HitsMut,
     ) {
         let prim = &self.bvh.tris.prim;
@@ -236,7 +236,7 @@ impl NativeIntersector {
             let zero = F32s::splat(0.0);
             let s = start..start + LANES;
             hits.t[s.clone()]
-                .copy_from_slice(&hit.select(h.t, F32s::splat(f32::INFINITY)).to_array());
+                .copy_from_slice(&hit.select(t, F32s::splat(f32::INFINITY)).to_array());
             hits.u[s.clone()].copy_from_slice(&hit.select(u, zero).to_array());
             hits.v[s.clone()].copy_from_slice(&hit.select(v, zero).to_array());
             for (o, &row) in hits.prim[s].iter_mut().zip(&h.row) {
@@ -246,7 +246,7 @@ impl NativeIntersector {
             }
             return;
         }
-        let (t, u, v) = (h.t.to_array(), u.to_array(), v.to_array());
+        let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
         for l in 0..n {
             let row = h.row[l];
             if row >= 0 {

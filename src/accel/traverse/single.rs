@@ -15,7 +15,7 @@ use crate::accel::stats::Stats;
 use crate::accel::traverse::prefetch::{prefetch_block, prefetch_children, prefetch_lines};
 use crate::accel::traverse::sheared::{leaf8, safe_inv, Sheared1, FAR_SCALE};
 use crate::accel::traverse::stack::ChildStack;
-use crate::accel::traverse::triangle::refine_bary;
+use crate::accel::traverse::triangle::refine_hit;
 use crate::accel::{Hit, Ray};
 use wide::f32x8;
 
@@ -104,13 +104,19 @@ impl Prepared {
 pub fn intersect<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> Hit {
     let (mut h, row) = nearest(bvh, wide, ray, stats);
     if row >= 0 {
-        (h.u, h.v) = refine_bary(ray.org, ray.dir, &bvh.tris.row(row as usize), (h.u, h.v));
+        (h.t, h.u, h.v) = refine_hit(
+            ray.org,
+            ray.dir,
+            &bvh.tris.row(row as usize),
+            (ray.tnear, ray.tfar),
+            (h.t, h.u, h.v),
+        );
     }
     h
 }
 
 /// Nearest hit of one ray with the f32 barycentrics of the leaf test, and the SoA row hit
-/// (-1: miss); the caller refines the barycentrics ([`refine_bary`] or, for many hits,
+/// (-1: miss); the caller refines the barycentrics ([`refine_hit`] or, for many hits,
 /// [`crate::accel::traverse::triangle::refine_bary8`]).
 #[inline(always)]
 pub fn nearest<S: Stats>(bvh: &Bvh, wide: &[WideNode], ray: &Ray, stats: &mut S) -> (Hit, i64) {

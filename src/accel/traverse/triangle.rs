@@ -260,29 +260,36 @@ pub fn intersect_lanes(
     watertight(&sheared, r.sz, tnear, tfar, active)
 }
 
-/// Barycentrics `(u, v)` of the final hit, recomputed in f64 from the ray and the triangle
-/// (Möller–Trumbore), moved onto the triangle. Once per hit ray, after traversal: the f32
-/// values of the sheared test lose digits when the origin is far from a small triangle
-/// (their error grows as distance / triangle size × 2⁻²⁴), and so would any f32 formula
-/// through the hit point, whose error along the ray grows the same way. [`refine_bary8`]
-/// computes the same, bit for bit, eight hits at a time.
+/// The final hit `(t, u, v)` recomputed in f64 from the ray and the triangle
+/// (Möller–Trumbore: t from the plane, the barycentrics moved onto the triangle, t kept in
+/// `[tnear, tfar]`). Once per hit ray, after traversal: the f32 values of the sheared test
+/// lose digits when the origin is far from a small triangle (their error grows as
+/// distance / triangle size × 2⁻²⁴), and its t on slivers (the teapot's lid pole: two
+/// vertices 4·10⁻⁷ apart) was up to 958 ulps of the neighbourhood off the triangle's plane
+/// (`check`'s exact referee; 6 after this stage). [`refine_bary8`] computes the same, bit
+/// for bit, eight hits at a time.
 #[inline]
 #[must_use]
-pub fn refine_bary(o: Vec3, d: Vec3, p: &[Vec3; 3], fallback: (f32, f32)) -> (f32, f32) {
+pub fn refine_hit(
+    o: Vec3,
+    d: Vec3,
+    p: &[Vec3; 3],
+    range: (f32, f32),
+    fallback: (f32, f32, f32),
+) -> (f32, f32, f32) {
     let f = |q: Vec3| [q.x as f64, q.y as f64, q.z as f64];
-    let (u, v, ok) = mt_f64(f(o), f(d), [f(p[0]), f(p[1]), f(p[2])]);
-    if ok {
-        (u as f32, v as f32)
-    } else {
-        fallback
+    let (tn, tf) = (range.0 as f64, range.1 as f64);
+    match mt_f64(f(o), f(d), [f(p[0]), f(p[1]), f(p[2])], tn, tf) {
+        Some((t, u, v)) => (t as f32, u as f32, v as f32),
+        None => fallback,
     }
 }
 
-/// The f64 Möller–Trumbore barycentrics of [`refine_bary`] over any lane type `T` (f64 or
-/// f64x8): `(u, v, det)`, and whether `det` is usable (non-zero, finite). Written once so that
-/// the scalar and the SIMD version perform the same operations in the same order.
+/// The f64 Möller–Trumbore numerators of [`refine_hit`] over any lane type `T` (f64 or
+/// f64x8): `(u·det, v·det, t·det, det)`. Written once so that the scalar and the SIMD
+/// version perform the same operations in the same order.
 #[inline(always)]
-fn mt<T>(o: [T; 3], d: [T; 3], p: [[T; 3]; 3]) -> (T, T, T)
+fn mt<T>(o: [T; 3], d: [T; 3], p: [[T; 3]; 3]) -> (T, T, T, T)
 where
     T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
 {
@@ -299,52 +306,65 @@ where
     let pv = cross(d, e2);
     let det = dot(e1, pv);
     let tv = sub(o, p[0]);
-    (dot(tv, pv), dot(d, cross(tv, e1)), det)
+    let qv = cross(tv, e1);
+    (dot(tv, pv), dot(d, qv), dot(e2, qv), det)
 }
 
-/// Scalar [`mt`], divided by det and moved onto the triangle.
+/// Scalar [`mt`], divided by det: `(u, v)` moved onto the triangle and `t` clamped to
+/// `[tnear, tfar]`, or `None` where det is unusable (zero, or not finite).
 #[inline]
-fn mt_f64(o: [f64; 3], d: [f64; 3], p: [[f64; 3]; 3]) -> (f64, f64, bool) {
-    let (nu, nv, det) = mt(o, d, p);
-    if det == 0.0 || !det.is_finite() {
-        return (0.0, 0.0, false);
-    }
+fn mt_f64(o: [f64; 3], d: [f64; 3], p: [[f64; 3]; 3], tn: f64, tf: f64) -> Option<(f64, f64, f64)> {
+    let (nu, nv, nt, det) = mt(o, d, p);
     let inv = 1.0 / det;
+    let t = nt * inv;
+    if det == 0.0 || !det.is_finite() || !t.is_finite() {
+        return None;
+    }
     let (u, v) = onto_triangle(nu * inv, nv * inv);
-    (u, v, true)
+    Some((t.clamp(tn, tf), u, v))
 }
 
-/// [`refine_bary`] for eight hits in f64 lanes: rays `o`, `d` and triangles `p` by lane
-/// (`p[vertex][axis]`), `fallback` where the determinant is unusable. Lanes past the real
-/// hits may hold anything; their results are ignored.
+/// [`refine_hit`] for eight hits in f64 lanes: rays `o`, `d`, their intervals `range` and
+/// triangles `p` by lane (`p[vertex][axis]`), `fallback` `(t, u, v)` where the determinant
+/// is unusable. Lanes past the real hits may hold anything; their results are ignored.
 #[inline]
 pub fn refine_bary8(
     o: [f64x8; 3],
     d: [f64x8; 3],
     p: [[f64x8; 3]; 3],
-    fallback: ([f32; 8], [f32; 8]),
-) -> ([f32; 8], [f32; 8]) {
+    range: ([f32; 8], [f32; 8]),
+    fallback: ([f32; 8], [f32; 8], [f32; 8]),
+) -> ([f32; 8], [f32; 8], [f32; 8]) {
     let wide = |f: [f32; 8]| f64x8::new(f.map(f64::from));
-    let (u, v) = refine_bary8_lanes(o, d, p, (wide(fallback.0), wide(fallback.1)));
+    let (t, u, v) = refine_bary8_lanes(
+        o,
+        d,
+        p,
+        (wide(range.0), wide(range.1)),
+        (wide(fallback.0), wide(fallback.1), wide(fallback.2)),
+    );
     let narrow = |x: f64x8| x.to_array().map(|x| x as f32);
-    (narrow(u), narrow(v))
+    (narrow(t), narrow(u), narrow(v))
 }
 
-/// [`refine_bary8`] kept in lanes for the packet kernels: the fallback comes as f32 values
-/// widened to f64 (exact), and the result is f64 lanes whose rounding to f32 is the
-/// refined barycentric (or the fallback again, exactly), so the caller narrows in
+/// [`refine_bary8`] kept in lanes for the packet kernels: the interval and the fallback
+/// come as f32 values widened to f64 (exact), and the result is f64 lanes whose rounding to
+/// f32 is the refined hit (or the fallback again, exactly), so the caller narrows in
 /// registers instead of lane by lane through memory.
 #[inline(always)]
 pub fn refine_bary8_lanes(
     o: [f64x8; 3],
     d: [f64x8; 3],
     p: [[f64x8; 3]; 3],
-    fallback: (f64x8, f64x8),
-) -> (f64x8, f64x8) {
-    let (nu, nv, det) = mt(o, d, p);
+    range: (f64x8, f64x8),
+    fallback: (f64x8, f64x8, f64x8),
+) -> (f64x8, f64x8, f64x8) {
+    let (nu, nv, nt, det) = mt(o, d, p);
     let (zero, one) = (f64x8::splat(0.0), f64x8::splat(1.0));
-    let ok = det.simd_ne(zero) & det.is_finite();
     let inv = one / det;
+    let t = nt * inv;
+    let ok = det.simd_ne(zero) & det.is_finite() & t.is_finite();
+    let t = t.max(range.0).min(range.1);
     // onto_triangle: clamp to [0, 1], then scale onto u + v <= 1.
     let u = (nu * inv).clamp(zero, one);
     let v = (nv * inv).clamp(zero, one);
@@ -357,7 +377,11 @@ pub fn refine_bary8_lanes(
     } else {
         (u, v)
     };
-    (ok.select(u, fallback.0), ok.select(v, fallback.1))
+    (
+        ok.select(t, fallback.0),
+        ok.select(u, fallback.1),
+        ok.select(v, fallback.2),
+    )
 }
 
 /// Scalar version of [`intersect_lanes`] for one ray and one triangle (tests and tools):
@@ -419,29 +443,41 @@ mod tests {
                 tris.push(t);
             }
             let fb = (
+                std::array::from_fn(|l| l as f32 * 0.5),
                 std::array::from_fn(|l| l as f32 * 0.1),
                 std::array::from_fn(|l| l as f32 * 0.01),
             );
+            // Lane 5's interval ends before the triangle: its t is clamped to 0.5.
+            let range = ([0.0; 8], std::array::from_fn(|l| if l == 5 { 0.5 } else { f32::INFINITY }));
             let lanes = |f: &dyn Fn(usize) -> f32| f64x8::new(std::array::from_fn(|l| f(l) as f64));
             let o = [0, 1, 2].map(|a| lanes(&|l| rays[l].0[a]));
             let d = [0, 1, 2].map(|a| lanes(&|l| rays[l].1[a]));
             let p = [0, 1, 2].map(|v| [0, 1, 2].map(|a| lanes(&|l| tris[l][v][a])));
-            let (u8s, v8s) = refine_bary8(o, d, p, fb);
+            let (t8s, u8s, v8s) = refine_bary8(o, d, p, range, fb);
             for l in 0..8 {
-                let (u, v) = refine_bary(rays[l].0, rays[l].1, &tris[l], (fb.0[l], fb.1[l]));
+                let (t, u, v) = refine_hit(
+                    rays[l].0,
+                    rays[l].1,
+                    &tris[l],
+                    (range.0[l], range.1[l]),
+                    (fb.0[l], fb.1[l], fb.2[l]),
+                );
                 assert_eq!(
-                    (u.to_bits(), v.to_bits()),
-                    (u8s[l].to_bits(), v8s[l].to_bits()),
+                    (t.to_bits(), u.to_bits(), v.to_bits()),
+                    (t8s[l].to_bits(), u8s[l].to_bits(), v8s[l].to_bits()),
                     "lane {l} round {round}"
                 );
+                if l == 5 {
+                    assert!(t <= 0.5, "clamped to tfar: {t}");
+                }
                 assert!(
                     (0.0..=1.0).contains(&u) && (0.0..=1.0).contains(&v) && u + v <= 1.0 + 1e-6
                 );
                 checked += 1;
             }
             assert_eq!(
-                (u8s[3], v8s[3]),
-                (fb.0[3], fb.1[3]),
+                (t8s[3], u8s[3], v8s[3]),
+                (fb.0[3], fb.1[3], fb.2[3]),
                 "degenerate lane keeps its fallback"
             );
         }
