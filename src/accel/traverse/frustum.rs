@@ -89,9 +89,25 @@ impl Frustum {
     #[inline(always)]
     pub fn for_packet(p: &Packet, coh: Coherence) -> Option<Frustum> {
         match coh {
-            Coherence::Coherent => Self::new(p),
-            Coherence::Incoherent => None,
+            Coherence::Coherent if Self::narrow(p) => Self::new(p),
+            _ => None,
         }
+    }
+
+    /// Whether the valid lanes' direction components lie within [`TIGHT_DIRECTIONS`] of
+    /// the longest: a coherent batch's packet that straddles the end of one run of pixels
+    /// and the start of another (camera rays sorted by octant: 1.5 % of the packets span
+    /// half an image row) would make its frustum walk visit half the scene.
+    #[inline(always)]
+    fn narrow(p: &Packet) -> bool {
+        let v = p.valid;
+        if v == 0 {
+            return false;
+        }
+        let range = |c: F32s| max_in(c, v) - min_in(c, v);
+        let dirs = range(p.d.x).max(range(p.d.y)).max(range(p.d.z));
+        let longest = max_in(p.d.x.abs().fast_max(p.d.y.abs()).fast_max(p.d.z.abs()), v);
+        dirs <= TIGHT_DIRECTIONS * longest
     }
 
     /// The bound of a packet the caller calls incoherent, when its lanes are tight enough
