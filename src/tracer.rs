@@ -33,6 +33,10 @@ pub enum Backend {
     Native,
     /// Intel Embree 4 (feature `embree`).
     Embree,
+    /// The exact referee ([`crate::check::referee`]) as a reference tracer: every answer
+    /// exact, the t correctly rounded; slow (big-integer arithmetic near edges), for small
+    /// meshes and ray sets.
+    Exact,
 }
 
 /// The order a batch is traced in; hits always come back in the batch's order.
@@ -117,6 +121,7 @@ impl Tracer {
         match backend {
             Backend::Native => Self::native_over(tris),
             Backend::Embree => embree(tris).map(Tracer::Other),
+            Backend::Exact => Ok(exact(tris)),
         }
     }
 
@@ -131,9 +136,13 @@ impl Tracer {
         let mesh = indexed(positions, faces)?;
         match backend {
             Backend::Native => Self::native_over(&mesh),
-            Backend::Embree => {
+            Backend::Embree | Backend::Exact => {
                 let tris: Vec<[Vec3; 3]> = (0..faces.len()).map(|i| mesh.tri(i)).collect();
-                embree(&tris).map(Tracer::Other)
+                if backend == Backend::Exact {
+                    Ok(exact(&tris))
+                } else {
+                    embree(&tris).map(Tracer::Other)
+                }
             }
         }
     }
@@ -273,8 +282,6 @@ impl Tracer {
     }
 }
 
-/// The Embree backend with robust scene flags, its device on the current pool's thread
-/// count, so that `--threads` bounds its build too.
 /// The indexed triangles of a mesh, or the input error of a face that names a missing
 /// position.
 fn indexed<'a>(positions: &'a [Vec3], faces: &'a [[u32; 3]]) -> Result<Indexed<'a>, Error> {
@@ -286,6 +293,13 @@ fn indexed<'a>(positions: &'a [Vec3], faces: &'a [[u32; 3]]) -> Result<Indexed<'
     })
 }
 
+/// The exact referee as a backend.
+fn exact(tris: &[[Vec3; 3]]) -> Tracer {
+    Tracer::Other(Box::new(crate::check::referee::Referee::new(tris)))
+}
+
+/// The Embree backend with robust scene flags, its device on the current pool's thread
+/// count, so that `--threads` bounds its build too.
 #[cfg(feature = "embree")]
 fn embree(tris: &[[Vec3; 3]]) -> Result<Box<dyn Intersector + Send>, Error> {
     use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};

@@ -1,6 +1,7 @@
 //! Native against Embree 4 on every shipped scene, a random triangle soup and a plain OBJ
 //! mesh, with primary, shadow, reflection, refraction, random and edge/vertex ray sets
-//! (thresholds: `packtrace::check::agreement::Thresholds`), and renders with both backends.
+//! (each judged against the exact answer: `packtrace::check::referee`), and renders with both
+//! backends.
 //! Without the `embree` feature one test says that they were skipped, and fails under
 //! `CI=true`, where a missing Embree must not pass as green.
 
@@ -26,7 +27,8 @@ mod with_embree {
         build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, Ray,
         RayBatch, TraceMode,
     };
-    use packtrace::check::agreement::{compare, Thresholds};
+    use packtrace::check::agreement::{compare, compare_occlusion, Bounds};
+    use packtrace::check::referee::Referee;
     use packtrace::scene::{load, Scene};
     use packtrace::{rays::make_rays, RayKind};
 
@@ -39,14 +41,15 @@ mod with_embree {
         RayKind::Edges,
     ];
 
-    /// `soup`: the mesh shares no edges, so its edge/vertex rays touch triangle boundaries,
-    /// where hit or miss is decided within an ulp and differs between the two backends' tests;
-    /// those sets are held to 98.5 % hit/miss agreement and at most 0.5 % native-only misses (see README, "Agreement").
-    fn check_scene(name: &str, scene: &Scene, soup: bool) {
+    /// Every set, both paths: native is never wrong against the exact answer (hit/miss,
+    /// triangle, occlusion) and its t is within the stated bound; on `soup`, whose edges are
+    /// shared by no other triangle, and on the edge/vertex sets as on any other.
+    fn check_scene(name: &str, scene: &Scene) {
         let tris = scene.triangles();
         let native = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
         let embree = EmbreeIntersector::new(&tris, SceneFlags::Robust).unwrap();
-        let th = Thresholds::default();
+        let referee = Referee::new(&tris);
+        let b = Bounds::default();
         for kind in KINDS {
             let rays = make_rays(scene, kind, 20_000, 7, (200, 150), 1).unwrap();
             assert!(
@@ -58,36 +61,27 @@ mod with_embree {
                 let (mut hn, mut he) = (HitBatch::default(), HitBatch::default());
                 native.intersect(&rays, &mut hn, mode, Coherence::Incoherent);
                 embree.intersect(&rays, &mut he, mode, Coherence::Incoherent);
-                let a = compare(&rays, &tris, &hn, &he, &th, kind == RayKind::Edges);
-                if soup && kind == RayKind::Edges {
-                    eprintln!(
-                    "{name}: boundary edge/vertex rays: hit/miss agreement {:.3} %, native-only {}, embree-only {}, embree passes through {}",
-                    a.hit_miss_fraction() * 100.0,
-                    a.native_only,
-                    a.embree_only,
-                    a.embree_leaks
-                );
-                    assert!(
-                        a.hit_miss_fraction() >= 0.985,
-                        "{name} {kind:?} {mode:?}: {a:#?}"
-                    );
-                    assert!(
-                        a.embree_only as f64 <= 0.005 * a.rays as f64,
-                        "{name} {kind:?} {mode:?}: {a:#?}"
-                    );
-                    continue;
-                }
-                let f = a.failures(&th);
+                let a = compare(&rays, &referee, &hn, &he, false);
+                let f = a.failures(&b, false);
                 assert!(
                     f.is_empty(),
                     "{name} {kind:?} {mode:?}: {f:?}\n{:#?}",
                     a.first
                 );
+                let (mut on, mut oe) = (Vec::new(), Vec::new());
+                native.occluded(&rays, &mut on, mode, Coherence::Incoherent);
+                embree.occluded(&rays, &mut oe, mode, Coherence::Incoherent);
+                let o = compare_occlusion(&rays, &referee, &on, &oe, false);
+                assert!(
+                    o.failures(false).is_empty(),
+                    "{name} {kind:?} {mode:?}: {o:#?}"
+                );
                 if kind == RayKind::Edges {
                     eprintln!(
-                    "{name}: edge/vertex rays where Embree misses or passes through: {} + {} of {}",
-                    a.native_only, a.embree_leaks, a.rays
-                );
+                        "{name} edge/vertex rays, {mode:?}: native {}; embree {}",
+                        a.native.line(),
+                        a.embree.line()
+                    );
                 }
             }
         }
@@ -99,7 +93,6 @@ mod with_embree {
             check_scene(
                 &p.display().to_string(),
                 &load(&p, &Default::default()).unwrap(),
-                false,
             );
         }
     }
@@ -107,13 +100,13 @@ mod with_embree {
     #[test]
     fn random_soup_and_obj_mesh_agree() {
         let dir = tempfile::tempdir().unwrap();
-        for (n, text, soup) in [
-            ("soup.obj", common::soup_obj(20_000, 5), true),
-            ("torus.obj", common::torus_obj(96, 32), false),
+        for (n, text) in [
+            ("soup.obj", common::soup_obj(20_000, 5)),
+            ("torus.obj", common::torus_obj(96, 32)),
         ] {
             let p = dir.path().join(n);
             std::fs::write(&p, text).unwrap();
-            check_scene(n, &load(&p, &Default::default()).unwrap(), soup);
+            check_scene(n, &load(&p, &Default::default()).unwrap());
         }
     }
 

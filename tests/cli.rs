@@ -1053,11 +1053,12 @@ fn render_stats_count_every_traced_ray() {
     assert_eq!(o.status.code(), Some(2), "--stats needs the native backend");
 }
 
-/// `check` says who is right on disagreeing rays (the f64 referee), dumps them, ends in
-/// PASS or FAIL, and takes its thresholds and Embree's scene flags from the command line.
+/// `check` judges every disagreeing ray exactly (no cap), dumps them, and ends in PASS or
+/// FAIL as its exit status says; `--reference exact` judges every ray, `--strict-embree`
+/// holds Embree to the same rule.
 #[cfg(feature = "embree")]
 #[test]
-fn check_referees_dumps_and_takes_thresholds() {
+fn check_judges_every_disagreement_exactly_and_dumps_them() {
     let dir = tempfile::tempdir().unwrap();
     let soup = dir.path().join("soup.obj");
     std::fs::write(&soup, soup_obj(3000, 9)).unwrap();
@@ -1074,64 +1075,73 @@ fn check_referees_dumps_and_takes_thresholds() {
         "default",
         "--json",
     ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let sets = j["sets"].as_array().unwrap();
-    let disagreeing: u64 = sets
-        .iter()
-        .filter_map(|s| s["referee"]["disagreeing"].as_u64())
-        .sum();
+    let count = |s: &serde_json::Value, k: &str| s["agreement"][k].as_u64().unwrap_or(0);
+    let mut disagreeing = 0;
+    for set in sets.iter().filter(|s| s["rays"] != 0) {
+        let d = count(set, "native_only") + count(set, "embree_only") + count(set, "other_prim");
+        disagreeing += d;
+        for b in ["native", "embree"] {
+            let v = &set["agreement"][b];
+            let sum: u64 = ["right", "tie", "rounding", "wrong"]
+                .iter()
+                .map(|k| v[k].as_u64().unwrap())
+                .sum();
+            assert_eq!(
+                v["judged"].as_u64(),
+                Some(d),
+                "{b}: every disagreement judged"
+            );
+            assert_eq!(sum, d);
+        }
+        assert_eq!(set["agreement"]["native"]["wrong"], 0, "{set}");
+    }
     assert!(disagreeing > 0, "a soup's edge rays disagree somewhere");
     let bytes = std::fs::read(&dump).unwrap();
     let h = packtrace::io::npy::parse_header(&bytes).unwrap();
     assert_eq!(h.shape, vec![disagreeing as usize]);
     assert!(h.descr.contains("native_prim") && h.descr.contains("embree_t"));
     assert_eq!(bytes.len() - h.data_offset, 24 * disagreeing as usize);
-    for s in sets
+    // Every ray judged: as many verdicts as rays.
+    let o = run(&[
+        "check",
+        &s(&soup),
+        "-n",
+        "2000",
+        "--reference",
+        "exact",
+        "--json",
+    ]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for set in j["sets"]
+        .as_array()
+        .unwrap()
         .iter()
-        .filter(|s| s["referee"]["disagreeing"].as_u64() > Some(0))
+        .filter(|s| s["rays"] != 0)
     {
-        let r = &s["referee"];
-        let judged = |b: &str| {
-            ["right", "wrong", "tie"]
-                .iter()
-                .map(|k| r[b][k].as_u64().unwrap())
-                .sum::<u64>()
-        };
-        assert_eq!(judged("native"), judged("embree"));
-        assert_eq!(
-            judged("native"),
-            r["disagreeing"].as_u64().unwrap().min(300)
-        );
+        let rays = &set["agreement"]["rays"];
+        assert_eq!(&set["agreement"]["native"]["judged"], rays, "{set}");
     }
-    // The last line agrees with the exit status, whatever the thresholds: exit 1 and
-    // FAIL, with a FAIL line per failing set, or exit 0 and PASS.
-    for (hm, sp) in [("100", "100"), ("0", "0"), ("99.99", "99.9")] {
-        let o = run(&[
-            "check",
-            &s(&soup),
-            "-n",
-            "20000",
-            "--min-hit-miss",
-            hm,
-            "--min-same-prim",
-            sp,
-        ]);
+    // The last line agrees with the exit status: exit 1 and FAIL, with a FAIL line per
+    // failing set, or exit 0 and PASS.
+    for strict in [false, true] {
+        let mut args = vec!["check".to_string(), s(&soup), "-n".into(), "20000".into()];
+        if strict {
+            args.push("--strict-embree".into());
+        }
+        let args: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
+        let o = run(&args);
         let out = String::from_utf8_lossy(&o.stdout).into_owned();
         let last = out.lines().last().unwrap_or("");
         match o.status.code() {
             Some(1) => assert!(
-                last.starts_with("FAIL:") && out.contains("            FAIL: "),
+                strict && last.starts_with("FAIL:") && out.contains("            FAIL: embree"),
                 "{out}"
             ),
             Some(0) => assert!(last.starts_with("PASS:") && !out.contains("FAIL"), "{out}"),
             c => panic!("exit {c:?}: {}", stderr(&o)),
-        }
-        if hm == "100" {
-            assert_eq!(
-                o.status.code(),
-                Some(1),
-                "a soup's edge rays cannot all agree: {out}"
-            );
         }
     }
 }
@@ -1357,4 +1367,71 @@ fn bench_measures_a_users_ray_files() {
     let o = run(&["bench", teapot.to_str().unwrap(), "--rays", "no/such.npy"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("no/such.npy"), "{}", stderr(&o));
+}
+
+/// `trace --exact` answers as the native kernels do wherever they are exact: the same
+/// triangle on all but the rays the referee calls ties or rounding (a few near edges), the
+/// t of every common hit within one ulp (native rounds its f64 plane t once), and the same
+/// occlusion bytes; `--exact` and `--backend` together are refused.
+#[test]
+fn trace_exact_answers_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    std::fs::write(p("torus.obj"), torus_obj(48, 16)).unwrap();
+    let o = run(&[
+        "rays",
+        "random-hit",
+        &p("torus.obj"),
+        "-o",
+        &p("r.npy"),
+        "-n",
+        "4000",
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut hits = Vec::new();
+    for (name, extra) in [("native", None), ("exact", Some("--exact"))] {
+        for occ in [false, true] {
+            let out = p(&format!("{name}{occ}.npy"));
+            let mut args = vec!["trace", "--rays", "", "-o", &out, "-q"];
+            let rays = p("r.npy");
+            let torus = p("torus.obj");
+            args[2] = &rays;
+            args.insert(1, &torus);
+            if let Some(e) = extra {
+                args.push(e);
+            }
+            if occ {
+                args.push("--occluded");
+            }
+            let o = run(&args);
+            assert!(o.status.success(), "{name}: {}", stderr(&o));
+            hits.push(std::fs::read(&out).unwrap());
+        }
+    }
+    assert_eq!(hits[1], hits[3], "occlusion bytes");
+    let n = packtrace::io::npy::read_hits(&hits[0]).unwrap();
+    let e = packtrace::io::npy::read_hits(&hits[2]).unwrap();
+    assert_eq!(n.prim.len(), 4000);
+    let same = (0..4000).filter(|&i| n.prim[i] == e.prim[i]).count();
+    assert!(
+        same >= 3990 && e.prim.iter().all(|&p| p >= 0),
+        "{same} of 4000"
+    );
+    for i in (0..4000).filter(|&i| n.prim[i] == e.prim[i]) {
+        let ulps = packtrace::check::exact::ulps(n.t[i], e.t[i]);
+        assert!(ulps <= 1, "ray {i}: native t {} exact {}", n.t[i], e.t[i]);
+    }
+    let o = run(&[
+        "trace",
+        &p("torus.obj"),
+        "--rays",
+        &p("r.npy"),
+        "-o",
+        &p("x.npy"),
+        "--exact",
+        "--backend",
+        "native",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
 }

@@ -112,7 +112,8 @@ fn tiny_huge_and_far_scenes_render_like_the_unit_scene() {
 fn tiny_huge_and_far_scenes_agree_with_embree() {
     use packtrace::accel::backends::embree::{EmbreeIntersector, SceneFlags};
     use packtrace::accel::{Coherence, HitBatch, Intersector, TraceMode};
-    use packtrace::check::agreement::{compare, Thresholds};
+    use packtrace::check::agreement::{compare, Bounds};
+    use packtrace::check::referee::Referee;
     use packtrace::{rays::make_rays, RayKind};
     // Far from the origin the ×100 scene, as in the render test: the unit scene is
     // quantised to 1/16 there, below the size of its own features.
@@ -126,6 +127,7 @@ fn tiny_huge_and_far_scenes_agree_with_embree() {
         let tris = scene.triangles();
         let n = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
         let e = EmbreeIntersector::new(&tris, SceneFlags::Robust).unwrap();
+        let referee = Referee::new(&tris);
         for kind in [
             RayKind::Primary,
             RayKind::Shadow,
@@ -138,9 +140,8 @@ fn tiny_huge_and_far_scenes_agree_with_embree() {
             let (mut hn, mut he) = (HitBatch::default(), HitBatch::default());
             n.intersect(&rays, &mut hn, TraceMode::Packets, Coherence::Incoherent);
             e.intersect(&rays, &mut he, TraceMode::Packets, Coherence::Incoherent);
-            let th = Thresholds::default();
-            let a = compare(&rays, &tris, &hn, &he, &th, kind == RayKind::Edges);
-            let f = a.failures(&th);
+            let a = compare(&rays, &referee, &hn, &he, false);
+            let f = a.failures(&Bounds::default(), false);
             assert!(
                 f.is_empty(),
                 "scale {s} offset {off:?} {kind:?}: {f:?} {:?}",

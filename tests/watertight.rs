@@ -1,6 +1,9 @@
 //! Watertightness of the native tracer: rays aimed exactly at interior edges and vertices of
 //! closed tessellated surfaces never pass through, at every tessellation level, with both
-//! kernels. (Agreement with Embree is a separate test: Embree's robust mode leaks here.)
+//! kernels, judged by the exact referee: every answer is the exact one, one of an exact
+//! tie's triangles, or the exact answer of a ray within the kernel's rounding bound, never
+//! a ray through a gap. (Agreement with Embree is a separate test: Embree's robust mode
+//! leaks here.)
 
 mod common;
 use packtrace::accel::{
@@ -32,10 +35,27 @@ fn assert_no_leak(name: &str, scene: &packtrace::scene::Scene, n: usize) {
         "{name}: generator made {} of {n} rays",
         rays.len()
     );
-    let acc = NativeIntersector::new(&scene.triangles(), BuildQuality::Medium).unwrap();
+    let tris = scene.triangles();
+    let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
+    let referee = packtrace::check::referee::Referee::new(&tris);
+    let exact: Vec<_> = (0..rays.len()).map(|i| referee.answer(&rays.get(i))).collect();
+    assert!(
+        exact.iter().all(|a| a.is_hit()),
+        "{name}: every edge/vertex ray meets the closed surface exactly"
+    );
     for mode in [TraceMode::Packets, TraceMode::Single] {
         let mut h = HitBatch::default();
         acc.intersect(&rays, &mut h, mode, Coherence::Incoherent);
+        for (i, want) in exact.iter().enumerate() {
+            let v = referee.verdict(&rays.get(i), h.prim[i], want);
+            assert_ne!(
+                v,
+                packtrace::check::referee::Verdict::Wrong,
+                "{name} {mode:?}: ray {i} {:?} answered {:?}, exact {want:?}",
+                rays.get(i),
+                h.get(i)
+            );
+        }
         // A ray that slips through hits the far side of the surface (t ≥ 1.01 on these
         // objects) or nothing. A ray grazing the fan at its target vertex hits it within
         // f32 conditioning of t, which at grazing incidence exceeds 1e-5: teapot steps 12,

@@ -1,37 +1,124 @@
-//! Agreement of two hit sets for the same rays (native against Embree): the figures that
-//! `packtrace check` prints and the agreement tests assert.
+//! Agreement of two hit sets for the same rays (native against Embree), each backend
+//! judged against the exact answer ([`super::referee`]): the figures `packtrace check`
+//! prints and the agreement tests assert.
+//!
+//! The rule: a backend fails only for its own errors. Its answer on a ray is wrong when it
+//! is neither the exact answer, nor one of an exact tie's triangles, nor the exact answer of
+//! a ray within its kernel's rounding bound ([`super::referee::KERNEL_K`]); its t error is
+//! counted in ulps of the exact t of the triangle it names, correctly rounded. Where the
+//! two backends give the same triangle they are taken at their word on which (both
+//! judged exactly only with `exact_all`), and only their t is held to the exact one.
+//! Differences between the backends are reported as information and fail nothing.
 
-use crate::accel::traverse::triangle::onto_triangle;
+use super::exact::ulps;
+use super::referee::{Referee, Verdict};
 use crate::accel::{Hit, HitBatch, Ray, RayBatch};
-use glam::Vec3;
+use rayon::prelude::*;
 
-/// Thresholds of the agreement contract.
+/// The native kernel's bound on t, in ulps of the exact t of the triangle it names,
+/// correctly rounded: at p99.9 of a set's hits and at the most. The last stage of the
+/// native kernels recomputes each hit's t from the triangle's plane in f64 and rounds it
+/// once (`accel::traverse::triangle::refine_hit`), so it is the correctly rounded t but
+/// where f64's own rounding, 2⁻²⁹ of an f32 ulp per operation, tips a value that lies
+/// almost exactly halfway between two floats. The hit point's distance from the exact
+/// plane, in ulps of the neighbourhood's size, is reported beside it (information).
 #[derive(Clone, Copy, Debug, serde::Serialize)]
-pub struct Thresholds {
-    /// Least fraction of rays on which both hit or both miss.
-    pub hit_miss: f64,
-    /// Least fraction of both-hit rays with the same prim.
-    pub same_prim: f64,
-    /// Largest p99.9 t error over rays hitting the same prim, relative to the hit's distance
-    /// or coordinate magnitude, whichever is larger: `|Δt|·|d| / max(t·|d|, |o + t d|)`.
-    /// (Pure `|Δt|/t` is reported too; it is meaningless for hits within a few ulps of the
-    /// origin, where both backends are at the limit of f32.)
-    pub t_err_p999: f64,
-    /// Largest p99.9 barycentric difference where the prims agree.
-    pub bary_p999: f64,
-    /// Relative t difference under which differing prims count as a tie.
-    pub tie: f64,
+pub struct Bounds {
+    pub t_ulps_p999: u64,
+    pub t_ulps_max: u64,
 }
 
-impl Default for Thresholds {
+impl Default for Bounds {
     fn default() -> Self {
         Self {
-            hit_miss: 0.9999,
-            same_prim: 0.999,
-            t_err_p999: 1e-5,
-            bary_p999: 1e-4,
-            tie: 1e-5,
+            t_ulps_p999: 1,
+            t_ulps_max: 2,
         }
+    }
+}
+
+/// A ray a backend answered wrong: its index, the answer `(t, prim)`, the exact nearest
+/// set, and how far the ray passes outside the answer's triangle, in ulps of the
+/// neighbourhood ([`Referee::outside_ulps`]).
+pub type WrongRay = (usize, (f32, i32), Vec<usize>, f64);
+
+/// How one backend's answers stand against the exact ones.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Judged {
+    /// Rays whose answer was judged exactly (the disagreeing ones, or all).
+    pub judged: usize,
+    pub right: usize,
+    pub tie: usize,
+    pub rounding: usize,
+    pub wrong: usize,
+    /// Hits whose t was held to the exact t of their triangle.
+    pub t_hits: usize,
+    /// t against the exact t correctly rounded, in ulps of t (held to [`Bounds`]), and
+    /// relative.
+    pub t_ulps_p999: u64,
+    pub t_ulps_max: u64,
+    pub t_rel_p999: f64,
+    pub t_rel_max: f64,
+    /// Distance of the hit point from the exact plane, in ulps of the neighbourhood's size
+    /// `max‖p − o‖∞` (information: what an f32 kernel without the f64 stage can promise).
+    pub plane_ulps_p999: f64,
+    pub plane_ulps_max: f64,
+    /// Up to five wrong rays.
+    pub wrong_rays: Vec<WrongRay>,
+}
+
+impl Judged {
+    fn add(&mut self, v: Verdict) {
+        self.judged += 1;
+        match v {
+            Verdict::Right => self.right += 1,
+            Verdict::Tie => self.tie += 1,
+            Verdict::Rounding => self.rounding += 1,
+            Verdict::Wrong => self.wrong += 1,
+        }
+    }
+
+    /// One line: the verdicts, then the hit points and t against the exact ones.
+    pub fn line(&self) -> String {
+        format!(
+            "judged {}: right {}, tie {}, rounding {}, wrong {}; t of {} hits against the exact t: p99.9 {} ulps (rel {:.1e}), max {} ulps (rel {:.1e}); off the exact plane p99.9 {:.2} max {:.2} ulps of the neighbourhood",
+            self.judged,
+            self.right,
+            self.tie,
+            self.rounding,
+            self.wrong,
+            self.t_hits,
+            self.t_ulps_p999,
+            self.t_rel_p999,
+            self.t_ulps_max,
+            self.t_rel_max,
+            self.plane_ulps_p999,
+            self.plane_ulps_max
+        )
+    }
+
+    /// This backend's failures against `b`.
+    fn failures(&self, who: &str, b: &Bounds) -> Vec<String> {
+        let mut f = Vec::new();
+        if self.wrong > 0 {
+            f.push(format!(
+                "{who} wrong on {} rays against the exact answer (first: {:?})",
+                self.wrong, self.wrong_rays
+            ));
+        }
+        if self.t_ulps_p999 > b.t_ulps_p999 {
+            f.push(format!(
+                "{who} t error p99.9 {} ulps of the exact t > {}",
+                self.t_ulps_p999, b.t_ulps_p999
+            ));
+        }
+        if self.t_ulps_max > b.t_ulps_max {
+            f.push(format!(
+                "{who} t error max {} ulps of the exact t > {}",
+                self.t_ulps_max, b.t_ulps_max
+            ));
+        }
+        f
     }
 }
 
@@ -42,177 +129,56 @@ pub struct Disagreement {
     pub ray: [f32; 8],
     pub native: (f32, f32, f32, i32),
     pub embree: (f32, f32, f32, i32),
-    pub why: &'static str,
+    pub native_verdict: Verdict,
+    pub embree_verdict: Verdict,
 }
 
-/// Counts and error figures.
+/// Counts, the two backends' differences (information) and each one's exact verdicts.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Agreement {
     pub rays: usize,
     pub both_hit: usize,
     pub both_miss: usize,
-    /// Native hits where Embree misses (Embree's robust mode is not fully watertight).
     pub native_only: usize,
-    /// Embree hits where native misses: never acceptable on edge/vertex rays.
     pub embree_only: usize,
     pub same_prim: usize,
-    /// Differing prims at the same t (within the tie tolerance): shared edges and vertices.
-    pub prim_ties: usize,
-    /// Differing prims at different t, not excused by the f64 referee.
-    pub prim_conflicts: usize,
-    /// Differing prims at different t where the f64 referee judges native's answer right
-    /// or a tie (a grazing ray within one ulp of a shared edge): excused, see
-    /// [`Agreement::excuse_conflicts`].
-    pub conflicts_excused: usize,
-    /// The rays counted in `prim_conflicts`, for the referee.
-    #[serde(skip)]
-    pub conflict_rays: Vec<usize>,
-    /// Edge/vertex rays (target at t = 1) where native hits at the target and Embree passes
-    /// it to hit something behind: Embree slipping through, excused.
-    pub embree_leaks: usize,
-    /// Whether the set was edge/vertex rays.
-    pub edge_rays: bool,
-    pub t_rel_max: f64,
-    pub t_rel_p999: f64,
-    pub t_err_max: f64,
-    pub t_err_p999: f64,
-    pub bary_max: f64,
-    pub bary_p999: f64,
-    /// p99.9 distance of each backend's barycentrics from an f64 solution of the same
-    /// ray and triangle (same-prim hits): which backend the difference comes from.
-    pub native_bary_ref_p999: f64,
-    pub embree_bary_ref_p999: f64,
-    /// p99.9 error of each backend's t against the f64 plane t of the same ray and
-    /// triangle (same-prim hits), in the units of `t_err_p999`.
-    pub native_t_ref_p999: f64,
-    pub embree_t_ref_p999: f64,
+    /// Both hit, different prims.
+    pub other_prim: usize,
+    /// Of those, exact ties (a shared edge or vertex met exactly).
+    pub exact_ties: usize,
+    /// Relative t difference between the backends where they name the same prim.
+    pub diff_t_rel_p999: f64,
+    pub diff_t_rel_max: f64,
+    /// Largest barycentric difference there, p99.9.
+    pub diff_bary_p999: f64,
+    pub native: Judged,
+    pub embree: Judged,
     pub first: Vec<Disagreement>,
 }
 
 impl Agreement {
-    /// Share of rays on which both say hit or both say miss; 1 for no rays (nothing
-    /// disagrees).
+    /// Share of rays on which both say hit or both say miss; 1 for no rays.
     pub fn hit_miss_fraction(&self) -> f64 {
         if self.rays == 0 {
             return 1.0;
         }
         (self.both_hit + self.both_miss) as f64 / self.rays as f64
     }
-    /// Hit/miss agreement not counting native-only hits (for edge/vertex rays).
-    pub fn hit_miss_fraction_excusing_embree_misses(&self) -> f64 {
-        if self.rays == 0 {
-            return 1.0;
-        }
-        (self.both_hit + self.both_miss + self.native_only) as f64 / self.rays as f64
-    }
-    /// Fraction of both-hit rays on the same prim; on edge/vertex rays ties and Embree
-    /// leaks count as agreement (many triangles meet at a vertex).
+
+    /// Fraction of both-hit rays on the same prim (information).
     pub fn same_prim_fraction(&self) -> f64 {
         if self.both_hit == 0 {
             return 1.0;
         }
-        let ok = if self.edge_rays {
-            self.same_prim + self.prim_ties + self.embree_leaks
-        } else {
-            self.same_prim
-        };
-        ok as f64 / self.both_hit as f64
+        self.same_prim as f64 / self.both_hit as f64
     }
 
-    /// Excuses the conflicts (different prims at different t) on which `native_ok` says
-    /// native's answer is right or a tie by an independent judge (the f64 referee of
-    /// [`crate::check::arbiter`]): a conflict is a failure of native only when native is
-    /// wrong. Returns how many were excused.
-    pub fn excuse_conflicts(&mut self, mut native_ok: impl FnMut(usize) -> bool) -> usize {
-        let before = self.conflict_rays.len();
-        self.conflict_rays.retain(|&i| !native_ok(i));
-        let excused = before - self.conflict_rays.len();
-        self.prim_conflicts -= excused;
-        self.conflicts_excused += excused;
-        excused
-    }
-
-    /// The failed conditions (empty: agreement holds). On edge/vertex rays native-only hits
-    /// and Embree leaks are excused, native misses where Embree hits are not.
+    /// The failed conditions: native's own errors, and Embree's with `strict_embree`.
     #[must_use]
-    pub fn failures(&self, th: &Thresholds) -> Vec<String> {
-        let edge_rays = self.edge_rays;
-        let mut f = Vec::new();
-        let hm = if edge_rays {
-            self.hit_miss_fraction_excusing_embree_misses()
-        } else {
-            self.hit_miss_fraction()
-        };
-        if hm < th.hit_miss {
-            f.push(format!(
-                "hit/miss agreement{} {:.4} % < {:.4} %",
-                if edge_rays {
-                    " (native-only hits excused)"
-                } else {
-                    ""
-                },
-                hm * 100.0,
-                th.hit_miss * 100.0
-            ));
-        }
-        if edge_rays && self.embree_only > 0 {
-            f.push(format!(
-                "{} edge/vertex rays missed natively where Embree hits",
-                self.embree_only
-            ));
-        }
-        if self.same_prim_fraction() < th.same_prim {
-            f.push(format!(
-                "same prim on {:.4} % of both-hit rays < {:.4} %",
-                self.same_prim_fraction() * 100.0,
-                th.same_prim * 100.0
-            ));
-        }
-        if self.prim_conflicts > 0 {
-            f.push(format!(
-                "{} rays hit different prims at different t",
-                self.prim_conflicts
-            ));
-        }
-        // The t difference is held to the threshold unless it comes from Embree: Embree's
-        // own t at least twice as far off the f64 plane t as native's (grazing shadow rays
-        // of the teapot: Embree 8.3e-6, native 2.8e-6, difference 1.1e-5), or Embree's own
-        // t off f64 by more than the threshold while native's is closer (the glass teapot
-        // alone, shadow rays leaving its surface and meeting it again a hair away: Embree
-        // 1.05e-5, native 7.7e-6, difference 1.57e-5), as for barycentrics below. Native
-        // is held to the f64 t always.
-        let embree_t_off = self.embree_t_ref_p999 > 0.0
-            && (self.embree_t_ref_p999 >= 2.0 * self.native_t_ref_p999
-                || (self.embree_t_ref_p999 > th.t_err_p999
-                    && self.embree_t_ref_p999 > self.native_t_ref_p999));
-        if !embree_t_off && self.t_err_p999 > th.t_err_p999 {
-            f.push(format!(
-                "p99.9 t error {:.3e} > {:.1e}",
-                self.t_err_p999, th.t_err_p999
-            ));
-        }
-        if self.native_t_ref_p999 > th.t_err_p999 {
-            f.push(format!(
-                "p99.9 native t error against f64 {:.3e} > {:.1e}",
-                self.native_t_ref_p999, th.t_err_p999
-            ));
-        }
-        // Rays aimed at edges and vertices meet triangles at their corners, where Embree's
-        // Plücker barycentrics lose digits; there native is held to the f64 solution. So it
-        // is wherever Embree's own barycentrics are off against f64 (rays from far away:
-        // random-hit origins, teapot 262 k, Embree 1.3e-4 from f64, native 3e-8).
-        let embree_off = self.embree_bary_ref_p999 > th.bary_p999;
-        if !edge_rays && !embree_off && self.bary_p999 > th.bary_p999 {
-            f.push(format!(
-                "p99.9 barycentric difference {:.3e} > {:.1e}",
-                self.bary_p999, th.bary_p999
-            ));
-        }
-        if self.native_bary_ref_p999 > th.bary_p999 {
-            f.push(format!(
-                "p99.9 native barycentric error against f64 {:.3e} > {:.1e}",
-                self.native_bary_ref_p999, th.bary_p999
-            ));
+    pub fn failures(&self, b: &Bounds, strict_embree: bool) -> Vec<String> {
+        let mut f = self.native.failures("native", b);
+        if strict_embree {
+            f.extend(self.embree.failures("embree", b));
         }
         f
     }
@@ -228,236 +194,341 @@ fn ray8(r: &Ray) -> [f32; 8] {
     ]
 }
 
-/// Barycentrics `(u, v)` of the ray's crossing of the triangle's plane, in f64.
-fn bary_f64(r: &Ray, t: &[Vec3; 3]) -> Option<(f64, f64)> {
-    let v = |p: Vec3| glam::DVec3::new(p.x as f64, p.y as f64, p.z as f64);
-    let (p0, p1, p2, o, d) = (v(t[0]), v(t[1]), v(t[2]), v(r.org), v(r.dir));
-    let (e1, e2) = (p1 - p0, p2 - p0);
-    let pv = d.cross(e2);
-    let det = e1.dot(pv);
-    if det == 0.0 {
-        return None;
-    }
-    let tv = o - p0;
-    Some(onto_triangle(tv.dot(pv) / det, d.dot(tv.cross(e1)) / det))
-}
-
-/// The ray's t at the triangle's plane, in f64.
-fn t_f64(r: &Ray, t: &[Vec3; 3]) -> Option<f64> {
-    let (p0, p1, p2) = (t[0].as_dvec3(), t[1].as_dvec3(), t[2].as_dvec3());
-    let n = (p1 - p0).cross(p2 - p0);
-    let dn = r.dir.as_dvec3().dot(n);
-    (dn != 0.0).then(|| (p0 - r.org.as_dvec3()).dot(n) / dn)
-}
-
-fn p999(v: &mut [f64]) -> f64 {
+/// The p99.9 of `v` (sorted in place; NaN above everything), 0 for none.
+fn p999<T: Copy + Default + Key>(v: &mut [T]) -> T {
     if v.is_empty() {
-        return 0.0;
+        return T::default();
     }
-    v.sort_by(|a, b| a.total_cmp(b));
+    v.sort_by(|a, b| a.key_cmp(b));
     v[((v.len() as f64 * 0.999).ceil() as usize).clamp(1, v.len()) - 1]
 }
 
-/// Compares `native` and `embree` hits of `rays`; `edge_rays`: the set aims at t = 1 targets
-/// on the surface (see `packtrace rays edges`).
+/// A total order for [`p999`].
+trait Key {
+    fn key_cmp(&self, o: &Self) -> std::cmp::Ordering;
+}
+
+impl Key for u64 {
+    fn key_cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.cmp(o)
+    }
+}
+
+impl Key for f64 {
+    fn key_cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.total_cmp(o)
+    }
+}
+
+/// One hit's errors against the exact t of its triangle: t ulps, relative, plane ulps.
+type TErr = (u64, f64, f64);
+
+/// What the referee says of one ray: each backend's verdict (None: not judged, the two
+/// agree) and each one's t errors against its own prim's exact t.
+type RayJudgement = (Option<(Verdict, Verdict, Vec<usize>)>, [Option<TErr>; 2]);
+
+fn judge_ray(referee: &Referee, r: &Ray, n: &Hit, e: &Hit, exact_all: bool) -> RayJudgement {
+    let agree = n.is_hit() == e.is_hit() && (!n.is_hit() || n.prim == e.prim);
+    let verdicts = (exact_all || !agree).then(|| {
+        let want = referee.answer(r);
+        (
+            referee.verdict(r, n.prim, &want),
+            referee.verdict(r, e.prim, &want),
+            want.nearest,
+        )
+    });
+    let t_err = |h: &Hit| -> Option<TErr> {
+        if !h.is_hit() {
+            return None;
+        }
+        let x = referee.t_of(r, h.prim as usize)?;
+        let plane = referee.plane_ulps(r, h.prim as usize, h.t)?;
+        Some((
+            ulps(h.t, x),
+            ((h.t as f64 - x as f64) / x as f64).abs(),
+            plane,
+        ))
+    };
+    let tn = t_err(n);
+    // Same prim and the same t bits: the same error, no second exact t.
+    let te = if agree && n.is_hit() && n.t == e.t {
+        tn
+    } else {
+        t_err(e)
+    };
+    (verdicts, [tn, te])
+}
+
+/// Compares `native` and `embree` hits of `rays`, judging each backend against the exact
+/// answer on every ray where they disagree (on every ray with `exact_all`), and every hit's
+/// t against the exact t of its triangle.
 #[must_use]
 pub fn compare(
     rays: &RayBatch,
-    tris: &[[Vec3; 3]],
+    referee: &Referee,
     native: &HitBatch,
     embree: &HitBatch,
-    th: &Thresholds,
-    edge_rays: bool,
+    exact_all: bool,
 ) -> Agreement {
     let mut a = Agreement {
         rays: rays.len(),
-        edge_rays,
         ..Default::default()
     };
-    let mut nref = Vec::new();
-    let mut eref = Vec::new();
-    let mut trel = Vec::new();
-    let mut terr = Vec::new();
-    let mut bary = Vec::new();
-    let (mut nt, mut et) = (Vec::new(), Vec::new());
-    for i in 0..rays.len() {
+    let judged: Vec<RayJudgement> = (0..rays.len())
+        .into_par_iter()
+        .map(|i| {
+            judge_ray(
+                referee,
+                &rays.get(i),
+                &native.get(i),
+                &embree.get(i),
+                exact_all,
+            )
+        })
+        .collect();
+    let (mut diff_t, mut diff_b) = (Vec::new(), Vec::new());
+    let mut t: [(Vec<u64>, Vec<f64>, Vec<f64>); 2] = Default::default();
+    for (i, (verdicts, terr)) in judged.into_iter().enumerate() {
         let (n, e) = (native.get(i), embree.get(i));
-        let mut why = None;
         match (n.is_hit(), e.is_hit()) {
             (false, false) => a.both_miss += 1,
-            (true, false) => {
-                a.native_only += 1;
-                why = Some("native hit, embree miss");
-            }
-            (false, true) => {
-                a.embree_only += 1;
-                why = Some("native miss, embree hit");
-            }
+            (true, false) => a.native_only += 1,
+            (false, true) => a.embree_only += 1,
             (true, true) => {
                 a.both_hit += 1;
-                let rel = ((n.t - e.t).abs() / e.t.abs().max(f32::MIN_POSITIVE)) as f64;
                 if n.prim == e.prim {
                     a.same_prim += 1;
-                    trel.push(rel);
-                    a.t_rel_max = a.t_rel_max.max(rel);
-                    let r = rays.get(i);
-                    let len = r.dir.length() as f64;
-                    let mag = ((e.t as f64) * len)
-                        .max((r.org + r.dir * e.t).length() as f64)
-                        .max(f64::MIN_POSITIVE);
-                    let err = (n.t - e.t).abs() as f64 * len / mag;
-                    terr.push(err);
-                    if let Some(t) = tris.get(n.prim as usize).and_then(|t| t_f64(&r, t)) {
-                        nt.push((n.t as f64 - t).abs() * len / mag);
-                        et.push((e.t as f64 - t).abs() * len / mag);
-                    }
-                    a.t_err_max = a.t_err_max.max(err);
-                    let b = (n.u - e.u).abs().max((n.v - e.v).abs()) as f64;
-                    bary.push(b);
-                    a.bary_max = a.bary_max.max(b);
-                    if let Some((ru, rv)) = tris.get(n.prim as usize).and_then(|t| bary_f64(&r, t))
-                    {
-                        nref.push((n.u as f64 - ru).abs().max((n.v as f64 - rv).abs()));
-                        eref.push((e.u as f64 - ru).abs().max((e.v as f64 - rv).abs()));
-                    }
-                } else if rel <= th.tie {
-                    a.prim_ties += 1;
-                } else if edge_rays && (n.t - 1.0).abs() <= 1e-4 && (e.t - 1.0).abs() <= 1e-4 {
-                    // Both at the target (t = 1): neighbours of a vertex hit at a grazing angle.
-                    a.prim_ties += 1;
-                } else if edge_rays && (n.t - 1.0).abs() <= 1e-5 && e.t > 1.0 + 1e-5 {
-                    a.embree_leaks += 1;
+                    diff_t.push(((n.t - e.t).abs() / e.t.abs().max(f32::MIN_POSITIVE)) as f64);
+                    diff_b.push((n.u - e.u).abs().max((n.v - e.v).abs()) as f64);
                 } else {
-                    a.prim_conflicts += 1;
-                    a.conflict_rays.push(i);
-                    why = Some("different prims at different t");
+                    a.other_prim += 1;
                 }
             }
         }
-        if let Some(w) = why {
-            if a.first.len() < 5 {
+        for (k, x) in terr.iter().enumerate() {
+            if let Some((u, rel, plane)) = x {
+                t[k].0.push(*u);
+                t[k].1.push(*rel);
+                t[k].2.push(*plane);
+            }
+        }
+        if let Some((vn, ve, nearest)) = verdicts {
+            if n.is_hit() && e.is_hit() && n.prim != e.prim && nearest.len() > 1 {
+                a.exact_ties += 1;
+            }
+            a.native.add(vn);
+            a.embree.add(ve);
+            for (j, v, h) in [(&mut a.native, vn, &n), (&mut a.embree, ve, &e)] {
+                if v == Verdict::Wrong && j.wrong_rays.len() < 5 {
+                    let off = if h.is_hit() {
+                        referee.outside_ulps(&rays.get(i), h.prim as usize)
+                    } else {
+                        0.0
+                    };
+                    j.wrong_rays.push((i, (h.t, h.prim), nearest.clone(), off));
+                }
+            }
+            let differ = n.is_hit() != e.is_hit() || n.prim != e.prim;
+            if differ && a.first.len() < 5 {
                 a.first.push(Disagreement {
                     index: i,
                     ray: ray8(&rays.get(i)),
                     native: rec(&n),
                     embree: rec(&e),
-                    why: w,
+                    native_verdict: vn,
+                    embree_verdict: ve,
                 });
             }
         }
     }
-    a.t_rel_p999 = p999(&mut trel);
-    a.t_err_p999 = p999(&mut terr);
-    a.native_bary_ref_p999 = p999(&mut nref);
-    a.embree_bary_ref_p999 = p999(&mut eref);
-    a.bary_p999 = p999(&mut bary);
-    a.native_t_ref_p999 = p999(&mut nt);
-    a.embree_t_ref_p999 = p999(&mut et);
+    a.diff_t_rel_max = diff_t.iter().copied().fold(0.0, f64::max);
+    a.diff_t_rel_p999 = p999(&mut diff_t);
+    a.diff_bary_p999 = p999(&mut diff_b);
+    for (j, (u, rel, plane)) in [&mut a.native, &mut a.embree].into_iter().zip(t.iter_mut()) {
+        j.t_hits = u.len();
+        j.t_ulps_max = u.iter().copied().max().unwrap_or(0);
+        j.t_rel_max = rel.iter().copied().fold(0.0, f64::max);
+        j.plane_ulps_max = plane.iter().copied().fold(0.0, f64::max);
+        j.t_ulps_p999 = p999(u);
+        j.t_rel_p999 = p999(rel);
+        j.plane_ulps_p999 = p999(plane);
+    }
     a
+}
+
+/// Occlusion answers of both backends against the exact answer.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Occlusion {
+    pub rays: usize,
+    pub native_only: usize,
+    pub embree_only: usize,
+    pub native: Judged,
+    pub embree: Judged,
+}
+
+impl Occlusion {
+    pub fn agree_fraction(&self) -> f64 {
+        if self.rays == 0 {
+            return 1.0;
+        }
+        1.0 - (self.native_only + self.embree_only) as f64 / self.rays as f64
+    }
+
+    #[must_use]
+    pub fn failures(&self, strict_embree: bool) -> Vec<String> {
+        let mut f = Vec::new();
+        for (who, j) in [("native", &self.native), ("embree", &self.embree)] {
+            if j.wrong > 0 && (who == "native" || strict_embree) {
+                f.push(format!(
+                    "{who} occlusion wrong on {} rays against the exact answer (first: {:?})",
+                    j.wrong,
+                    j.wrong_rays.first()
+                ));
+            }
+        }
+        f
+    }
+}
+
+/// Compares occlusion answers, judging each disagreement (every ray with `exact_all`).
+#[must_use]
+pub fn compare_occlusion(
+    rays: &RayBatch,
+    referee: &Referee,
+    native: &[bool],
+    embree: &[bool],
+    exact_all: bool,
+) -> Occlusion {
+    let mut o = Occlusion {
+        rays: rays.len(),
+        ..Default::default()
+    };
+    let verdicts: Vec<Option<(Verdict, Verdict, bool)>> = (0..rays.len())
+        .into_par_iter()
+        .map(|i| {
+            (exact_all || native[i] != embree[i]).then(|| {
+                let r = rays.get(i);
+                let want = referee.answer(&r);
+                (
+                    referee.occlusion_verdict(&r, native[i], &want),
+                    referee.occlusion_verdict(&r, embree[i], &want),
+                    want.is_hit(),
+                )
+            })
+        })
+        .collect();
+    for (i, v) in verdicts.into_iter().enumerate() {
+        o.native_only += (native[i] && !embree[i]) as usize;
+        o.embree_only += (!native[i] && embree[i]) as usize;
+        if let Some((vn, ve, hit)) = v {
+            for (j, v, b) in [
+                (&mut o.native, vn, native[i]),
+                (&mut o.embree, ve, embree[i]),
+            ] {
+                j.add(v);
+                if v == Verdict::Wrong && j.wrong_rays.len() < 5 {
+                    let exact = if hit { vec![0] } else { Vec::new() };
+                    j.wrong_rays.push((i, (0.0, b as i32 - 1), exact, 0.0));
+                }
+            }
+        }
+    }
+    o
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::Vec3;
 
-    /// A t difference that is Embree's own error (against the f64 plane t) is excused;
-    /// the same difference from native fails twice (difference and native against f64).
-    #[test]
-    fn a_t_difference_is_charged_to_the_backend_it_comes_from() {
-        let tri = [
-            Vec3::new(-1.0, -1.0, 2.0),
-            Vec3::new(1.0, -1.0, 2.0),
-            Vec3::new(0.0, 1.0, 2.0),
-        ];
-        let rays = RayBatch::from_rays(&[Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 10.0); 4]);
-        let hit = |t| Hit {
-            t,
-            u: 0.25,
-            v: 0.5,
-            prim: 0,
-        };
-        let (mut exact, mut off) = (HitBatch::misses(4), HitBatch::misses(4));
-        for i in 0..4 {
-            exact.set(i, hit(2.0));
-            off.set(i, hit(2.0 * (1.0 + 1e-4)));
-        }
-        let th = Thresholds::default();
-        let a = compare(&rays, &[tri], &exact, &off, &th, false);
-        assert!(a.t_err_p999 > th.t_err_p999 && a.embree_t_ref_p999 > th.t_err_p999);
-        assert_eq!(a.failures(&th), Vec::<String>::new(), "Embree's own error");
-        let b = compare(&rays, &[tri], &off, &exact, &th, false);
-        assert_eq!(b.failures(&th).len(), 2, "{:?}", b.failures(&th));
+    fn tris() -> Vec<[Vec3; 3]> {
+        let p = |x, y, z| Vec3::new(x, y, z);
+        vec![
+            [p(0.0, 0.0, 2.0), p(1.0, 0.0, 2.0), p(1.0, 1.0, 2.0)],
+            [p(0.0, 0.0, 2.0), p(1.0, 1.0, 2.0), p(0.0, 1.0, 2.0)],
+            [p(-5.0, -5.0, 3.0), p(5.0, -5.0, 3.0), p(0.0, 5.0, 3.0)],
+        ]
     }
 
-    /// Both off the f64 t, on opposite sides: native within the threshold and the closer,
-    /// Embree past it. The difference (past the threshold) is Embree's; swapped, native is
-    /// past the threshold against f64 and fails.
-    #[test]
-    fn a_t_difference_beside_embree_past_the_threshold_is_embrees() {
-        let tri = [
-            Vec3::new(-1.0, -1.0, 2.0),
-            Vec3::new(1.0, -1.0, 2.0),
-            Vec3::new(0.0, 1.0, 2.0),
-        ];
-        let rays = RayBatch::from_rays(&[Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 10.0); 4]);
-        let at = |t| Hit {
+    fn hit(t: f32, prim: i32) -> Hit {
+        Hit {
             t,
             u: 0.25,
-            v: 0.5,
-            prim: 0,
-        };
-        let (mut native, mut embree) = (HitBatch::misses(4), HitBatch::misses(4));
-        for i in 0..4 {
-            native.set(i, at(2.0 * (1.0 - 8e-6)));
-            embree.set(i, at(2.0 * (1.0 + 1.2e-5)));
+            v: 0.25,
+            prim,
         }
-        let th = Thresholds::default();
-        let a = compare(&rays, &[tri], &native, &embree, &th, false);
-        assert!(a.t_err_p999 > th.t_err_p999, "{a:?}");
-        assert!(a.native_t_ref_p999 < th.t_err_p999 && a.embree_t_ref_p999 > th.t_err_p999);
+    }
+
+    /// One ray down through the lower triangle (inside, t = 2), a second exactly on the
+    /// shared edge: native right on both, Embree wrong on the first (the far triangle) and
+    /// in a tie on the second. Native passes; Embree fails only when asked.
+    #[test]
+    fn each_backend_is_charged_only_its_own_error() {
+        let tris = tris();
+        let referee = Referee::new(&tris);
+        let rays = RayBatch::from_rays(&[
+            Ray::new(Vec3::new(0.7, 0.2, 0.0), Vec3::Z, 0.0, 10.0),
+            Ray::new(Vec3::new(0.5, 0.5, 0.0), Vec3::Z, 0.0, 10.0),
+        ]);
+        let (mut n, mut e) = (HitBatch::misses(2), HitBatch::misses(2));
+        n.set(0, hit(2.0, 0));
+        e.set(0, hit(3.0, 2));
+        n.set(1, hit(2.0, 0));
+        e.set(1, hit(2.0, 1));
+        let a = compare(&rays, &referee, &n, &e, false);
+        assert_eq!((a.native.right, a.native.tie, a.native.wrong), (1, 1, 0));
+        assert_eq!((a.embree.wrong, a.embree.tie), (1, 1));
+        assert_eq!(a.exact_ties, 1);
+        let b = Bounds::default();
         assert!(
-            a.embree_t_ref_p999 < 2.0 * a.native_t_ref_p999,
-            "not the 2x case"
+            a.failures(&b, false).is_empty(),
+            "{:?}",
+            a.failures(&b, false)
         );
-        assert_eq!(a.failures(&th), Vec::<String>::new());
-        let b = compare(&rays, &[tri], &embree, &native, &th, false);
-        assert!(
-            !b.failures(&th).is_empty(),
-            "native past the threshold fails"
-        );
+        assert_eq!(a.failures(&b, true).len(), 1);
+        // Swapped: native is the one that is wrong.
+        let a = compare(&rays, &referee, &e, &n, false);
+        assert_eq!(a.failures(&b, false).len(), 1);
+    }
+
+    /// t is counted in ulps of the exact t (2.0 exactly, then 3 and 40 floats above it) and
+    /// as the hit point's distance from the exact plane in ulps of the neighbourhood.
+    #[test]
+    fn t_errors_are_counted_in_ulps_of_the_exact_t() {
+        let tris = tris();
+        let referee = Referee::new(&tris);
+        let rays =
+            RayBatch::from_rays(&[Ray::new(Vec3::new(0.7, 0.2, 0.0), Vec3::Z, 0.0, 10.0); 3]);
+        let up = |k: u32| f32::from_bits(2.0f32.to_bits() + k);
+        let (mut n, mut e) = (HitBatch::misses(3), HitBatch::misses(3));
+        for (i, k) in [0, 3, 40].into_iter().enumerate() {
+            n.set(i, hit(up(k), 0));
+            e.set(i, hit(2.0, 0));
+        }
+        let a = compare(&rays, &referee, &n, &e, false);
+        assert_eq!((a.native.t_ulps_max, a.embree.t_ulps_max), (40, 0));
+        // Straight down onto z = 2 from z = 0: 40 ulps of t (2⁻²² each) off the plane, and
+        // the neighbourhood's size is 2 (2⁻²⁴ of it is 2⁻²³): 80 of its ulps.
+        assert_eq!(a.native.plane_ulps_max, 80.0);
+        let f = a.failures(&Bounds::default(), false);
+        assert!(f.iter().any(|m| m.contains("p99.9 40 ulps")), "{f:?}");
+        assert!(f.iter().any(|m| m.contains("max 40 ulps")), "{f:?}");
+        // Judged on every ray: all right.
+        let a = compare(&rays, &referee, &n, &e, true);
+        assert_eq!((a.native.judged, a.native.right), (3, 3));
     }
 
     #[test]
-    fn counts_each_case() {
-        let rays = RayBatch::from_rays(&[Ray::new(Vec3::ZERO, Vec3::X, 0.0, 1.0); 5]);
-        let mut n = HitBatch::misses(5);
-        let mut e = HitBatch::misses(5);
-        let h = |t, p| Hit {
-            t,
-            u: 0.1,
-            v: 0.2,
-            prim: p,
-        };
-        n.set(0, h(1.0, 3));
-        e.set(0, h(1.0, 3));
-        n.set(1, h(1.0, 3));
-        e.set(2, h(2.0, 1));
-        n.set(3, h(2.0, 4));
-        e.set(3, h(2.0, 5));
-        let a = compare(&rays, &[], &n, &e, &Thresholds::default(), true);
-        assert_eq!(
-            (
-                a.both_hit,
-                a.both_miss,
-                a.native_only,
-                a.embree_only,
-                a.same_prim,
-                a.prim_ties
-            ),
-            (2, 1, 1, 1, 1, 1)
-        );
-        assert_eq!(a.first.len(), 2);
-        let f = a.failures(&Thresholds::default());
-        assert!(f.iter().any(|s| s.contains("missed natively")));
+    fn occlusion_is_judged_exactly() {
+        let tris = tris();
+        let referee = Referee::new(&tris);
+        let rays = RayBatch::from_rays(&[
+            Ray::new(Vec3::new(0.7, 0.2, 0.0), Vec3::Z, 0.0, 1.5),
+            Ray::new(Vec3::new(0.7, 0.2, 0.0), Vec3::Z, 0.0, 2.5),
+        ]);
+        let o = compare_occlusion(&rays, &referee, &[false, true], &[true, true], false);
+        assert_eq!((o.embree_only, o.native.right, o.embree.wrong), (1, 1, 1));
+        assert!(o.failures(false).is_empty());
+        assert_eq!(o.failures(true).len(), 1);
     }
 }

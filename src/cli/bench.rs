@@ -436,6 +436,11 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
             "bench --occluded times the --rays files as any-hit queries: give --rays FILE (the built-in shadow kind is timed as occlusion already)",
         ));
     }
+    if a.backend.contains(&Backend::Exact) {
+        return Err(CliError::input(
+            "bench measures the native and Embree backends; the exact referee is a reference, not a contender: trace --exact runs it",
+        ));
+    }
     if cfg.embree && !cfg!(feature = "embree") {
         return Err(CliError::input("bench: this build has no Embree backend (build with --features embree, or pass --backend native)"));
     }

@@ -89,7 +89,7 @@ pub enum Command {
 /// The backends on the command line: the library's [`Backend`].
 impl ValueEnum for Backend {
     fn value_variants<'a>() -> &'a [Self] {
-        &[Backend::Native, Backend::Embree]
+        &[Backend::Native, Backend::Embree, Backend::Exact]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
         Some(match self {
@@ -97,6 +97,9 @@ impl ValueEnum for Backend {
             Backend::Embree => {
                 PossibleValue::new("embree").help("Intel Embree 4 (a build with --features embree)")
             }
+            Backend::Exact => PossibleValue::new("exact").help(
+                "the exact referee: exact answers, t correctly rounded; slow, for small meshes and ray sets",
+            ),
         })
     }
 }

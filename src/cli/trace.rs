@@ -23,6 +23,12 @@ pub struct TraceArgs {
     /// The tracer: our native BVH and kernels, or Embree 4 (feature `embree`).
     #[arg(long, value_enum, default_value_t = Backend::Native)]
     pub backend: Backend,
+    /// Trace with the exact referee (as `--backend exact`): every hit the exact nearest
+    /// triangle (the lowest prim of an exact tie at a shared edge or vertex), its t the
+    /// exact t correctly rounded to f32, u and v rounded from exact values; occlusion
+    /// exact too. Slow: for small meshes and ray sets that are wanted exactly.
+    #[arg(long, conflicts_with = "backend")]
+    pub exact: bool,
     /// The order rays are traced in (hits always come back in file order).
     #[arg(long, value_enum, default_value_t = Order::Given)]
     pub order: Order,
@@ -72,7 +78,10 @@ pub fn read_rays_file(p: &std::path::Path) -> Result<crate::accel::RayBatch> {
     crate::read_rays(p).map_err(CliError::from)
 }
 
-pub fn cmd_trace(a: TraceArgs) -> Result<()> {
+pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
+    if a.exact {
+        a.backend = Backend::Exact;
+    }
     if a.json && crate::io::output::target(&a.output) == crate::io::output::Target::Stdout {
         return Err(CliError::input(
             "--json prints its summary on standard output, which `-o -` already takes: write the hits to a file, or drop --json",

@@ -384,15 +384,19 @@ fn ordered_tracing_answers_each_ray_in_its_own_slot() {
     );
 }
 
-/// Every native path against the independent f64 reference (`accel::testing::reference`,
-/// none of the kernels' arithmetic): the same hit or miss, t within 2⁻²⁰, the same
-/// triangle or one at the same distance, wherever the reference is not a tie. Rays from
-/// inside and outside a soup, coherent camera-like packets included (the frustum walk).
+/// Every native path against the exact referee (`check::referee`, none of the kernels'
+/// arithmetic): on every ray, each path's nearest hit is the exact answer, one of an exact
+/// tie's triangles, or the exact answer of a ray within the kernel's stated rounding bound
+/// (never wrong); its t is within 8 ulps of the exact t of its triangle on 99.9 % of the
+/// hits; occlusion likewise. Rays from inside and outside a soup, coherent camera-like
+/// packets included (the frustum walk).
 #[test]
-fn every_path_agrees_with_the_independent_f64_reference() {
-    use crate::accel::testing::{reference, Reference};
+fn every_path_agrees_with_the_exact_referee() {
+    use crate::accel::testing::{Referee, Verdict};
+    use crate::check::exact::ulps;
     let tris = soup(1500, 41);
     let acc = NativeIntersector::new(&tris, BuildQuality::default()).unwrap();
+    let referee = Referee::new(&tris);
     let mut rays = random_rays(1500, 42);
     let eye = Vec3::new(2.0, 2.5, -6.0);
     for i in 0..1024 {
@@ -418,66 +422,35 @@ fn every_path_agrees_with_the_independent_f64_reference() {
         acc.intersect_ordered(&rays, &order, &mut h, mode, coh);
         answers.push(h);
     }
-    let (mut checked, mut hits, mut ties) = (0, 0, 0);
+    let (mut right, mut hits) = (0, 0);
+    let mut t_ulps = Vec::new();
     for i in 0..rays.len() {
         let r = rays.get(i);
-        let want = reference(&tris, r.org, r.dir, r.tnear, r.tfar);
-        if want == Reference::Tie {
-            ties += 1;
-            continue;
-        }
-        checked += 1;
+        let want = referee.answer(&r);
         for h in &answers {
             let h = h.get(i);
-            match want {
-                Reference::Miss => assert!(!h.is_hit(), "ray {i}: reference misses, got {h:?}"),
-                Reference::Hit(t, k) => {
-                    hits += 1;
-                    assert!(h.is_hit(), "ray {i}: reference hits {k} at {t}, got a miss");
-                    // Along the ray, within 2⁻²⁰ of the neighbourhood's size (the hit
-                    // distance, the origin's and the triangle's largest coordinate): f32
-                    // inputs carry 2⁻²⁴ of it.
-                    let dl = r.dir.length() as f64;
-                    let tri = &tris[k];
-                    let size = [r.org, tri[0], tri[1], tri[2]]
-                        .iter()
-                        .map(|p| p.abs().max_element() as f64)
-                        .fold(t * dl, f64::max);
-                    let err = (h.t as f64 - t).abs() * dl;
-                    assert!(err <= size / (1 << 20) as f64, "ray {i}: t {} vs {t}", h.t);
-                    if h.prim as usize != k {
-                        let other = reference(
-                            &tris[h.prim as usize..=h.prim as usize],
-                            r.org,
-                            r.dir,
-                            r.tnear,
-                            r.tfar,
-                        );
-                        let same_t = match other {
-                            Reference::Hit(t2, _) => (t2 - t).abs() <= t.abs() / (1 << 20) as f64,
-                            _ => true,
-                        };
-                        assert!(same_t, "ray {i}: prim {} instead of {k}", h.prim);
-                    }
-                }
-                Reference::Tie => unreachable!(),
+            let v = referee.verdict(&r, h.prim, &want);
+            assert_ne!(v, Verdict::Wrong, "ray {i}: {h:?}, exact {want:?}");
+            right += (v == Verdict::Right) as usize;
+            if h.is_hit() {
+                hits += 1;
+                t_ulps.push(ulps(h.t, referee.t_of(&r, h.prim as usize).unwrap()));
             }
         }
-        // Occlusion over the same interval agrees with the reference too.
         let occ = acc.occluded1(&r);
-        assert_eq!(
-            occ,
-            matches!(want, Reference::Hit(..)),
-            "ray {i}: occlusion"
+        let v = referee.occlusion_verdict(&r, occ, &want);
+        assert_ne!(
+            v,
+            Verdict::Wrong,
+            "ray {i}: occlusion {occ}, exact {want:?}"
         );
     }
+    t_ulps.sort_unstable();
+    let p999 = t_ulps[t_ulps.len() * 999 / 1000];
+    assert!(p999 <= 8, "t p99.9 {p999} ulps (max {:?})", t_ulps.last());
     assert!(
-        checked > 2000 && hits > 3000,
-        "{checked} rays checked, {hits} hit checks"
-    );
-    assert!(
-        ties * 100 < rays.len(),
-        "{ties} ties: the reference decides almost every ray"
+        right * 100 >= answers.len() * rays.len() * 99 && hits > 3000,
+        "{right} right answers, {hits} hits"
     );
 }
 

@@ -448,7 +448,10 @@ mod tests {
                 std::array::from_fn(|l| l as f32 * 0.01),
             );
             // Lane 5's interval ends before the triangle: its t is clamped to 0.5.
-            let range = ([0.0; 8], std::array::from_fn(|l| if l == 5 { 0.5 } else { f32::INFINITY }));
+            let range = (
+                [0.0; 8],
+                std::array::from_fn(|l| if l == 5 { 0.5 } else { f32::INFINITY }),
+            );
             let lanes = |f: &dyn Fn(usize) -> f32| f64x8::new(std::array::from_fn(|l| f(l) as f64));
             let o = [0, 1, 2].map(|a| lanes(&|l| rays[l].0[a]));
             let d = [0, 1, 2].map(|a| lanes(&|l| rays[l].1[a]));

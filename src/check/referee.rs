@@ -1,0 +1,620 @@
+//! The exact referee: the exact answer of a ray against a triangle list ([`super::exact`]),
+//! found through a bounding-box tree of its own (it shares no code or data with the
+//! kernels), and the verdict on a backend's answer against it.
+//!
+//! A backend is **right** when it names a triangle of the exact nearest set (every
+//! triangle the ray meets, closed, at the least exact t in `[tnear, tfar]`), or misses
+//! when the exact answer does. The set has more than one triangle only when the ray meets
+//! a shared edge or vertex exactly: an exact **tie**, where any of them is right.
+//!
+//! An f32 kernel computes on rounded values, so near an edge it may answer for a ray a
+//! hair away. Its promise is the answer of a ray whose direction is within
+//! `δ = K · 2⁻²⁴ · max‖p − o‖∞ / (t · ‖d‖)` of the given one, with `K` = [`KERNEL_K`], over
+//! the vertices `p` of the triangles in question (the watertight test's shear and its
+//! edge functions round each sheared vertex by a few ulps of `‖p − o‖`), and within 4 ulps
+//! at the ends of `[tnear, tfar]`. An answer that is exact for such a nearby ray is
+//! **rounding**: the kernel's promise kept, the exact answer not met. Anything else is
+//! **wrong**. The nearby rays are tried, not proven: 16 directions on a circle of radius
+//! δ and of δ/2, each with the exact interval and with it widened and narrowed by 4 ulps.
+
+use super::exact::{self, Inside, Ratio};
+use crate::accel::Ray;
+use glam::Vec3;
+use std::cmp::Ordering;
+
+/// `K` of the kernel's promise (module doc): the bound the native backend is held to.
+pub const KERNEL_K: f64 = 16.0;
+
+/// Leaf size of the referee's tree.
+const LEAF: usize = 4;
+
+/// A node of the referee's tree: a box and either two children or a run of prims.
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    lo: [f32; 3],
+    hi: [f32; 3],
+    /// Children `left, left + 1` when `count == 0`; else prims `first..first + count`.
+    first: u32,
+    count: u32,
+}
+
+/// The exact answer to one ray.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Answer {
+    /// The triangles met at the least t, ascending; empty for a miss.
+    pub nearest: Vec<usize>,
+    /// That least t, exactly.
+    pub t: Option<Ratio>,
+    /// The meeting point is on an edge or vertex of a triangle of the set.
+    pub boundary: bool,
+}
+
+impl Answer {
+    pub fn is_hit(&self) -> bool {
+        !self.nearest.is_empty()
+    }
+    /// An exact tie: two or more triangles are met at the least t.
+    pub fn is_tie(&self) -> bool {
+        self.nearest.len() > 1
+    }
+}
+
+/// How a backend's answer stands against the exact one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    /// The exact answer (the only one).
+    Right,
+    /// One of an exact tie's triangles.
+    Tie,
+    /// Not the exact answer, but the exact answer of a ray within the kernel's bound.
+    Rounding,
+    Wrong,
+}
+
+/// The referee over one triangle list.
+pub struct Referee {
+    tris: Vec<[Vec3; 3]>,
+    nodes: Vec<Node>,
+    prims: Vec<u32>,
+}
+
+impl Referee {
+    /// Builds the tree: median splits on the longest axis of the centroids' box.
+    pub fn new(tris: &[[Vec3; 3]]) -> Referee {
+        let mut r = Referee {
+            tris: tris.to_vec(),
+            nodes: Vec::new(),
+            prims: (0..tris.len() as u32)
+                .filter(|&i| tris[i as usize].iter().all(|p| p.is_finite()))
+                .collect(),
+        };
+        let n = r.prims.len();
+        r.nodes.push(r.leaf(0, n));
+        if n > 0 {
+            r.split(0);
+        }
+        r
+    }
+
+    fn leaf(&self, first: usize, count: usize) -> Node {
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for &p in &self.prims[first..first + count] {
+            for v in &self.tris[p as usize] {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(v[k]);
+                    hi[k] = hi[k].max(v[k]);
+                }
+            }
+        }
+        Node {
+            lo,
+            hi,
+            first: first as u32,
+            count: count as u32,
+        }
+    }
+
+    /// Splits node `i` and its descendants (an explicit stack: no recursion depth limit).
+    fn split(&mut self, root: usize) {
+        let mut todo = vec![root];
+        while let Some(i) = todo.pop() {
+            let Node { first, count, .. } = self.nodes[i];
+            let (first, count) = (first as usize, count as usize);
+            if count <= LEAF {
+                continue;
+            }
+            let c = |p: u32| {
+                let t = &self.tris[p as usize];
+                (t[0] + t[1] + t[2]) / 3.0
+            };
+            let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+            for &p in &self.prims[first..first + count] {
+                lo = lo.min(c(p));
+                hi = hi.max(c(p));
+            }
+            let axis = (hi - lo).max_position();
+            let mid = count / 2;
+            let tris = &self.tris;
+            let cen = |p: &u32| {
+                let t = &tris[*p as usize];
+                (t[0][axis] + t[1][axis] + t[2][axis]) / 3.0
+            };
+            self.prims[first..first + count]
+                .select_nth_unstable_by(mid, |a, b| cen(a).total_cmp(&cen(b)));
+            let left = self.nodes.len();
+            let (l, r) = (self.leaf(first, mid), self.leaf(first + mid, count - mid));
+            self.nodes.push(l);
+            self.nodes.push(r);
+            self.nodes[i].first = left as u32;
+            self.nodes[i].count = 0;
+            todo.push(left);
+            todo.push(left + 1);
+        }
+    }
+
+    /// Every triangle whose box, padded by `2⁻¹⁶` of its largest coordinate (far more than
+    /// any perturbation [`Referee::verdict`] tries), the ray's segment crosses, by an f64
+    /// slab test widened likewise: a superset of the triangles any nearby ray can meet.
+    fn candidates(&self, r: &Ray, out: &mut Vec<usize>) {
+        out.clear();
+        if self.prims.is_empty() {
+            return;
+        }
+        let o = r.org.as_dvec3().to_array();
+        let d = r.dir.as_dvec3().to_array();
+        let (t0, t1) = (r.tnear as f64 * (1.0 - 1e-6), r.tfar as f64 * (1.0 + 1e-6));
+        let hits = |n: &Node| {
+            let mut lo = t0;
+            let mut hi = t1;
+            for k in 0..3 {
+                let m = (n.lo[k].abs().max(n.hi[k].abs()) as f64).max(o[k].abs());
+                let pad = m * (1.0 / 65536.0) + f64::MIN_POSITIVE;
+                let (a, b) = (n.lo[k] as f64 - pad, n.hi[k] as f64 + pad);
+                if d[k] == 0.0 {
+                    if o[k] < a || o[k] > b {
+                        return false;
+                    }
+                    continue;
+                }
+                let (mut ta, mut tb) = ((a - o[k]) / d[k], (b - o[k]) / d[k]);
+                if ta > tb {
+                    std::mem::swap(&mut ta, &mut tb);
+                }
+                lo = lo.max(ta * (1.0 - 1e-9) - 1e-300);
+                hi = hi.min(tb * (1.0 + 1e-9) + 1e-300);
+                if lo > hi {
+                    return false;
+                }
+            }
+            true
+        };
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let n = &self.nodes[i];
+            if !hits(n) {
+                continue;
+            }
+            if n.count == 0 {
+                stack.push(n.first as usize);
+                stack.push(n.first as usize + 1);
+            } else {
+                let s = n.first as usize;
+                out.extend(
+                    self.prims[s..s + n.count as usize]
+                        .iter()
+                        .map(|&p| p as usize),
+                );
+            }
+        }
+    }
+
+    /// The exact answer over `cands` for a ray `(o, d)` on `[tnear, tfar]`.
+    fn nearest_among(&self, cands: &[usize], o: Vec3, d: Vec3, tnear: f32, tfar: f32) -> Answer {
+        let mut best: Option<Ratio> = None;
+        let mut set: Vec<usize> = Vec::new();
+        let mut boundary = false;
+        for &k in cands {
+            let h = exact::test(o, d, &self.tris[k]);
+            let Some(t) = h.t else { continue };
+            if h.inside == Inside::Outside
+                || t.cmp_f32(tnear) == Ordering::Less
+                || t.cmp_f32(tfar) == Ordering::Greater
+            {
+                continue;
+            }
+            let ord = best.as_ref().map_or(Ordering::Less, |b| t.cmp_exact(b));
+            if ord == Ordering::Less {
+                best = Some(t);
+                set.clear();
+                boundary = false;
+            }
+            if ord != Ordering::Greater {
+                set.push(k);
+                boundary |= h.inside == Inside::Boundary;
+            }
+        }
+        set.sort_unstable();
+        Answer {
+            nearest: set,
+            t: best,
+            boundary,
+        }
+    }
+
+    /// The exact answer to `r` (invalid rays miss, as every backend treats them).
+    pub fn answer(&self, r: &Ray) -> Answer {
+        if !r.is_valid() {
+            return Answer {
+                nearest: Vec::new(),
+                t: None,
+                boundary: false,
+            };
+        }
+        let mut c = Vec::new();
+        self.candidates(r, &mut c);
+        self.nearest_among(&c, r.org, r.dir, r.tnear, r.tfar)
+    }
+
+    /// Whether any triangle is met on `[tnear, tfar]`, exactly.
+    pub fn occluded(&self, r: &Ray) -> bool {
+        self.answer(r).is_hit()
+    }
+
+    /// The verdict on a backend's nearest hit `prim` (negative: a miss).
+    pub fn verdict(&self, r: &Ray, prim: i32, want: &Answer) -> Verdict {
+        let ok = |a: &Answer| {
+            if prim < 0 {
+                !a.is_hit()
+            } else {
+                a.nearest.contains(&(prim as usize))
+            }
+        };
+        if ok(want) {
+            return if want.is_tie() {
+                Verdict::Tie
+            } else {
+                Verdict::Right
+            };
+        }
+        if !r.is_valid() {
+            return Verdict::Wrong;
+        }
+        // A triangle the ray meets within the bound, where the exact ray meets nothing, or
+        // at a t in front of the nearest's or within the bound behind it: a ray that near
+        // meets it, and the kernel's t may order the two either way.
+        if prim >= 0 && self.outside_ulps(r, prim as usize) <= KERNEL_K {
+            let Some(tp) = self.exact_t(r, prim as usize) else {
+                return Verdict::Wrong;
+            };
+            let Some(tm) = want.t.as_ref() else {
+                return Verdict::Rounding;
+            };
+            // The gap as a distance from the triangle's plane (a grazing ray's plane t
+            // moves by the lateral rounding over the cosine).
+            let gap = (tp.to_f64() - tm.to_f64()) * self.cos_len(r, prim as usize);
+            let ulp = f64::from(f32::EPSILON) * 0.5 * self.far(r, prim as usize);
+            if gap <= KERNEL_K * ulp {
+                return Verdict::Rounding;
+            }
+        }
+        let involved: Vec<usize> = want
+            .nearest
+            .iter()
+            .copied()
+            .chain((prim >= 0).then_some(prim as usize))
+            .collect();
+        if self.nearby(r, &involved, &ok) {
+            Verdict::Rounding
+        } else {
+            Verdict::Wrong
+        }
+    }
+
+    /// The verdict on a backend's occlusion answer.
+    pub fn occlusion_verdict(&self, r: &Ray, occluded: bool, want: &Answer) -> Verdict {
+        if occluded == want.is_hit() {
+            return Verdict::Right;
+        }
+        if !r.is_valid() {
+            return Verdict::Wrong;
+        }
+        let ok = |a: &Answer| a.is_hit() == occluded;
+        let mut c = Vec::new();
+        self.candidates(r, &mut c);
+        // Occluded where the exact ray meets nothing: some triangle within the bound, its
+        // plane met inside the interval (4 ulps of slack at its ends).
+        let within = |k: usize| {
+            let Some(t) = self.exact_t(r, k).map(|t| t.to_f64()) else {
+                return false;
+            };
+            let slack = 4.0 * f64::from(f32::EPSILON);
+            self.outside_ulps(r, k) <= KERNEL_K
+                && t >= r.tnear as f64 * (1.0 - slack)
+                && t <= r.tfar as f64 * (1.0 + slack)
+        };
+        if occluded && c.iter().any(|&k| within(k)) {
+            return Verdict::Rounding;
+        }
+        // The triangles an occluding answer may have met: those the ray passes within
+        // 2⁻¹⁰ of their size-and-distance scale (the bound is far smaller).
+        let o = r.org.as_dvec3();
+        let near = c.iter().copied().filter(|&k| {
+            let far = self.tris[k]
+                .iter()
+                .map(|p| (p.as_dvec3() - o).abs().max_element())
+                .fold(0.0, f64::max);
+            exact::test(r.org, r.dir, &self.tris[k]).margin.abs() < far / 1024.0
+        });
+        let involved: Vec<usize> = want.nearest.iter().copied().chain(near).collect();
+        if self.nearby(r, &involved, &ok) {
+            Verdict::Rounding
+        } else {
+            Verdict::Wrong
+        }
+    }
+
+    /// Whether some ray within the kernel's bound (module doc) gets an answer `ok` accepts.
+    fn nearby(&self, r: &Ray, involved: &[usize], ok: &dyn Fn(&Answer) -> bool) -> bool {
+        let mut c = Vec::new();
+        self.candidates(r, &mut c);
+        let dl = r.dir.as_dvec3().length();
+        let o = r.org.as_dvec3();
+        // δ: the largest angle any involved triangle's rounding allows.
+        let mut delta: f64 = 0.0;
+        for &k in involved {
+            let t = exact::plane_t(r.org, r.dir, &self.tris[k]).map_or(0.0, |t| t.to_f64());
+            let far = self.tris[k]
+                .iter()
+                .map(|p| (p.as_dvec3() - o).abs().max_element())
+                .fold(0.0, f64::max);
+            if t > 0.0 {
+                delta = delta.max(KERNEL_K * f64::from(f32::EPSILON) * 0.5 * far / (t * dl));
+            }
+        }
+        let d = r.dir.as_dvec3();
+        let e1 = d.any_orthonormal_vector();
+        let e2 = d.normalize().cross(e1);
+        let step = |x: f32, n: i32| {
+            if x.is_finite() && x > 0.0 {
+                f32::from_bits((x.to_bits() as i32 + n) as u32)
+            } else {
+                x
+            }
+        };
+        let intervals = [
+            (r.tnear, r.tfar),
+            (step(r.tnear, -4), step(r.tfar, 4)),
+            (step(r.tnear, 4), step(r.tfar, -4)),
+        ];
+        for (tn, tf) in intervals {
+            if ok(&self.nearest_among(&c, r.org, r.dir, tn, tf)) {
+                return true;
+            }
+            if delta == 0.0 {
+                continue;
+            }
+            for radius in [delta, 0.5 * delta] {
+                for j in 0..16 {
+                    let a = j as f64 * std::f64::consts::TAU / 16.0;
+                    let dd = d + (e1 * a.cos() + e2 * a.sin()) * (radius * dl);
+                    let dd = dd.as_vec3();
+                    if ok(&self.nearest_among(&c, r.org, dd, tn, tf)) {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
+
+    /// `max‖p − o‖∞` over `prim`'s vertices: the size the kernel's rounding is relative to.
+    fn far(&self, r: &Ray, prim: usize) -> f64 {
+        let o = r.org.as_dvec3();
+        self.tris[prim]
+            .iter()
+            .map(|p| (p.as_dvec3() - o).abs().max_element())
+            .fold(0.0, f64::max)
+    }
+
+    /// `|n · d| / |n|`: how far a unit of t moves the point `o + t·d` off `prim`'s plane.
+    fn cos_len(&self, r: &Ray, prim: usize) -> f64 {
+        let p = self.tris[prim].map(|v| v.as_dvec3());
+        let n = (p[1] - p[0]).cross(p[2] - p[0]);
+        n.dot(r.dir.as_dvec3()).abs() / n.length()
+    }
+
+    /// The exact plane t of `prim` for `r`.
+    fn exact_t(&self, r: &Ray, prim: usize) -> Option<Ratio> {
+        exact::plane_t(r.org, r.dir, self.tris.get(prim)?)
+    }
+
+    /// The distance from the hit point `o + t·d` to the exact plane of `prim`, in ulps
+    /// (`2⁻²⁴`) of `max‖p − o‖∞`: the t error a kernel that rounds each sheared vertex by a
+    /// few ulps of the neighbourhood can promise, however grazing the ray (the error along
+    /// the ray is this over the cosine of the angle to the normal).
+    pub fn plane_ulps(&self, r: &Ray, prim: usize, t: f32) -> Option<f64> {
+        let te = self.exact_t(r, prim)?.to_f64();
+        let ulp = f64::from(f32::EPSILON) * 0.5 * self.far(r, prim);
+        Some((t as f64 - te).abs() * self.cos_len(r, prim) / ulp)
+    }
+
+    /// How far `r` passes outside `prim`'s triangle (0 inside), in ulps (`2⁻²⁴`) of the
+    /// neighbourhood's size `max‖p − o‖∞`: what a wrong answer would need of rounding.
+    pub fn outside_ulps(&self, r: &Ray, prim: usize) -> f64 {
+        let Some(tri) = self.tris.get(prim) else {
+            return f64::INFINITY;
+        };
+        let far = self.far(r, prim);
+        let h = exact::test(r.org, r.dir, tri);
+        let dist = if h.inside == Inside::Outside {
+            -h.margin
+        } else {
+            0.0
+        };
+        (dist / (far * f64::from(f32::EPSILON) * 0.5)).max(0.0)
+    }
+
+    /// The exact t of `prim`'s plane for `r`, correctly rounded to f32.
+    pub fn t_of(&self, r: &Ray, prim: usize) -> Option<f32> {
+        exact::plane_t(r.org, r.dir, self.tris.get(prim)?).map(|t| t.to_f32())
+    }
+
+    /// The exact hit of `r`, as a backend reports one: the lowest prim of the nearest set,
+    /// its t correctly rounded, its barycentrics (f64, rounded); `None` for a miss.
+    pub fn hit(&self, r: &Ray) -> Option<(f32, f32, f32, i32)> {
+        let a = self.answer(r);
+        let k = *a.nearest.first()?;
+        let (u, v) = exact::barycentrics(r.org, r.dir, &self.tris[k]);
+        Some((a.t?.to_f32(), u as f32, v as f32, k as i32))
+    }
+}
+
+/// The referee as a (slow) reference tracer: `--backend exact`. Its hits are the exact
+/// answers ([`Referee::hit`]); it has no packets, so every mode traces single rays.
+impl crate::accel::Intersector for Referee {
+    fn name(&self) -> &'static str {
+        "exact"
+    }
+    fn triangle_count(&self) -> usize {
+        self.tris.len()
+    }
+    fn intersect1(&self, ray: &Ray) -> crate::accel::Hit {
+        self.hit(ray)
+            .map_or(crate::accel::Hit::MISS, |(t, u, v, prim)| {
+                crate::accel::Hit { t, u, v, prim }
+            })
+    }
+    fn occluded1(&self, ray: &Ray) -> bool {
+        self.occluded(ray)
+    }
+    fn intersect(
+        &self,
+        rays: &crate::accel::RayBatch,
+        hits: &mut crate::accel::HitBatch,
+        _: crate::accel::TraceMode,
+        _: crate::accel::Coherence,
+    ) {
+        use rayon::prelude::*;
+        let h: Vec<crate::accel::Hit> = (0..rays.len())
+            .into_par_iter()
+            .map(|i| self.intersect1(&rays.get(i)))
+            .collect();
+        hits.reset(rays.len());
+        for (i, x) in h.into_iter().enumerate() {
+            hits.set(i, x);
+        }
+    }
+    fn occluded(
+        &self,
+        rays: &crate::accel::RayBatch,
+        out: &mut Vec<bool>,
+        _: crate::accel::TraceMode,
+        _: crate::accel::Coherence,
+    ) {
+        use rayon::prelude::*;
+        *out = (0..rays.len())
+            .into_par_iter()
+            .map(|i| self.occluded1(&rays.get(i)))
+            .collect();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two triangles sharing the edge x = y of the unit square at z = 2, and a third
+    /// behind them at z = 3.
+    fn square() -> Vec<[Vec3; 3]> {
+        let p = |x, y, z| Vec3::new(x, y, z);
+        vec![
+            [p(0.0, 0.0, 2.0), p(1.0, 0.0, 2.0), p(1.0, 1.0, 2.0)],
+            [p(0.0, 0.0, 2.0), p(1.0, 1.0, 2.0), p(0.0, 1.0, 2.0)],
+            [p(-5.0, -5.0, 3.0), p(5.0, -5.0, 3.0), p(0.0, 5.0, 3.0)],
+        ]
+    }
+
+    fn down(x: f32, y: f32) -> Ray {
+        Ray::new(Vec3::new(x, y, 0.0), Vec3::Z, 0.0, f32::INFINITY)
+    }
+
+    #[test]
+    fn the_shared_edge_is_an_exact_tie_and_a_leak_is_wrong() {
+        let tris = square();
+        let r = Referee::new(&tris);
+        let ray = down(0.5, 0.5);
+        let a = r.answer(&ray);
+        assert_eq!(a.nearest, vec![0, 1]);
+        assert!(a.is_tie() && a.boundary);
+        assert_eq!(a.t.as_ref().unwrap().to_f32(), 2.0);
+        assert_eq!(r.verdict(&ray, 0, &a), Verdict::Tie);
+        assert_eq!(r.verdict(&ray, 1, &a), Verdict::Tie);
+        // Through the shared edge to the triangle behind: no nearby ray does that.
+        assert_eq!(r.verdict(&ray, 2, &a), Verdict::Wrong);
+        assert_eq!(r.verdict(&ray, -1, &a), Verdict::Wrong);
+    }
+
+    #[test]
+    fn one_ulp_off_the_edge_the_neighbour_is_rounding_and_the_far_one_wrong() {
+        let tris = square();
+        let r = Referee::new(&tris);
+        let x = 0.5 + f32::EPSILON * 0.5;
+        let ray = down(x, 0.5);
+        let a = r.answer(&ray);
+        assert_eq!(a.nearest, vec![0], "x > y: the lower triangle");
+        assert_eq!(r.verdict(&ray, 0, &a), Verdict::Right);
+        assert_eq!(r.verdict(&ray, 1, &a), Verdict::Rounding);
+        assert_eq!(r.verdict(&ray, 2, &a), Verdict::Wrong);
+        // Far inside: the neighbour is wrong too.
+        let ray = down(0.7, 0.2);
+        let a = r.answer(&ray);
+        assert_eq!(r.verdict(&ray, 1, &a), Verdict::Wrong);
+    }
+
+    /// A lone outer edge: a ray exactly on it hits (closed triangles); a miss there is
+    /// the answer of a ray a hair outside, so rounding; far outside it is right.
+    #[test]
+    fn an_outer_edge_grazed_exactly_is_hit_and_a_miss_there_is_rounding() {
+        let tris = square()[..2].to_vec();
+        let r = Referee::new(&tris);
+        let ray = down(1.0, 0.5);
+        let a = r.answer(&ray);
+        assert_eq!(a.nearest, vec![0]);
+        assert!(a.boundary && !a.is_tie());
+        assert_eq!(r.verdict(&ray, -1, &a), Verdict::Rounding);
+        let ray = down(1.5, 0.5);
+        let a = r.answer(&ray);
+        assert!(!a.is_hit());
+        assert_eq!(r.verdict(&ray, -1, &a), Verdict::Right);
+        assert_eq!(r.verdict(&ray, 0, &a), Verdict::Wrong);
+    }
+
+    /// The tree finds what a loop over every triangle finds.
+    #[test]
+    fn the_tree_answers_as_the_loop_over_every_triangle() {
+        let mut s = crate::math::rng::SplitMix(5);
+        let mut f = || s.next_f32();
+        let tris: Vec<[Vec3; 3]> = (0..500)
+            .map(|_| {
+                let c = Vec3::new(f(), f(), f()) * 10.0;
+                [
+                    c,
+                    c + Vec3::new(f(), f(), 0.0),
+                    c + Vec3::new(0.0, f(), f()),
+                ]
+            })
+            .collect();
+        let r = Referee::new(&tris);
+        let all: Vec<usize> = (0..tris.len()).collect();
+        for _ in 0..300 {
+            let o = Vec3::new(f(), f(), f()) * 12.0 - 1.0;
+            let d = Vec3::new(f(), f(), f()) - 0.5;
+            let ray = Ray::new(o, d, 0.0, f32::INFINITY);
+            assert_eq!(
+                r.answer(&ray),
+                r.nearest_among(&all, o, d, 0.0, f32::INFINITY)
+            );
+        }
+    }
+}
