@@ -6,10 +6,10 @@ use std::process::ExitCode;
 #[global_allocator]
 static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// mimalloc's `mi_option_purge_delay`, which the bindings do not name: in `mimalloc.h` (v2
-/// and v3 alike) it is the option just before `mi_option_use_numa_nodes`, which they do.
-/// The test below checks it by its default in v3's `options.c`, 1000 ms.
-const PURGE_DELAY: libmimalloc_sys::mi_option_t = libmimalloc_sys::mi_option_use_numa_nodes - 1;
+/// mimalloc's `mi_option_purge_delay`, by the name its own bindings give it (Microsoft's
+/// `mimalloc` crate, whose `sys` is generated from `mimalloc.h`); the test below checks it
+/// by its default in `options.c`, 1000 ms.
+const PURGE_DELAY: mimalloc::sys::mi_option_t = mimalloc::sys::mi_option_purge_delay;
 
 /// Makes mimalloc hand freed pages back to the system at once rather than a second later, for
 /// the commands whose peak is the BVH build (`trace`, `check`): the build's phases free and
@@ -21,9 +21,9 @@ const PURGE_DELAY: libmimalloc_sys::mi_option_t = libmimalloc_sys::mi_option_use
 fn purge_at_once() {
     // SAFETY: `mi_option_set` takes any option and value (unknown ones are ignored); it
     // only stores the value, read by mimalloc when it next schedules a purge.
-    unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, 0) };
+    unsafe { mimalloc::sys::mi_option_set(PURGE_DELAY, 0) };
     // SAFETY: as above; a read of the stored value.
-    debug_assert_eq!(unsafe { libmimalloc_sys::mi_option_get(PURGE_DELAY) }, 0);
+    debug_assert_eq!(unsafe { mimalloc::sys::mi_option_get(PURGE_DELAY) }, 0);
 }
 
 fn main() -> ExitCode {
@@ -51,9 +51,9 @@ mod tests {
             return; // the environment chose the value
         }
         // SAFETY: a read of an option's stored value.
-        assert_eq!(unsafe { libmimalloc_sys::mi_option_get(PURGE_DELAY) }, 1000);
+        assert_eq!(unsafe { mimalloc::sys::mi_option_get(PURGE_DELAY) }, 1000);
         purge_at_once();
         // SAFETY: as above.
-        assert_eq!(unsafe { libmimalloc_sys::mi_option_get(PURGE_DELAY) }, 0);
+        assert_eq!(unsafe { mimalloc::sys::mi_option_get(PURGE_DELAY) }, 0);
     }
 }
