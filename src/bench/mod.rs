@@ -15,7 +15,7 @@ pub mod jobs;
 pub mod plot;
 pub mod report;
 
-use crate::accel::backends::isa::{native_isa, DeviceConfig, EmbreeIsa};
+use crate::accel::backends::isa::{native_isa, EmbreeIsa};
 use crate::accel::build::bvh::BuildQuality;
 use crate::accel::{Coherence, Intersector, NativeIntersector, RayBatch, TraceMode};
 use crate::rays::{make_rays, RayKind};
@@ -247,6 +247,7 @@ fn embree_scenes(
     isa: &mut Isa,
 ) -> Result<Named, BenchError> {
     use crate::accel::backends::embree::{EmbreeAt, EmbreeIntersector, SceneFlags};
+    use crate::accel::backends::isa::DeviceConfig;
     let device = |threads| DeviceConfig {
         threads,
         max_isa: cfg.embree_isa,
