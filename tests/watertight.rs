@@ -38,7 +38,9 @@ fn assert_no_leak(name: &str, scene: &packtrace::scene::Scene, n: usize) {
     let tris = scene.triangles();
     let acc = NativeIntersector::new(&tris, BuildQuality::Medium).unwrap();
     let referee = packtrace::check::referee::Referee::new(&tris);
-    let exact: Vec<_> = (0..rays.len()).map(|i| referee.answer(&rays.get(i))).collect();
+    let exact: Vec<_> = (0..rays.len())
+        .map(|i| referee.answer(&rays.get(i)))
+        .collect();
     assert!(
         exact.iter().all(|a| a.is_hit()),
         "{name}: every edge/vertex ray meets the closed surface exactly"
