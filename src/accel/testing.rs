@@ -15,5 +15,3 @@ pub fn soup(n: usize, seed: u64, extent: f32, size: f32) -> Vec<[Vec3; 3]> {
         })
         .collect()
 }
-
-pub use crate::check::referee::{Referee, Verdict};

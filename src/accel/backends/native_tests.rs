@@ -392,8 +392,8 @@ fn ordered_tracing_answers_each_ray_in_its_own_slot() {
 /// packets included (the frustum walk).
 #[test]
 fn every_path_agrees_with_the_exact_referee() {
-    use crate::accel::testing::{Referee, Verdict};
     use crate::check::exact::ulps;
+    use crate::check::referee::{Referee, Verdict};
     let tris = soup(1500, 41);
     let acc = NativeIntersector::new(&tris, BuildQuality::default()).unwrap();
     let referee = Referee::new(&tris);
