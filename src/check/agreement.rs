@@ -441,14 +441,7 @@ mod tests {
     use super::*;
     use glam::Vec3;
 
-    fn tris() -> Vec<[Vec3; 3]> {
-        let p = |x, y, z| Vec3::new(x, y, z);
-        vec![
-            [p(0.0, 0.0, 2.0), p(1.0, 0.0, 2.0), p(1.0, 1.0, 2.0)],
-            [p(0.0, 0.0, 2.0), p(1.0, 1.0, 2.0), p(0.0, 1.0, 2.0)],
-            [p(-5.0, -5.0, 3.0), p(5.0, -5.0, 3.0), p(0.0, 5.0, 3.0)],
-        ]
-    }
+    use crate::check::referee::tests::square as tris;
 
     fn hit(t: f32, prim: i32) -> Hit {
         Hit {

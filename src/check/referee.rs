@@ -391,12 +391,12 @@ impl crate::accel::Intersector for Referee {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Two triangles sharing the edge x = y of the unit square at z = 2, and a third
-    /// behind them at z = 3.
-    fn square() -> Vec<[Vec3; 3]> {
+    /// behind them at z = 3 (the agreement tests use it too).
+    pub(crate) fn square() -> Vec<[Vec3; 3]> {
         let p = |x, y, z| Vec3::new(x, y, z);
         vec![
             [p(0.0, 0.0, 2.0), p(1.0, 0.0, 2.0), p(1.0, 1.0, 2.0)],
