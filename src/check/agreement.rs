@@ -131,6 +131,10 @@ pub struct Disagreement {
     pub embree: (f32, f32, f32, i32),
     pub native_verdict: Verdict,
     pub embree_verdict: Verdict,
+    /// The exact answer: the triangles met at the least t (more than one: an exact tie at
+    /// a shared edge or vertex; none: a miss), and that t correctly rounded.
+    pub exact_prims: Vec<usize>,
+    pub exact_t: Option<f32>,
 }
 
 /// Counts, the two backends' differences (information) and each one's exact verdicts.
@@ -223,9 +227,13 @@ impl Key for f64 {
 /// One hit's errors against the exact t of its triangle: t ulps, relative, plane ulps.
 type TErr = (u64, f64, f64);
 
-/// What the referee says of one ray: each backend's verdict (None: not judged, the two
-/// agree) and each one's t errors against its own prim's exact t.
-type RayJudgement = (Option<(Verdict, Verdict, Vec<usize>)>, [Option<TErr>; 2]);
+/// The referee's word on one judged ray: each backend's verdict, the exact nearest set and
+/// its t correctly rounded.
+type Judgement = (Verdict, Verdict, Vec<usize>, Option<f32>);
+
+/// What the referee says of one ray: its [`Judgement`] (None: not judged, the two agree)
+/// and each backend's t errors against its own prim's exact t.
+type RayJudgement = (Option<Judgement>, [Option<TErr>; 2]);
 
 fn judge_ray(referee: &Referee, r: &Ray, n: &Hit, e: &Hit, exact_all: bool) -> RayJudgement {
     let agree = n.is_hit() == e.is_hit() && (!n.is_hit() || n.prim == e.prim);
@@ -235,6 +243,7 @@ fn judge_ray(referee: &Referee, r: &Ray, n: &Hit, e: &Hit, exact_all: bool) -> R
             referee.verdict(r, n.prim, &want),
             referee.verdict(r, e.prim, &want),
             want.nearest,
+            want.t.map(|t| t.to_f32()),
         )
     });
     let t_err = |h: &Hit| -> Option<TErr> {
@@ -312,7 +321,7 @@ pub fn compare(
                 t[k].2.push(*plane);
             }
         }
-        if let Some((vn, ve, nearest)) = verdicts {
+        if let Some((vn, ve, nearest, exact_t)) = verdicts {
             if n.is_hit() && e.is_hit() && n.prim != e.prim && nearest.len() > 1 {
                 a.exact_ties += 1;
             }
@@ -337,6 +346,8 @@ pub fn compare(
                     embree: rec(&e),
                     native_verdict: vn,
                     embree_verdict: ve,
+                    exact_prims: nearest.clone(),
+                    exact_t,
                 });
             }
         }

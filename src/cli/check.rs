@@ -267,8 +267,15 @@ fn print_set(
     );
     for d in ag.first.iter().take(3) {
         println!(
-            "            ray {} {:?}: native {:?} ({:?}), embree {:?} ({:?})",
-            d.index, d.ray, d.native, d.native_verdict, d.embree, d.embree_verdict
+            "            ray {} {:?}: native {:?} ({:?}), embree {:?} ({:?}); exact: prims {:?} at t {:?}",
+            d.index,
+            d.ray,
+            d.native,
+            d.native_verdict,
+            d.embree,
+            d.embree_verdict,
+            d.exact_prims,
+            d.exact_t
         );
     }
     if !fails.is_empty() {
