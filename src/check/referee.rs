@@ -174,7 +174,9 @@ impl Referee {
             .copied()
             .chain((prim >= 0).then_some(prim as usize))
             .collect();
-        if self.nearby(r, &involved, &ok) {
+        let mut c = Vec::new();
+        self.candidates(r, &mut c);
+        if self.nearby(r, &c, &involved, &ok) {
             Verdict::Rounding
         } else {
             Verdict::Wrong
@@ -208,36 +210,32 @@ impl Referee {
         }
         // The triangles an occluding answer may have met: those the ray passes within
         // 2⁻¹⁰ of their size-and-distance scale (the bound is far smaller).
-        let o = r.org.as_dvec3();
         let near = c.iter().copied().filter(|&k| {
-            let far = self.tris[k]
-                .iter()
-                .map(|p| (p.as_dvec3() - o).abs().max_element())
-                .fold(0.0, f64::max);
-            exact::test(r.org, r.dir, &self.tris[k]).margin.abs() < far / 1024.0
+            exact::test(r.org, r.dir, &self.tris[k]).margin.abs() < self.far(r, k) / 1024.0
         });
         let involved: Vec<usize> = want.nearest.iter().copied().chain(near).collect();
-        if self.nearby(r, &involved, &ok) {
+        if self.nearby(r, &c, &involved, &ok) {
             Verdict::Rounding
         } else {
             Verdict::Wrong
         }
     }
 
-    /// Whether some ray within the kernel's bound (module doc) gets an answer `ok` accepts.
-    fn nearby(&self, r: &Ray, involved: &[usize], ok: &dyn Fn(&Answer) -> bool) -> bool {
-        let mut c = Vec::new();
-        self.candidates(r, &mut c);
+    /// Whether some ray within the kernel's bound (module doc) gets an answer `ok` accepts,
+    /// over the candidates `c` of `r` (a superset of what any such ray can meet).
+    fn nearby(
+        &self,
+        r: &Ray,
+        c: &[usize],
+        involved: &[usize],
+        ok: &dyn Fn(&Answer) -> bool,
+    ) -> bool {
         let dl = r.dir.as_dvec3().length();
-        let o = r.org.as_dvec3();
         // δ: the largest angle any involved triangle's rounding allows.
         let mut delta: f64 = 0.0;
         for &k in involved {
-            let t = exact::plane_t(r.org, r.dir, &self.tris[k]).map_or(0.0, |t| t.to_f64());
-            let far = self.tris[k]
-                .iter()
-                .map(|p| (p.as_dvec3() - o).abs().max_element())
-                .fold(0.0, f64::max);
+            let t = self.exact_t(r, k).map_or(0.0, |t| t.to_f64());
+            let far = self.far(r, k);
             if t > 0.0 {
                 delta = delta.max(KERNEL_K * f64::from(f32::EPSILON) * 0.5 * far / (t * dl));
             }
@@ -258,7 +256,7 @@ impl Referee {
             (step(r.tnear, 4), step(r.tfar, -4)),
         ];
         for (tn, tf) in intervals {
-            if ok(&self.nearest_among(&c, r.org, r.dir, tn, tf)) {
+            if ok(&self.nearest_among(c, r.org, r.dir, tn, tf)) {
                 return true;
             }
             if delta == 0.0 {
@@ -269,7 +267,7 @@ impl Referee {
                     let a = j as f64 * std::f64::consts::TAU / 16.0;
                     let dd = d + (e1 * a.cos() + e2 * a.sin()) * (radius * dl);
                     let dd = dd.as_vec3();
-                    if ok(&self.nearest_among(&c, r.org, dd, tn, tf)) {
+                    if ok(&self.nearest_among(c, r.org, dd, tn, tf)) {
                         return true;
                     }
                 }
