@@ -62,3 +62,18 @@ pub fn cpu_seconds() -> Option<f64> {
     let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     (rc == 0).then(|| secs(u.ru_utime) + secs(u.ru_stime))
 }
+
+/// The process's peak resident memory so far, in bytes (`getrusage`'s `ru_maxrss`, which
+/// never falls), or 0 where the call fails.
+pub fn peak_resident_bytes() -> u64 {
+    // SAFETY: as in `cpu_seconds`: one `rusage` written into a zeroed struct.
+    let (rc, u) = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        (libc::getrusage(libc::RUSAGE_SELF, &mut u), u)
+    };
+    if rc == 0 {
+        u.ru_maxrss.max(0) as u64 * 1024
+    } else {
+        0
+    }
+}

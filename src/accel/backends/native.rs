@@ -1,6 +1,7 @@
 //! The native backend: our BVH, single-ray and packet kernels behind [`Intersector`].
 
 use crate::accel::build::bvh::{BuildError, BuildQuality, Bvh};
+use crate::accel::build::phases::Phase;
 use crate::accel::build::source::Triangles;
 use crate::accel::build::wide::{collapse_mapped, WideNode};
 use crate::accel::stats::{Counters, NoStats, Stats};
@@ -48,7 +49,7 @@ impl NativeIntersector {
     pub fn from_bvh(mut bvh: Bvh, count: usize) -> Self {
         let start = std::time::Instant::now();
         let (wide, wide_of) = collapse_mapped(&bvh);
-        bvh.phases.wide = start.elapsed();
+        bvh.phases.add(Phase::Wide, start.elapsed());
         let r = &bvh.nodes[0];
         let scale = (0..3)
             .map(|a| r.max[a] - r.min[a])
@@ -61,6 +62,23 @@ impl NativeIntersector {
             count,
             scale,
         }
+    }
+
+    /// Bytes of each structure the tracer holds, by name: the BVH2 nodes (packets), the
+    /// triangle blocks (one 8-row block per leaf, padded) with their prim ids, the 8-wide
+    /// nodes (single rays) and the BVH2-to-wide map (the packets' hand-over).
+    pub fn memory(&self) -> [(&'static str, usize); 4] {
+        use std::mem::size_of_val;
+        let t = &self.bvh.tris;
+        [
+            ("bvh2_nodes", size_of_val(&self.bvh.nodes[..])),
+            (
+                "triangle_blocks",
+                size_of_val(&t.blocks[..]) + size_of_val(&t.prim[..]),
+            ),
+            ("wide_nodes", size_of_val(&self.wide[..])),
+            ("wide_map", size_of_val(&self.wide_of[..])),
+        ]
     }
 
     /// Nearest hits of a batch with any counter sink (see [`Counters`]).

@@ -11,8 +11,9 @@ use super::median::median_build;
 use super::nodes::{laid_out, node_of, EMPTY_BOX};
 pub use super::nodes::{Node, Nodes, MAX_DEPTH};
 pub use super::obvhs_tree::MAX_PART;
-use super::obvhs_tree::{obvhs_tree, part_tree};
+use super::obvhs_tree::{obvhs_tree, part_tree, PartBuffers};
 pub use super::phases::BuildPhases;
+use super::phases::Phase;
 pub use super::quality::BuildQuality;
 use super::source::Triangles;
 
@@ -82,7 +83,7 @@ impl Bvh {
         max_part: usize,
     ) -> Result<Bvh, BuildError> {
         let start = Instant::now();
-        let mut phases = BuildPhases::default();
+        let mut phases = BuildPhases::start();
         let mut keep: Vec<u32> = (0..tris.len() as u32)
             .into_par_iter()
             .filter(|&i| {
@@ -90,7 +91,7 @@ impl Bvh {
                 t.iter().all(|p| p.is_finite()) && has_area(t)
             })
             .collect();
-        phases.filter = start.elapsed();
+        phases.add(Phase::Filter, start.elapsed());
         if keep.is_empty() {
             let (nodes, _, _) = laid_out(&[EMPTY_BOX]).expect("a lone root is one level");
             return Ok(Bvh {
@@ -103,6 +104,7 @@ impl Bvh {
         }
         let (nodes, mut order) = match quality.collapse_cost() {
             Some(cost) => {
+                let mut buf = PartBuffers::for_parts(keep.len().min(max_part));
                 let (mut nodes, mut order) =
                     (vec![Node::default()], Vec::with_capacity(keep.len()));
                 nodes[0] = part_tree(
@@ -110,7 +112,7 @@ impl Bvh {
                     &mut keep,
                     (quality, cost, max_part),
                     (&mut nodes, &mut order),
-                    &mut phases,
+                    (&mut phases, &mut buf),
                 );
                 (nodes, order)
             }
@@ -123,7 +125,7 @@ impl Bvh {
                     .map(|&p| keep[p as usize])
                     .collect();
                 let nodes = b.nodes.iter().map(node_of).collect();
-                phases.layout += tc.elapsed();
+                phases.add(Phase::Layout, tc.elapsed());
                 (nodes, order)
             }
         };
@@ -138,14 +140,14 @@ impl Bvh {
                 laid_out(&median).map_err(BuildError::TooDeep)?
             }
         };
-        phases.layout += tl.elapsed();
+        phases.add(Phase::Layout, tl.elapsed());
         let tb = Instant::now();
         let leaves: Vec<&[u32]> = leaves
             .iter()
             .map(|&(first, count)| &order[first as usize..(first + count) as usize])
             .collect();
         let soa = TriangleSoa::from_leaves(tris, &leaves);
-        phases.blocks = tb.elapsed();
+        phases.add(Phase::Blocks, tb.elapsed());
         Ok(Bvh {
             nodes,
             tris: soa,

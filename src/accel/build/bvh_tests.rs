@@ -113,6 +113,20 @@ fn build_phases_partition_the_build_time() {
         ]
     );
     assert!(cut.phases.line().starts_with("build phases: filter "));
+    // The memory record: every phase that ran saw the peak, which never falls, and the
+    // phases' rises add up to the build's whole rise of it.
+    let m = &cut.phases;
+    assert!(m.peak_start > 0, "getrusage gives the peak on Linux");
+    for (k, &(name, _)) in m.seconds().iter().enumerate().take(6) {
+        assert!(m.peak_after[k] >= m.peak_start, "{name}: {m:?}");
+    }
+    assert_eq!(m.peak_after[6], 0, "a bare Bvh has no wide phase");
+    let rise: u64 = m.peak_growth().iter().map(|&(_, b)| b).sum();
+    assert_eq!(rise, m.peak() - m.peak_start);
+    assert!(m
+        .memory_line()
+        .starts_with("build memory (peak resident, MB): "));
+    assert_eq!(m.memory_json()["growth_mb"].as_object().unwrap().len(), 7);
 }
 
 /// Our one-pass leaf collapse gives the tree obvhs' own collapser gives: the same
@@ -302,15 +316,24 @@ fn sibling_pairs_share_a_cache_line() {
 #[test]
 fn build_is_deterministic_across_thread_counts() {
     let tris = soup(20_000);
-    let build = |t: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .unwrap()
-            .install(|| Bvh::build(&tris, BuildQuality::Medium).unwrap())
-    };
-    let (a, b, c) = (build(1), build(2), build(2));
-    for o in [&b, &c] {
+    // Whole, and cut into parts of at most 3000 (8 parts, built side by side on 2 and 3
+    // threads, one after another on 1).
+    for part in [MAX_PART, 3000] {
+        let build = |t: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| Bvh::build_in_parts(&tris, BuildQuality::Medium, part).unwrap())
+        };
+        let (a, b, c) = (build(1), build(2), build(3));
+        same_tree(&a, &[&b, &c]);
+    }
+}
+
+/// Asserts the trees `others` are `a`, node for node and row for row.
+fn same_tree(a: &Bvh, others: &[&Bvh]) {
+    for o in others {
         assert_eq!(a.tris.prim, o.tris.prim);
         assert_eq!(a.nodes.len(), o.nodes.len());
         assert!(a

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use super::collapse::{append_part, collapse_leaves};
 use super::nodes::Node;
-use super::phases::BuildPhases;
+use super::phases::{BuildPhases, Phase};
 use super::quality::BuildQuality;
 
 /// The obvhs tree over the kept triangles: for the presets of [`BuildQuality::collapse_cost`],
@@ -24,49 +24,90 @@ pub(crate) fn obvhs_tree<T: Triangles + ?Sized>(
     quality: BuildQuality,
     phases: &mut BuildPhases,
 ) -> Bvh2 {
-    let start = Instant::now();
-    let p = quality.params();
-    let corner = |i: u32| tris.tri(i as usize).map(Vec3A::from);
     if quality.collapse_cost().is_none() {
+        let start = Instant::now();
         let input: Vec<Triangle> = keep
             .par_iter()
             .map(|&i| {
-                let [v0, v1, v2] = corner(i);
+                let [v0, v1, v2] = tris.tri(i as usize).map(Vec3A::from);
                 Triangle { v0, v1, v2 }
             })
             .collect();
         let mut core = Duration::ZERO;
-        let b = build_bvh2_from_tris(&input, p, &mut core);
-        phases.ploc += start.elapsed();
+        let b = build_bvh2_from_tris(&input, quality.params(), &mut core);
+        phases.add(Phase::Ploc, start.elapsed());
         return b;
     }
+    let mut buf = PartBuffers::for_parts(keep.len());
+    ploc_tree(tris, keep, quality, phases, &mut buf);
+    buf.tree
+}
+
+/// What one part's obvhs build allocates, kept for the next part: the boxes, PLOC's node
+/// lists and Morton codes, the tree and the reinsertion optimiser's lists. A cut build
+/// faults these pages in once, for its first part, instead of once per part.
+pub(crate) struct PartBuffers {
+    boxes: Vec<Aabb>,
+    ploc: PlocBuilder,
+    tree: Bvh2,
+    reinsertion: ReinsertionOptimizer,
+}
+
+impl PartBuffers {
+    /// Buffers for parts of up to `n` triangles, allocated zeroed (so their pages are
+    /// faulted in as PLOC first writes them, not all up front).
+    pub(crate) fn for_parts(n: usize) -> Self {
+        PartBuffers {
+            boxes: Vec::with_capacity(n),
+            ploc: PlocBuilder::with_capacity(n),
+            tree: Bvh2::zeroed(n),
+            reinsertion: ReinsertionOptimizer::default(),
+        }
+    }
+}
+
+/// PLOC over the boxes of `keep`'s triangles, then reinsertion, into `buf.tree` (leaves of
+/// one triangle, primitive indices counting into `keep`).
+fn ploc_tree<'b, T: Triangles + ?Sized>(
+    tris: &T,
+    keep: &[u32],
+    quality: BuildQuality,
+    phases: &mut BuildPhases,
+    buf: &'b mut PartBuffers,
+) -> &'b Bvh2 {
+    let start = Instant::now();
+    let p = quality.params();
     // Boxes, not triangles: PLOC reads nothing else, and they take 32 bytes, not 48.
-    let boxes: Vec<Aabb> = keep
-        .par_iter()
-        .map(|&i| Aabb::from_points(&corner(i)))
-        .collect();
-    let mut b = PlocBuilder::with_capacity(boxes.len()).build(
+    buf.boxes.clear();
+    buf.boxes.par_extend(
+        keep.par_iter()
+            .map(|&i| Aabb::from_points(&tris.tri(i as usize).map(Vec3A::from))),
+    );
+    buf.ploc.build_with_bvh(
+        &mut buf.tree,
         p.ploc_search_distance,
-        &boxes,
-        (0..boxes.len() as u32).collect(),
+        &buf.boxes,
+        (0..keep.len() as u32).collect(),
         p.sort_precision,
         p.search_depth_threshold,
     );
-    drop(boxes);
-    phases.ploc += start.elapsed();
+    phases.add(Phase::Ploc, start.elapsed());
     let tr = Instant::now();
-    ReinsertionOptimizer::default().run(&mut b, p.reinsertion_batch_ratio, None);
-    phases.reinsertion += tr.elapsed();
-    b
+    buf.reinsertion
+        .run(&mut buf.tree, p.reinsertion_batch_ratio, None);
+    phases.add(Phase::Reinsertion, tr.elapsed());
+    &buf.tree
 }
 
-/// Most triangles one obvhs build takes at a time. PLOC holds about 180 bytes per
+/// Most triangles one obvhs build takes at a time: 2¹⁷. PLOC holds about 180 bytes per
 /// triangle while it runs (boxes, two node lists, Morton codes, the tree), so a larger
-/// input is first cut into parts of at most this many at centroid medians, each part built
-/// and collapsed on its own, and the parts joined under median nodes: at 4.2 M triangles
-/// four parts of 1.05 M. Inputs up to this size (the 1 M-triangle build among them) are one
-/// part, the tree obvhs alone would give.
-pub const MAX_PART: usize = 1 << 21;
+/// input is first cut into parts of at most this many by binned SAH cuts ([`split_part`]),
+/// each part built and collapsed on its own (two at once on two threads), and the parts
+/// joined under the cut nodes: at 262 k triangles two parts, at 1 M eight. The working
+/// set is then about 24 MB per part being built, not 180 bytes per triangle of the
+/// input. `trace --threads 1`, peak resident (docs/PERFORMANCE.md, "Memory"): 262 k
+/// triangles 71 → 44 MB, 1 M 222 → 125 MB; SAH cost 41.22 → 41.14 and 44.83 → 45.32.
+pub const MAX_PART: usize = 1 << 17;
 
 /// The tree over `keep` (permuted in place) for a preset with a leaf collapse (`preset`:
 /// the quality, its [`BuildQuality::collapse_cost`] and the part size, [`MAX_PART`]):
@@ -78,25 +119,30 @@ pub(crate) fn part_tree<T: Triangles + ?Sized>(
     keep: &mut [u32],
     preset: (BuildQuality, f32, usize),
     (out, order): (&mut Vec<Node>, &mut Vec<u32>),
-    phases: &mut BuildPhases,
+    (phases, buf): (&mut BuildPhases, &mut PartBuffers),
 ) -> Node {
     let (quality, cost, max_part) = preset;
     if keep.len() <= max_part {
-        let tree = obvhs_tree(tris, keep, quality, phases);
+        let tree = ploc_tree(tris, keep, quality, phases, buf);
         let tc = Instant::now();
-        let (nodes, part) = collapse_leaves(&tree, keep, cost);
-        drop(tree);
-        phases.leaf_collapse += tc.elapsed();
+        let (nodes, part) = collapse_leaves(tree, keep, cost);
+        phases.add(Phase::LeafCollapse, tc.elapsed());
         return append_part(out, order, &nodes, &part);
     }
     let ts = Instant::now();
     let mid = split_part(tris, keep);
-    phases.ploc += ts.elapsed();
+    phases.add(Phase::Ploc, ts.elapsed());
     let (left, right) = keep.split_at_mut(mid);
     let pair = out.len();
     out.extend([Node::default(); 2]);
-    let l = part_tree(tris, left, preset, (&mut *out, &mut *order), phases);
-    let r = part_tree(tris, right, preset, (&mut *out, &mut *order), phases);
+    let l = part_tree(
+        tris,
+        left,
+        preset,
+        (&mut *out, &mut *order),
+        (&mut *phases, &mut *buf),
+    );
+    let r = part_tree(tris, right, preset, (&mut *out, &mut *order), (phases, buf));
     (out[pair], out[pair + 1]) = (l, r);
     Node {
         min: Vec3::from(l.min).min(Vec3::from(r.min)).to_array(),
@@ -126,16 +172,17 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32]) -> u
             (lo.min(c), hi.max(c))
         });
     let scale = Vec3::splat(BINS as f32) / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
-    let bin = |i: u32, axis: usize| {
-        (((centroid(i)[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1)
-    };
-    // Per axis and bin: triangle count and box.
+    let bin_of =
+        |c: Vec3, axis: usize| (((c[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1);
+    let bin = |i: u32, axis: usize| bin_of(centroid(i), axis);
+    // Per axis and bin: triangle count and box (each triangle read once).
     let mut bins = [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
     for &i in keep.iter() {
         let t = &tris.tri(i as usize);
         let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+        let c = (t[0] + t[1] + t[2]) / 3.0;
         for (axis, bins) in bins.iter_mut().enumerate() {
-            let b = &mut bins[bin(i, axis)];
+            let b = &mut bins[bin_of(c, axis)];
             *b = (b.0 + 1, b.1.min(tlo), b.2.max(thi));
         }
     }
