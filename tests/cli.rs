@@ -100,7 +100,7 @@ fn export_writes_the_traced_triangles_and_reloads_bit_exactly() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let s = packtrace::scene::load(&scene, &Default::default()).unwrap();
-    let m = packtrace::scene::load_obj(&obj).unwrap();
+    let m = packtrace::scene::load_obj(&obj, true).unwrap();
     assert_eq!(m.tris.len(), s.mesh.tris.len());
     for i in 0..m.tris.len() {
         assert_eq!(m.triangle(i), s.mesh.triangle(i));
@@ -213,7 +213,7 @@ fn trace_writes_hits_in_input_order_for_given_and_sorted() {
     );
     // Check against brute force.
     let rb = packtrace::io::npy::read_rays(&std::fs::read(&rays).unwrap()).unwrap();
-    let mesh = packtrace::scene::load_obj(&obj).unwrap();
+    let mesh = packtrace::scene::load_obj(&obj, true).unwrap();
     let mut hits = 0;
     for i in 0..rb.len() {
         let r = rb.get(i);

@@ -102,7 +102,7 @@ fn spheres_never_leak() {
 fn welded_obj_torus_never_leaks() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("t.obj"), common::torus_obj(64, 24)).unwrap();
-    let m = packtrace::scene::load_obj(&dir.path().join("t.obj")).unwrap();
+    let m = packtrace::scene::load_obj(&dir.path().join("t.obj"), true).unwrap();
     let s = packtrace::scene::Scene::from_mesh(m, "torus");
     assert_no_leak("torus", &s, 30_000);
 }

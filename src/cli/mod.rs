@@ -137,6 +137,7 @@ impl LoadArgs {
             max_triangles: self.max_triangles,
             steps_override: self.steps,
             refine_all: false,
+            queries_only: false,
         }
     }
 }
@@ -288,6 +289,17 @@ pub fn load_scene(path: &Path, load: &LoadArgs) -> Result<Scene> {
 pub fn load_scene_refined(path: &Path, load: &LoadArgs, refine: bool) -> Result<Scene> {
     let limits = Limits {
         refine_all: refine,
+        ..load.limits()
+    };
+    scene::load(path, &limits).map_err(CliError::input)
+}
+
+/// Loads a scene or mesh for ray queries only (no shading normals for an OBJ), its hits
+/// refined if `refine`; errors are bad input.
+pub fn load_scene_for_queries(path: &Path, load: &LoadArgs, refine: bool) -> Result<Scene> {
+    let limits = Limits {
+        refine_all: refine,
+        queries_only: true,
         ..load.limits()
     };
     scene::load(path, &limits).map_err(CliError::input)

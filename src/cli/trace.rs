@@ -1,7 +1,7 @@
 //! `packtrace trace`: a ray file through either backend, nearest hits or occlusion, in
 //! chunks on all cores, each chunk's coherence hint decided from its own rays.
 
-use super::{check_output_dir, load_scene_refined, write_output, CliError, LoadArgs, Result};
+use super::{check_output_dir, load_scene_for_queries, write_output, CliError, LoadArgs, Result};
 use crate::io::npy;
 use crate::{Backend, Order, Paths, TraceOptions};
 use clap::Args;
@@ -100,7 +100,7 @@ pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
     check_output_dir(&a.output)?;
     let t0 = Instant::now();
     let cpu0 = crate::pool::cpu_seconds();
-    let mut scene = load_scene_refined(&a.input, &a.load, a.refine)?;
+    let mut scene = load_scene_for_queries(&a.input, &a.load, a.refine)?;
     // Memory: the peak is the build's. Before it, the scene gives up what tracing does not
     // read but the mesh, which the native build reads in place (no triangle list) and
     // frees before its 8-wide collapse (unless hits are refined, which reads it); the rays are read after it, into memory the build has freed. (4.2 M-triangle OBJ, 2 M rays: peak resident
@@ -215,6 +215,15 @@ pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
         }
         if let Some(p) = &phases {
             eprintln!("{}", p.line());
+            eprintln!("{}", p.memory_line());
+        }
+        if let (Some(n), true) = (tracer.native(), a.stats) {
+            let parts: Vec<String> = n
+                .memory()
+                .iter()
+                .map(|(k, b)| format!("{k} {:.1}", *b as f64 / 1e6))
+                .collect();
+            eprintln!("tracer memory (MB): {}", parts.join(", "));
         }
         if let Some(s) = &stats {
             eprintln!("{}", s.line());

@@ -171,7 +171,12 @@ pub enum ObjReadError {
 /// [`parse_obj`] of a stream, read in 1 MiB blocks: the text is never held whole (a
 /// 174 MB OBJ of 4.2 M triangles took its size again in memory while it was parsed).
 /// Bytes that are not UTF-8 are an error at their line.
-pub fn read_obj(mut r: impl std::io::Read) -> Result<TriMesh, ObjReadError> {
+pub fn read_obj(r: impl std::io::Read) -> Result<TriMesh, ObjReadError> {
+    read_obj_with(r, true)
+}
+
+/// [`read_obj`], with the averaged normals only if `normals` (none: `normals` is empty).
+pub fn read_obj_with(mut r: impl std::io::Read, normals: bool) -> Result<TriMesh, ObjReadError> {
     const BLOCK: usize = 1 << 20;
     let (mut m, mut idx) = (TriMesh::default(), Vec::new());
     let (mut buf, mut line) = (Vec::with_capacity(2 * BLOCK), 1usize);
@@ -210,7 +215,7 @@ pub fn read_obj(mut r: impl std::io::Read) -> Result<TriMesh, ObjReadError> {
         line += text.bytes().filter(|&b| b == b'\n').count();
         buf.drain(..end);
         if n == 0 {
-            return Ok(with_normals(m));
+            return Ok(if normals { with_normals(m) } else { m });
         }
     }
 }

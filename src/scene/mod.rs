@@ -336,7 +336,7 @@ pub fn load(path: &Path, limits: &Limits) -> Result<Scene, SceneError> {
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("obj"));
     if is_obj {
-        let m = load_obj(path)?;
+        let m = load_obj(path, !limits.queries_only)?;
         if m.tris.len() as u64 > limits.max_triangles {
             return Err(SceneError::new(
                 path,
@@ -361,14 +361,14 @@ pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
     })
 }
 
-/// Reads an OBJ mesh.
-pub fn load_obj(path: &Path) -> Result<TriMesh, SceneError> {
-    use crate::geometry::mesh::{read_obj, ObjReadError};
+/// Reads an OBJ mesh, with its averaged shading normals if `normals`.
+pub fn load_obj(path: &Path, normals: bool) -> Result<TriMesh, SceneError> {
+    use crate::geometry::mesh::{read_obj_with, ObjReadError};
     let io = |e: std::io::Error| {
         SceneError::new(path, None, format!("cannot read the file: {e}")).with_io(&e, path)
     };
     let f = std::fs::File::open(path).map_err(io)?;
-    read_obj(f).map_err(|e| match e {
+    read_obj_with(f, normals).map_err(|e| match e {
         ObjReadError::Io(e) => io(e),
         ObjReadError::Parse(e) => SceneError::new(path, Some((e.line, e.col)), e.msg),
     })

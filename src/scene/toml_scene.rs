@@ -25,6 +25,10 @@ pub struct Limits {
     /// Refine the hits of every Bézier object onto its bicubic surface (`--refine`), as if
     /// each said `refine = true`.
     pub refine_all: bool,
+    /// The scene is loaded for ray queries only (`trace`): an OBJ mesh gets no shading
+    /// normals. Averaging them welds the vertices through a hash table, about 60 bytes a
+    /// vertex while it runs: at 262 k triangles a quarter of `trace`'s peak.
+    pub queries_only: bool,
 }
 
 impl Default for Limits {
@@ -33,6 +37,7 @@ impl Default for Limits {
             max_triangles: 20_000_000,
             steps_override: None,
             refine_all: false,
+            queries_only: false,
         }
     }
 }
@@ -313,7 +318,7 @@ fn object_mesh(
                 .as_ref()
                 .ok_or_else(|| err("a mesh object needs `file` (a Wavefront .obj)".into()))?;
             let p = resolve(dir, f.get_ref());
-            let m = load_obj(&p)?;
+            let m = load_obj(&p, true)?;
             budget(m.tris.len() as u64)?;
             m
         }
