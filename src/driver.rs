@@ -275,12 +275,12 @@ impl TraceStats {
 /// same rays, in the timed pass's chunks (`chunk_rays`), each with its coherence hint,
 /// in its order (`--order sorted`: the chunk's queue order) and on the path the timed pass
 /// took there (`modes`).
-pub fn trace_stats(
+pub fn trace_counters(
     native: &NativeIntersector,
     rays: &RayBatch,
     (modes, sorted): (&[TraceMode], bool),
     occluded: bool,
-) -> TraceStats {
+) -> crate::accel::stats::Counters {
     let chunk = chunk_size(sorted);
     let mut c = crate::accel::stats::Counters::default();
     let mut part = RayBatch::default();
@@ -290,5 +290,5 @@ pub fn trace_stats(
         let mode = modes.get(k).copied().unwrap_or_default();
         c.add(&native.count(&part, order.as_deref(), mode, coh, occluded));
     }
-    TraceStats::of(c, rays.len())
+    c
 }

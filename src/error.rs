@@ -19,12 +19,16 @@ pub enum Error {
     /// backend this build lacks.
     #[error("{0}")]
     Backend(String),
+    /// An output that could not be written (a full disk, a closed pipe); it names the
+    /// file.
+    #[error("{0}")]
+    Output(String),
 }
 
 impl Error {
     /// Whether the error is the caller's input (the command line's exit status 2) rather
     /// than a failure at run time (exit status 1).
     pub fn is_input(&self) -> bool {
-        !matches!(self, Error::Backend(_))
+        !matches!(self, Error::Backend(_) | Error::Output(_))
     }
 }

@@ -42,6 +42,7 @@ pub mod pool;
 pub mod rays;
 pub mod render;
 pub mod scene;
+pub mod stream;
 pub mod tracer;
 
 pub use error::Error;
@@ -49,4 +50,5 @@ pub use pool::with_threads;
 pub use rays::RayKind;
 pub use render::{RenderOptions, RenderStats};
 pub use scene::{Limits, Scene};
+pub use stream::{trace_file, StreamOptions, StreamReport};
 pub use tracer::{read_rays, Backend, Order, Paths, TraceOptions, TraceReport, Tracer};

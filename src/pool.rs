@@ -63,9 +63,22 @@ pub fn cpu_seconds() -> Option<f64> {
     (rc == 0).then(|| secs(u.ru_utime) + secs(u.ru_stime))
 }
 
-/// The process's peak resident memory so far, in bytes (`getrusage`'s `ru_maxrss`, which
-/// never falls), or 0 where the call fails.
+/// The process's peak resident memory so far, in bytes: the kernel's high-water mark of
+/// its address space (`VmHWM` of `/proc/self/status`), or else `getrusage`'s
+/// `ru_maxrss`; 0 where neither is there. The high-water mark starts afresh at `exec`, where
+/// `ru_maxrss` keeps the parent's peak when it was started by fork (a 200 MB Python
+/// process makes every child's `ru_maxrss` at least 200 MB).
 pub fn peak_resident_bytes() -> u64 {
+    let hwm = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+            let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+            Some(kb * 1024)
+        });
+    if let Some(b) = hwm {
+        return b;
+    }
     // SAFETY: as in `cpu_seconds`: one `rusage` written into a zeroed struct.
     let (rc, u) = unsafe {
         let mut u: libc::rusage = std::mem::zeroed();

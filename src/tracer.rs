@@ -272,8 +272,19 @@ impl Tracer {
         report: &TraceReport,
         occluded: bool,
     ) -> Option<TraceStats> {
+        let c = self.counters(rays, report, occluded)?;
+        Some(TraceStats::of(c, rays.len()))
+    }
+
+    /// The raw counters of [`Tracer::count`], to be summed over batches.
+    pub fn counters(
+        &self,
+        rays: &RayBatch,
+        report: &TraceReport,
+        occluded: bool,
+    ) -> Option<crate::accel::stats::Counters> {
         let n = self.native()?;
-        Some(driver::trace_stats(
+        Some(driver::trace_counters(
             n,
             rays,
             (&report.modes, report.sorted),
@@ -348,27 +359,16 @@ impl Scene {
 }
 
 /// Reads a RAYS file (`-`: standard input) block by block into the ray columns; errors name
-/// the file.
+/// the file. A regular file is checked against its header's length before any of it is
+/// read.
 pub fn read_rays(p: &Path) -> Result<RayBatch, Error> {
     use crate::io::npy;
     if p.as_os_str() == "-" {
         return npy::read_rays_from(std::io::stdin().lock())
             .map_err(|e| Error::Input(format!("standard input: {e}")));
     }
-    // Refuse an oversized file before reading any of it.
-    let max = npy::MAX_RAYS as u64 * 32 + 65536;
-    let len = std::fs::metadata(p)
-        .map_err(|e| Error::Input(format!("{}: cannot read: {e}", p.display())))?
-        .len();
-    if len > max {
-        return Err(Error::Input(format!(
-            "{}: {len} bytes is more than {} rays can take ({max} bytes)",
-            p.display(),
-            npy::MAX_RAYS
-        )));
-    }
-    let f = std::fs::File::open(p)
-        .map_err(|e| Error::Input(format!("{}: cannot read: {e}", p.display())))?;
-    npy::read_rays_from(std::io::BufReader::new(f))
+    let reader = crate::stream::open_rays(p)?;
+    reader
+        .read_all()
         .map_err(|e| Error::Input(format!("{}: {e}", p.display())))
 }

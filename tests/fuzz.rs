@@ -191,13 +191,24 @@ fn huge_tessellations_are_refused_with_the_figure() {
     assert!(e.to_string().contains("big.toml:"), "{e}");
 }
 
+/// A header's count has no limit of its own (a stream may hold any number of rays), but
+/// the data must be there: a header that claims more rows than the file holds is refused
+/// by its data length, and one whose bytes overflow 64 bits by its count.
 #[test]
-fn oversized_ray_files_are_refused_by_their_header() {
+fn ray_files_are_held_to_their_header_s_count() {
     let h = npy::write_rays(&packtrace::accel::RayBatch::default());
     let at = h.windows(6).position(|w| w == b"(0, 8)").unwrap();
-    let mut big = h[..at].to_vec();
-    big.extend_from_slice(b"(999999999999, 8)");
-    big.extend_from_slice(&h[at + 6..]);
-    let e = npy::read_rays(&big).unwrap_err();
-    assert!(e.contains("exceed"), "{e}");
+    let with_shape = |shape: &[u8]| {
+        let mut big = h[..at].to_vec();
+        big.extend_from_slice(shape);
+        big.extend_from_slice(&h[at + 6..]);
+        big
+    };
+    let e = npy::read_rays(&with_shape(b"(999999999999, 8)")).unwrap_err();
+    assert!(
+        e.contains("data bytes for shape (999999999999, 8), expected 31999999999968"),
+        "{e}"
+    );
+    let e = npy::read_rays(&with_shape(b"(1152921504606846976, 8)")).unwrap_err();
+    assert!(e.contains("more bytes than a file can hold"), "{e}");
 }

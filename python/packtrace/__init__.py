@@ -4,6 +4,7 @@
     s = packtrace.Scene.load("scenes/teapot.toml")   # or Scene.from_mesh(vertices, faces)
     hits = s.trace(rays)        # rays: (N, 8) float32 -> structured array as HITS.npy
     occ = s.occluded(rays)      # (N,) uint8, 1 where something lies in [tnear, tfar]
+    packtrace.trace_file(s, "rays.npy", "hits.npy")   # files of any size, streamed
     img = s.render(width=640, height=480, spp=4)   # (H, W, 3) float32, linear RGB
 
 The GIL is released while loading, tracing and rendering; each runs on all cores unless
@@ -18,7 +19,7 @@ arguments raise `ValueError`.
 from __future__ import annotations
 
 import os
-from typing import Optional, Union
+from typing import Dict, Optional, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +29,7 @@ from ._native import SceneError
 
 __version__: str = _native.__version__
 
-__all__ = ["HIT_DTYPE", "Scene", "SceneError", "__version__"]
+__all__ = ["HIT_DTYPE", "Scene", "SceneError", "__version__", "trace_file"]
 
 #: The dtype of HITS.npy: a miss is t = inf, u = v = 0, prim = -1.
 HIT_DTYPE = np.dtype([("t", "<f4"), ("u", "<f4"), ("v", "<f4"), ("prim", "<i4")])
@@ -87,6 +88,21 @@ class Scene:
         out["t"], out["u"], out["v"], out["prim"] = t, u, v, prim
         return out
 
+    def trace_file(
+        self,
+        rays: Union[str, os.PathLike[str]],
+        hits: Union[str, os.PathLike[str]],
+        threads: int = 0,
+        occluded: bool = False,
+    ) -> Dict[str, float]:
+        """See `packtrace.trace_file`."""
+        r = os.fspath(rays)
+        if r != "-":
+            os.stat(r)  # FileNotFoundError / PermissionError, with errno and filename
+        n, answered, read, trace, write = self._s.trace_file(r, os.fspath(hits), threads, occluded)
+        return {"rays": n, "hits": answered, "read_seconds": read,
+                "trace_seconds": trace, "write_seconds": write}
+
     def occluded(self, rays: npt.ArrayLike, threads: int = 0) -> npt.NDArray[np.uint8]:
         """Any-hit of (N, 8) float32 rays: (N,) uint8, on `threads` threads (0: all cores)."""
         return self._s.occluded(_rays(rays), threads)
@@ -102,3 +118,23 @@ class Scene:
         """The image, (H, W, 3) float32 linear RGB; defaults from the scene file; on
         `threads` threads (0: all cores)."""
         return self._s.render(width=width, height=height, spp=spp, depth=depth, threads=threads)
+
+
+def trace_file(
+    scene: Scene,
+    rays: Union[str, os.PathLike[str]],
+    hits: Union[str, os.PathLike[str]],
+    threads: int = 0,
+    occluded: bool = False,
+) -> Dict[str, float]:
+    """Traces the RAYS.npy file `rays` into the HITS.npy file `hits` (OCC.npy with
+    `occluded`) as `packtrace trace` does: in blocks of 256 k rays, reading, tracing and
+    writing side by side, so memory does not grow with the file. The file is the command's
+    byte for byte; a regular output is written beside its target and renamed when whole.
+    Returns {"rays", "hits" (rays with a hit), "read_seconds", "trace_seconds",
+    "write_seconds"}.
+
+    Raises FileNotFoundError / PermissionError for a ray file that cannot be read,
+    ValueError for one that is not a RAYS file (its message names the byte), OSError for
+    an output that cannot be written."""
+    return scene.trace_file(rays, hits, threads=threads, occluded=occluded)

@@ -5,7 +5,7 @@ from typing import Optional, Tuple, final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Scene", "SceneError", "__version__"]
+__all__ = ["Scene", "SceneError", "__version__", "answers_header"]
 
 __version__: str
 
@@ -36,6 +36,13 @@ class Scene:
         npt.NDArray[np.float32],
         npt.NDArray[np.int32],
     ]: ...
+    def trace_file(
+        self, rays: str, hits: str, threads: int = 0, occluded: bool = False
+    ) -> Tuple[int, int, float, float, float]: ...
+    def _trace_rows(
+        self, rays: str, out: str, start: int, stop: int, threads: int = 0,
+        occluded: bool = False,
+    ) -> int: ...
     def occluded(self, rays: npt.NDArray[np.float32], threads: int = 0) -> npt.NDArray[np.uint8]: ...
     def render(
         self,
@@ -45,3 +52,5 @@ class Scene:
         depth: Optional[int] = None,
         threads: int = 0,
     ) -> npt.NDArray[np.float32]: ...
+
+def answers_header(n: int, occluded: bool = False) -> bytes: ...

@@ -6,6 +6,8 @@
     hits = ptd.trace(client, "scenes/teapot.toml", rays, chunk=1 << 20)
     occ = ptd.occluded(client, "scenes/teapot.toml", rays)
 
+    ptd.trace_file(client, "scenes/teapot.toml", "/shared/rays.npy", "/shared/hits.npy")
+
 `rays` is an (N, 8) float32 NumPy array, split into chunks of `chunk` rays, one task each;
 or a `dask.array` of shape (N, 8), whose row chunks are the tasks and whose result is a
 `dask.array` of HIT_DTYPE (or uint8 for `occluded`), for inputs larger than one machine's
@@ -16,6 +18,11 @@ with as many threads as it runs Dask threads. The hits are the same bits as one 
 
 Every worker needs the scene file at the same path (a shared file system), or else pass
 the scene as arrays: `scene=(vertices, faces)`, which are sent to the workers.
+
+`trace_file` keeps rays and hits off the network: the rays are a RAYS.npy file on a file
+system every worker shares, each task reads its own rows of it (memory-mapped) and writes
+its hits into their rows of the output, so only row ranges pass through the client and
+the scheduler.
 
 Needs the optional extra: `pip install .[distributed]`.
 """
@@ -30,7 +37,7 @@ from typing import Any, Dict, Optional, Tuple, Union
 import numpy as np
 import numpy.typing as npt
 
-from . import HIT_DTYPE, Scene
+from . import HIT_DTYPE, Scene, _native
 
 SceneSource = Union[str, "os.PathLike[str]", Tuple[npt.ArrayLike, npt.ArrayLike]]
 
@@ -129,3 +136,63 @@ def occluded(client: Any, scene: SceneSource, rays: Any, chunk: int = 1 << 20,
     """Occlusion of `rays` on the cluster, in ray order: (N,) uint8 (a dask.array of it
     for dask.array rays)."""
     return _run(client, _occluded_chunk, scene, rays, chunk, steps, refine, np.uint8)
+
+
+def _file_rows(start: int, stop: int, scene: SceneSource, steps: Optional[int], refine: bool,
+               rays_path: str, out_path: str, occluded: bool) -> int:
+    """One task of `trace_file`: rays `start:stop` of the shared file, read from their
+    bytes, traced and written into the same rows of the shared output by the library's
+    streaming driver (`Scene._trace_rows`: no NumPy copy of rays or hits)."""
+    s = _scene(scene, steps, refine)
+    return int(s._s._trace_rows(rays_path, out_path, start, stop, _threads(), occluded))
+
+
+def trace_file(client: Any, scene: SceneSource, rays_path: Union[str, "os.PathLike[str]"],
+               hits_path: Union[str, "os.PathLike[str]"], chunk: int = 1 << 20,
+               steps: Optional[int] = None, refine: bool = False,
+               occluded: bool = False) -> int:
+    """Traces the RAYS.npy file `rays_path` into `hits_path` (OCC.npy with `occluded`) on
+    the cluster of `client`, both on a file system every worker shares: one task per
+    `chunk` rows, each reading its rows memory-mapped and writing its hits into the same
+    rows of the output, which the client preallocates with `packtrace trace`'s header.
+    No ray or hit passes through the client or the scheduler, and the file is one
+    process's `packtrace trace` output byte for byte. The output is written beside its
+    target and renamed when every task is done (on a failure it is removed and the old
+    file left). Returns the number of rays."""
+    if chunk < 1:
+        raise ValueError(f"chunk must be at least 1 ray, not {chunk}")
+    if not isinstance(scene, tuple):
+        scene = os.path.abspath(os.fspath(scene))
+        if not os.path.exists(scene):
+            raise FileNotFoundError(2, "No such file or directory", scene)
+    src = os.path.abspath(os.fspath(rays_path))
+    dst = os.path.abspath(os.fspath(hits_path))
+    rays = np.load(src, mmap_mode="r")  # FileNotFoundError, or ValueError for a bad file
+    if rays.dtype != np.float32 or rays.ndim != 2 or rays.shape[1] != 8 or not rays.flags.c_contiguous:
+        raise ValueError(f"{src}: rays must be C-order float32 of shape (N, 8), not "
+                         f"{rays.dtype} {rays.shape}")
+    n = int(rays.shape[0])
+    del rays
+    header = _native.answers_header(n, occluded)
+    width = 1 if occluded else HIT_DTYPE.itemsize
+    tmp = os.path.join(os.path.dirname(dst), f".{os.path.basename(dst)}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(header)
+        f.truncate(len(header) + n * width)  # sparse: the tasks fill the rows
+    try:
+        src_scene = client.scatter(scene, broadcast=True) if isinstance(scene, tuple) else scene
+        starts = list(range(0, n, chunk))
+        futures = client.map(_file_rows, starts, [min(s + chunk, n) for s in starts],
+                             scene=src_scene, steps=steps, refine=refine, rays_path=src,
+                             out_path=tmp, occluded=occluded, pure=False)
+        done = sum(client.gather(futures))
+        if done != n:
+            raise RuntimeError(f"the tasks traced {done} of {n} rays")
+        os.replace(tmp, dst)
+    except BaseException:
+        try:
+            os.remove(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return n

@@ -32,6 +32,9 @@ use exceptions::SceneError;
 /// does not parse is a `SceneError` (a `ValueError`) carrying its file, line and column;
 /// anything else a `ValueError`.
 fn py_err(py: Python<'_>, e: packtrace::Error) -> PyErr {
+    if let packtrace::Error::Output(m) = &e {
+        return PyOSError::new_err(m.clone());
+    }
     let packtrace::Error::Scene(se) = &e else {
         return value_err(e);
     };
@@ -225,6 +228,71 @@ impl Scene {
         ))
     }
 
+    /// Streams the RAYS.npy file `rays` into the HITS.npy file `hits` (with `occluded`,
+    /// OCC.npy), block by block in bounded memory, as `packtrace trace` does (the same
+    /// front door, the same bits, refined where the scene refines). Returns (rays, rays
+    /// answered, read, trace and write seconds).
+    #[pyo3(signature = (rays, hits, threads=0, occluded=false))]
+    fn trace_file(
+        &self,
+        py: Python<'_>,
+        rays: std::path::PathBuf,
+        hits: std::path::PathBuf,
+        threads: usize,
+        occluded: bool,
+    ) -> PyResult<(u64, u64, f64, f64, f64)> {
+        let o = packtrace::StreamOptions {
+            occluded,
+            refine: self.scene.refines().then_some(&self.scene),
+            ..Default::default()
+        };
+        let r = py
+            .allow_threads(|| {
+                packtrace::with_threads(threads, || {
+                    packtrace::trace_file(&self.tracer, &rays, &hits, &o)
+                })
+            })
+            .map_err(|e| py_err(py, e))?;
+        Ok((
+            r.rays,
+            r.answered,
+            r.read_seconds,
+            r.trace_seconds,
+            r.write_seconds,
+        ))
+    }
+
+    /// Rows `start..stop` of the RAYS.npy file `rays` traced into the same rows of the
+    /// answers file `out`, which holds the header of the whole file's answers
+    /// (`answers_header`): one task of `packtrace.distributed.trace_file`. Returns the
+    /// rays traced.
+    #[pyo3(signature = (rays, out, start, stop, threads=0, occluded=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn _trace_rows(
+        &self,
+        py: Python<'_>,
+        rays: std::path::PathBuf,
+        out: std::path::PathBuf,
+        start: u64,
+        stop: u64,
+        threads: usize,
+        occluded: bool,
+    ) -> PyResult<u64> {
+        let o = packtrace::StreamOptions {
+            occluded,
+            refine: self.scene.refines().then_some(&self.scene),
+            ..Default::default()
+        };
+        let r = py
+            .allow_threads(|| {
+                packtrace::with_threads(threads, || {
+                    packtrace::stream::trace_rows(&self.tracer, &rays, start..stop, &out, &o)
+                })
+            })
+            .map_err(|e| py_err(py, e))?;
+        Ok(r.rays)
+    }
+
     /// Occlusion: (N,) uint8, 1 where something lies in [tnear, tfar], on `threads`
     /// threads (0: all cores).
     #[pyo3(signature = (rays, threads=0))]
@@ -280,9 +348,24 @@ impl Scene {
     }
 }
 
+/// The header of a HITS.npy file of `n` rows (OCC.npy with `occluded`), byte for byte
+/// the one `packtrace trace` writes: `packtrace.distributed.trace_file` writes it before
+/// its workers fill the rows.
+#[pyfunction]
+#[pyo3(signature = (n, occluded=false))]
+fn answers_header(py: Python<'_>, n: u64, occluded: bool) -> Bound<'_, pyo3::types::PyBytes> {
+    let h = if occluded {
+        packtrace::io::npy::occ_header(n)
+    } else {
+        packtrace::io::npy::hits_header(n)
+    };
+    pyo3::types::PyBytes::new_bound(py, &h)
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Scene>()?;
+    m.add_function(wrap_pyfunction!(answers_header, m)?)?;
     m.add("SceneError", m.py().get_type_bound::<SceneError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -65,3 +65,27 @@ def test_bad_input_is_refused_before_any_task(client):
         ptd.trace(client, TEAPOT, np.zeros((4, 7), np.float32))
     with pytest.raises(ValueError):
         ptd.trace(client, TEAPOT, rays(10, 1), chunk=0)
+
+
+def test_trace_file_keeps_rays_and_hits_on_the_shared_file_system(client, tmp_path):
+    r = rays(60_000, 6)
+    np.save(tmp_path / "r.npy", r)
+    scene = packtrace.Scene.load(TEAPOT, steps=16)
+    scene.trace_file(tmp_path / "r.npy", tmp_path / "one.npy")
+    n = ptd.trace_file(client, TEAPOT, tmp_path / "r.npy", tmp_path / "many.npy",
+                       chunk=7_000, steps=16)
+    assert n == len(r)
+    # One process's file, header and all, byte for byte; no temporary left.
+    assert (tmp_path / "many.npy").read_bytes() == (tmp_path / "one.npy").read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["many.npy", "one.npy", "r.npy"]
+    ptd.trace_file(client, TEAPOT, tmp_path / "r.npy", tmp_path / "occ.npy", chunk=9_000,
+                   steps=16, occluded=True)
+    scene.trace_file(tmp_path / "r.npy", tmp_path / "occ1.npy", occluded=True)
+    assert (tmp_path / "occ.npy").read_bytes() == (tmp_path / "occ1.npy").read_bytes()
+    # A file that is not (N, 8) float32 is refused before any task.
+    with pytest.raises(ValueError, match="float32 of shape"):
+        np.save(tmp_path / "bad.npy", np.zeros((4, 7), np.float32))
+        ptd.trace_file(client, TEAPOT, tmp_path / "bad.npy", tmp_path / "x.npy")
+    with pytest.raises(FileNotFoundError):
+        ptd.trace_file(client, TEAPOT, tmp_path / "missing.npy", tmp_path / "x.npy")
+    assert not (tmp_path / "x.npy").exists()

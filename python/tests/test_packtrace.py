@@ -44,6 +44,31 @@ def test_trace_gives_the_command_lines_hits(tmp_path):
     assert np.array_equal(cli["u"], hits["u"]) and np.array_equal(cli["v"], hits["v"])
 
 
+def test_trace_file_streams_the_command_s_file_byte_for_byte(tmp_path):
+    s = packtrace.Scene.load(TEAPOT, steps=16)
+    rays = camera_rays(300_000, 2)  # two stream blocks and a part
+    np.save(tmp_path / "r.npy", rays)
+    rep = packtrace.trace_file(s, tmp_path / "r.npy", tmp_path / "h.npy", threads=2)
+    assert rep["rays"] == len(rays) and rep["hits"] == int((s.trace(rays)["prim"] >= 0).sum())
+    got = np.load(tmp_path / "h.npy")
+    assert got.tobytes() == s.trace(rays).tobytes()
+    rep = s.trace_file(tmp_path / "r.npy", tmp_path / "o.npy", occluded=True)
+    assert np.array_equal(np.load(tmp_path / "o.npy"), s.occluded(rays))
+    exe = ROOT / "target" / "release" / "packtrace"
+    if exe.exists():
+        subprocess.run([str(exe), "trace", str(TEAPOT), "--steps", "16", "--rays",
+                        str(tmp_path / "r.npy"), "-o", str(tmp_path / "c.npy"), "-q"], check=True)
+        assert (tmp_path / "c.npy").read_bytes() == (tmp_path / "h.npy").read_bytes()
+    with pytest.raises(FileNotFoundError):
+        packtrace.trace_file(s, tmp_path / "missing.npy", tmp_path / "x.npy")
+    (tmp_path / "bad.npy").write_bytes(b"not a numpy file")
+    with pytest.raises(ValueError, match="bad magic"):
+        packtrace.trace_file(s, tmp_path / "bad.npy", tmp_path / "x.npy")
+    with pytest.raises(OSError, match="cannot write"):
+        packtrace.trace_file(s, tmp_path / "r.npy", "/dev/full")
+    assert not (tmp_path / "x.npy").exists()
+
+
 def test_occluded_is_exactly_the_rays_that_hit():
     s = packtrace.Scene.load(TEAPOT)
     rays = camera_rays(5000, seed=2)

@@ -330,7 +330,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// straight, regular files through a temporary and a rename, symlinks written through).
 pub fn write_output(
     path: &Path,
-    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+    write: impl FnOnce(&mut (dyn std::io::Write + Send)) -> std::io::Result<()>,
 ) -> Result<()> {
     crate::io::output::write_with(path, write).map_err(CliError::runtime)
 }

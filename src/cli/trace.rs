@@ -1,10 +1,12 @@
-//! `packtrace trace`: a ray file through either backend, nearest hits or occlusion, in
-//! chunks on all cores, each chunk's coherence hint decided from its own rays.
+//! `packtrace trace`: a ray file through either backend, nearest hits or occlusion,
+//! streamed in blocks ([`crate::stream`]): read, traced on all cores and written side by
+//! side, each chunk's coherence hint decided from its own rays.
 
-use super::{check_output_dir, load_scene_for_queries, write_output, CliError, LoadArgs, Result};
-use crate::io::npy;
-use crate::{Backend, Order, Paths, TraceOptions};
+use super::{check_output_dir, load_scene_for_queries, CliError, LoadArgs, Result};
+use crate::driver::TraceStats;
+use crate::{Backend, Order, Paths, StreamOptions, TraceOptions};
 use clap::Args;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -13,11 +15,17 @@ pub struct TraceArgs {
     /// Scene file (.toml) or mesh (.obj).
     pub input: PathBuf,
     /// Rays: .npy, float32 (N, 8): ox oy oz dx dy dz tnear tfar; `-` for standard input.
+    /// Read in blocks of 256 k rays and traced as they come, so any number of rays runs in
+    /// the memory of a few blocks; a file shorter or longer than its header says is refused
+    /// (exit 2) before anything is written.
     #[arg(long, value_name = "RAYS.npy")]
     pub rays: PathBuf,
     /// Hits: .npy, structured (t, u, v, prim); a miss is t = inf, prim = -1. `-` for
     /// standard output; a symlink is written through, a device or FIFO straight, a regular
-    /// file replaced whole.
+    /// file replaced whole: written beside it and renamed when complete, so a bad ray
+    /// stream, a full disk or an interrupt leaves the old file (or none). To standard
+    /// output, a device or a FIFO the blocks already written stay written, and the command
+    /// ends with a non-zero status.
     #[arg(short, long, value_name = "HITS.npy")]
     pub output: PathBuf,
     /// The tracer: our native BVH and kernels, or Embree 4 (feature `embree`).
@@ -54,10 +62,13 @@ pub struct TraceArgs {
     pub refine: bool,
     /// Print one JSON object: backend, query (nearest/occluded), rays, hits (rays with a
     /// hit, or occluded), triangles, seconds (the whole command), cpu_seconds (its user +
-    /// system CPU time: over seconds, the cores it kept busy), build_seconds, trace_seconds, mrays_per_s,
-    /// single_rays (rays traced singly, not in packets), with --stats the counters (stats)
-    /// and the build's phase times (build_phases), and with refinement refined (hits moved)
-    /// and refine_seconds.
+    /// system CPU time: over seconds, the cores it kept busy), load_seconds, build_seconds,
+    /// trace_seconds, read_seconds and write_seconds (each stage's busy time; the three
+    /// overlap), mrays_per_s (rays over trace_seconds), single_rays (rays traced singly,
+    /// not in packets), blocks, peak_rays_held, peak_resident_mb; with --stats the counters
+    /// (stats), the build's phase times (build_phases) and memory (build_memory: peak
+    /// resident MB at its start and each phase's rise of it) and the tracer's structures
+    /// (tracer_mb); with refinement refined (hits moved) and refine_seconds.
     #[arg(long)]
     pub json: bool,
     /// Also count, per ray, wide/BVH2 nodes visited, triangles tested and mean active
@@ -101,10 +112,11 @@ pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
     let t0 = Instant::now();
     let cpu0 = crate::pool::cpu_seconds();
     let mut scene = load_scene_for_queries(&a.input, &a.load, a.refine)?;
+    let load = t0.elapsed().as_secs_f64();
     // Memory: the peak is the build's. Before it, the scene gives up what tracing does not
     // read but the mesh, which the native build reads in place (no triangle list) and
-    // frees before its 8-wide collapse (unless hits are refined, which reads it); the rays are read after it, into memory the build has freed. (4.2 M-triangle OBJ, 2 M rays: peak resident
-    // 828 MB -> see docs/PERFORMANCE.md, "Memory".)
+    // frees before its 8-wide collapse (unless hits are refined, which reads it). The rays
+    // then stream through in blocks (docs/PERFORMANCE.md, "Memory").
     let tb = Instant::now();
     scene.keep_only_for_queries_and_mesh();
     let tracer = if scene.refines() {
@@ -114,110 +126,116 @@ pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
     };
     scene.keep_only_for_queries();
     let build = tb.elapsed().as_secs_f64();
-    let rays = read_rays_file(&a.rays)?;
-    let opts = TraceOptions {
-        threads: 0, // the command's pool (`run` installs `--threads` around it)
-        order: a.order,
-        paths: match (a.single, a.packets) {
-            (true, _) => Paths::Single,
-            (_, true) => Paths::Packets,
-            _ => Paths::Auto,
+    let bar = progress_bar(!a.quiet && !a.json && std::io::stderr().is_terminal());
+    let show = |done: u64, total: u64| {
+        bar.set_length(total);
+        bar.set_position(done);
+    };
+    let opts = StreamOptions {
+        trace: TraceOptions {
+            threads: 0, // the command's pool (`run` installs `--threads` around it)
+            order: a.order,
+            paths: match (a.single, a.packets) {
+                (true, _) => Paths::Single,
+                (_, true) => Paths::Packets,
+                _ => Paths::Auto,
+            },
         },
+        occluded: a.occluded,
+        refine: scene.refines().then_some(&scene),
+        count: a.stats,
+        progress: Some(&show),
     };
-    // The answers' columns are sized (and their pages faulted in) before the timer: the
-    // timed part is the trace, as `bench` times it. `seconds` keeps the whole command.
-    let mut occ = Vec::new();
-    let mut hits = crate::accel::HitBatch::default();
-    if a.occluded {
-        occ.resize(rays.len(), false);
-    } else {
-        hits.reset(rays.len());
-    }
-    let tt = Instant::now();
-    let (mut refined, mut refine_seconds) = (0usize, 0.0f64);
-    let (hit_count, report) = if a.occluded {
-        let report = tracer.occluded_into(&rays, &opts, &mut occ);
-        let trace = tt.elapsed();
-        write_output(&a.output, |w| npy::write_occ_to(w, &occ))?;
-        ((occ.iter().filter(|&&o| o).count(), trace), report)
-    } else {
-        let report = tracer.trace_into(&rays, &opts, &mut hits);
-        let trace = tt.elapsed();
-        let tr = Instant::now();
-        refined = scene.refine_hits(&rays, &mut hits);
-        refine_seconds = tr.elapsed().as_secs_f64();
-        write_output(&a.output, |w| npy::write_hits_to(w, &hits))?;
-        (
-            (hits.prim.iter().filter(|&&p| p >= 0).count(), trace),
-            report,
-        )
-    };
+    let r = crate::trace_file(&tracer, &a.rays, &a.output, &opts);
+    bar.finish_and_clear();
+    let r = r?;
     let whole = t0.elapsed().as_secs_f64();
     let cpu = cpu0.zip(crate::pool::cpu_seconds()).map(|(a, b)| b - a);
-    let (hit_count, trace) = (hit_count.0, hit_count.1.as_secs_f64());
     // --stats is refused up front for other backends, so the native BVH is at hand.
-    let stats = a
-        .stats
-        .then(|| tracer.count(&rays, &report, a.occluded))
-        .flatten();
-    let phases = tracer.native().filter(|_| a.stats).map(|n| n.bvh.phases);
-    let single = report.single_rays();
+    let stats = r.counters.map(|c| TraceStats::of(c, r.rays as usize));
+    let native = tracer.native().filter(|_| a.stats);
+    let phases = native.map(|n| n.bvh.phases);
     let tris = tracer.triangle_count();
-    let path_name = match single {
+    let path_name = match r.single_rays {
         0 => "packets".to_string(),
-        n if n == rays.len() => "single rays".to_string(),
-        n => format!("single rays for {n} of {}", rays.len()),
+        n if n == r.rays => "single rays".to_string(),
+        n => format!("single rays for {n} of {}", r.rays),
     };
     let query = if a.occluded { "occluded" } else { "nearest" };
+    let rate = r.rays as f64 / r.trace_seconds.max(1e-12) / 1e6;
     if a.json {
         let mut j = serde_json::json!({
             "backend": tracer.name(),
             "query": query,
-            "rays": rays.len(),
-            "hits": hit_count,
+            "rays": r.rays,
+            "hits": r.answered,
             "triangles": tris,
             "seconds": whole,
             "cpu_seconds": cpu,
+            "load_seconds": load,
             "build_seconds": build,
-            "trace_seconds": trace,
-            "mrays_per_s": rays.len() as f64 / trace.max(1e-12) / 1e6,
-            "single_rays": single,
+            "trace_seconds": r.trace_seconds,
+            "read_seconds": r.read_seconds,
+            "write_seconds": r.write_seconds,
+            "mrays_per_s": rate,
+            "single_rays": r.single_rays,
+            "blocks": r.blocks,
+            "peak_rays_held": r.peak_rays_held,
+            "peak_resident_mb": crate::pool::peak_resident_bytes() as f64 / 1e6,
         });
         if let Some(s) = &stats {
             j["stats"] = serde_json::to_value(s).expect("plain numbers");
         }
-        if let Some(p) = &phases {
+        if let (Some(p), Some(n)) = (&phases, native) {
             j["build_phases"] = serde_json::to_value(p).expect("plain numbers");
+            j["build_memory"] = p.memory_json();
+            j["tracer_mb"] = n
+                .memory()
+                .iter()
+                .map(|&(k, b)| (k.to_string(), (b as f64 / 1e6).into()))
+                .collect::<serde_json::Map<_, _>>()
+                .into();
         }
         if scene.refines() {
-            j["refined"] = refined.into();
-            j["refine_seconds"] = refine_seconds.into();
+            j["refined"] = r.refined.into();
+            j["refine_seconds"] = r.refine_seconds.into();
         }
         println!("{j}");
     } else if !a.quiet {
         eprintln!(
-            "{}: {} rays, {} {}, {} triangles [{}, {path_name}]: build {:.3} s, trace {:.3} s, {:.2} Mrays/s",
+            "{}: {} rays, {} {}, {} triangles [{}, {path_name}]: build {:.3} s, trace {:.3} s, {rate:.2} Mrays/s",
             a.output.display(),
-            rays.len(),
-            hit_count,
+            r.rays,
+            r.answered,
             if a.occluded { "occluded" } else { "hits" },
             tris,
             tracer.name(),
             build,
-            trace,
-            rays.len() as f64 / trace.max(1e-12) / 1e6
+            r.trace_seconds,
         );
         if scene.refines() {
             eprintln!(
-                "refine: {refined} of {hit_count} hits moved onto the bicubic surface in {refine_seconds:.3} s ({:.0} ns per hit)",
-                refine_seconds * 1e9 / hit_count.max(1) as f64
+                "refine: {} of {} hits moved onto the bicubic surface in {:.3} s ({:.0} ns per hit)",
+                r.refined,
+                r.answered,
+                r.refine_seconds,
+                r.refine_seconds * 1e9 / r.answered.max(1) as f64
             );
         }
-        if let Some(p) = &phases {
+        if a.stats {
+            eprintln!(
+                "stream: {} blocks; read {:.3} s, trace {:.3} s, write {:.3} s (busy time of each stage, overlapped), {whole:.3} s in all; at most {} rays held; peak resident {:.1} MB",
+                r.blocks,
+                r.read_seconds,
+                r.trace_seconds,
+                r.write_seconds,
+                r.peak_rays_held,
+                crate::pool::peak_resident_bytes() as f64 / 1e6
+            );
+        }
+        if let (Some(p), Some(n)) = (&phases, native) {
             eprintln!("{}", p.line());
             eprintln!("{}", p.memory_line());
-        }
-        if let (Some(n), true) = (tracer.native(), a.stats) {
             let parts: Vec<String> = n
                 .memory()
                 .iter()
@@ -230,4 +248,18 @@ pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The bar of a trace on a terminal: rays answered of the file's.
+fn progress_bar(on: bool) -> indicatif::ProgressBar {
+    if !on {
+        return indicatif::ProgressBar::hidden();
+    }
+    let b = indicatif::ProgressBar::new(0);
+    if let Ok(s) = indicatif::ProgressStyle::with_template(
+        "{spinner} tracing [{bar:40}] {pos}/{len} rays, {elapsed} elapsed, ~{eta} left",
+    ) {
+        b.set_style(s.progress_chars("=> "));
+    }
+    b
 }

@@ -4,7 +4,9 @@
 use crate::accel::{HitBatch, RayBatch};
 
 const MAGIC: &[u8] = b"\x93NUMPY";
-/// Most rays a file may hold (32 bytes each, so 8 GiB).
+/// Most rays the commands that make rays in memory (`rays`, camera sets) put in one file
+/// (32 bytes each, so 8 GiB). Reading has no limit: `trace` streams any count the header
+/// states.
 pub const MAX_RAYS: usize = 1 << 28;
 
 /// The hits dtype, as written in the header.
@@ -90,59 +92,177 @@ pub fn read_rays(bytes: &[u8]) -> Result<RayBatch, String> {
     Ok(b)
 }
 
-/// Rows converted per block by [`read_rays_from`]: 1 MiB of the file.
+/// Rows converted per read of [`RayReader`]: 1 MiB of the file.
 const BLOCK_ROWS: usize = 1 << 15;
 
 /// Reads a rays file from a stream (a file or standard input) whose length is not known
 /// up front, block by block into the columns, with exactly the checks and messages of
-/// [`read_rays`] on the same bytes. The header gives the ray count, so the data is read in
-/// 1 MiB blocks and nothing is held twice; a short stream, or bytes after the last row,
-/// give [`read_rays`]'s "data bytes" error with the same count. Reading a whole file first
-/// held it twice (its bytes and the columns), and the kernel zeroed the byte buffer's
-/// fresh pages before they were filled: `trace --threads 1` on 10 M camera rays (a 320 MB
-/// file), peak resident 747-759 → 610-612 MB, wall time 0.87-2.28 → 0.69-0.95 s.
-///
-/// Bytes after the data are counted, not kept, up to [`MAX_RAYS`] rows' worth; a stream
-/// that goes on past that is refused as too long.
-pub fn read_rays_from(mut r: impl std::io::Read) -> Result<RayBatch, String> {
-    // The fixed prefix, then the rest of the header as far as the stream goes. A stream
-    // that ends inside the header is the whole file: the in-memory reader says why.
-    let mut head = vec![0u8; 12];
-    let got = fill(&mut r, &mut head)?;
-    if got < head.len() {
-        return read_rays(&head[..got]);
+/// [`read_rays`] on the same bytes ([`RayReader`] read to the end). Reading a whole file
+/// first held it twice (its bytes and the columns), and the kernel zeroed the byte
+/// buffer's fresh pages before they were filled: `trace --threads 1` on 10 M camera rays
+/// (a 320 MB file), peak resident 747-759 → 610-612 MB, wall time 0.87-2.28 → 0.69-0.95 s.
+pub fn read_rays_from(r: impl std::io::Read) -> Result<RayBatch, String> {
+    RayReader::new(r)?.read_all()
+}
+
+/// A rays stream read in blocks: the header first ([`RayReader::new`]), then up to any
+/// number of rows at a time into the caller's columns ([`RayReader::read_into`]), so that
+/// a stream of any length is read in the memory of one block. Counts and offsets are
+/// `u64`: a file may hold any number of rows its header can state.
+pub struct RayReader<R> {
+    r: R,
+    header: Header,
+    rows: u64,
+    /// Rows read so far.
+    done: u64,
+    buf: Vec<u8>,
+    /// Whether the bytes after the last row have been checked.
+    ended: bool,
+}
+
+impl<R: std::io::Read> RayReader<R> {
+    /// Reads and checks the header (magic, version, dtype, order, shape); a stream that
+    /// ends inside it gets [`read_rays`]'s error for those bytes.
+    pub fn new(mut r: R) -> Result<Self, String> {
+        // The fixed prefix, then the rest of the header as far as the stream goes. A
+        // stream that ends inside the header is the whole file: the in-memory reader says
+        // why.
+        let mut head = vec![0u8; 12];
+        let got = fill(&mut r, &mut head)?;
+        if got < head.len() {
+            return Err(short_header(&head[..got]));
+        }
+        let (start, hlen) = prefix(&head)?;
+        let end = start + hlen;
+        if end > head.len() {
+            head.resize(end, 0);
+            let got = 12 + fill(&mut r, &mut head[12..])?;
+            if got < end {
+                return Err(short_header(&head[..got]));
+            }
+        }
+        let header = parse_header(&head)?;
+        // A header that parses is longer than the prefix (its text holds 'descr'), so no
+        // data byte was read with it.
+        debug_assert_eq!(head.len(), header.data_offset);
+        let rows = row_count(&header)?;
+        Ok(RayReader {
+            r,
+            header,
+            rows,
+            done: 0,
+            buf: Vec::new(),
+            ended: false,
+        })
     }
-    let (start, hlen) = prefix(&head)?;
-    let end = start + hlen;
-    if end > head.len() {
-        head.resize(end, 0);
-        let got = 12 + fill(&mut r, &mut head[12..])?;
-        if got < end {
-            return read_rays(&head[..got]);
+
+    /// The rows the header states.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// The header's length: where the data starts.
+    pub fn data_offset(&self) -> u64 {
+        self.header.data_offset as u64
+    }
+
+    /// The file's whole length in bytes as the header states it: header and rows.
+    pub fn file_len(&self) -> u64 {
+        self.data_offset() + self.rows * 32
+    }
+
+    /// The error of a file of `len` bytes where the header states [`RayReader::file_len`].
+    pub fn length_error(&self, len: u64) -> String {
+        let data = len.saturating_sub(self.data_offset());
+        data_length_error(&self.header, data, self.rows)
+    }
+
+    /// The rows `start .. start + count` only, for a seekable input (a task's share of a
+    /// file): the input moves to the first of them, and reading ends after the last
+    /// without looking at what follows. Errors if the header has fewer rows.
+    pub fn rows_only(mut self, start: u64, count: u64) -> Result<Self, String>
+    where
+        R: std::io::Seek,
+    {
+        let end = start.checked_add(count).filter(|&e| e <= self.rows);
+        if end.is_none() {
+            return Err(format!(
+                "rows {start}..{} are past the {} rows of the file",
+                start.saturating_add(count),
+                self.rows
+            ));
+        }
+        let at = self.data_offset() + start * 32;
+        self.r
+            .seek(std::io::SeekFrom::Start(at))
+            .map_err(|e| format!("cannot seek to byte {at}: {e}"))?;
+        (self.rows, self.done, self.ended) = (count, 0, true);
+        Ok(self)
+    }
+
+    /// The same reader over its input boxed (one type for files and standard input).
+    pub fn boxed(self) -> RayReader<Box<dyn std::io::Read + Send>>
+    where
+        R: Send + 'static,
+    {
+        RayReader {
+            r: Box::new(self.r),
+            header: self.header,
+            rows: self.rows,
+            done: self.done,
+            buf: self.buf,
+            ended: self.ended,
         }
     }
-    let h = parse_header(&head)?;
-    // A header that parses is longer than the prefix (its text holds 'descr'), so no data
-    // byte was read with it.
-    debug_assert_eq!(head.len(), h.data_offset);
-    let n = row_count(&h)?;
-    let mut b = RayBatch::with_capacity(n);
-    let mut buf = vec![0u8; BLOCK_ROWS.min(n.max(1)) * 32];
-    let (need, mut data) = (n * 32, 0);
-    while data < need {
-        let block = &mut buf[..(need - data).min(BLOCK_ROWS * 32)];
-        let got = fill(&mut r, block)?;
-        if got < block.len() {
-            return Err(data_length_error(&h, (data + got) as u64, n));
+
+    /// Every row left, in one batch, with [`RayReader::read_into`]'s checks.
+    pub fn read_all(mut self) -> Result<RayBatch, String> {
+        // The header's count is only a claim until the data is there: grow as it comes.
+        let mut b = RayBatch::with_capacity((self.rows - self.done).min(1 << 20) as usize);
+        while self.read_into(usize::MAX, &mut b)? > 0 {}
+        Ok(b)
+    }
+
+    /// Appends up to `max` more rows to `into` and returns how many; 0 once every row is
+    /// read, after checking that the stream ends there. A stream that ends early, or goes
+    /// on past the last row, is [`read_rays`]'s "data bytes" error.
+    pub fn read_into(&mut self, max: usize, into: &mut RayBatch) -> Result<usize, String> {
+        let left = self.rows - self.done;
+        if left == 0 {
+            if !self.ended {
+                self.ended = true;
+                let extra = trailing(&mut self.r)?;
+                if extra > 0 {
+                    let data = self.rows * 32 + extra;
+                    return Err(data_length_error(&self.header, data, self.rows));
+                }
+            }
+            return Ok(0);
         }
-        push_rows(&mut b, block);
-        data += got;
+        let want = left.min(max as u64) as usize;
+        let mut got_rows = 0;
+        while got_rows < want {
+            let n = (want - got_rows).min(BLOCK_ROWS);
+            self.buf.resize(n * 32, 0);
+            let got = fill(&mut self.r, &mut self.buf)?;
+            if got < self.buf.len() {
+                let data = (self.done + got_rows as u64) * 32 + got as u64;
+                return Err(data_length_error(&self.header, data, self.rows));
+            }
+            push_rows(into, &self.buf);
+            got_rows += n;
+        }
+        self.done += got_rows as u64;
+        Ok(got_rows)
     }
-    let extra = trailing(&mut r)?;
-    if extra > 0 {
-        return Err(data_length_error(&h, need as u64 + extra, n));
+}
+
+/// The error of a stream that ends inside its header: [`read_rays`]'s for those bytes.
+fn short_header(b: &[u8]) -> String {
+    match read_rays(b) {
+        Err(e) => e,
+        Ok(_) => "the stream ends inside the header".into(),
     }
-    Ok(b)
 }
 
 /// Reads into `buf` until it is full or the stream ends; returns the bytes read.
@@ -159,33 +279,31 @@ fn fill(r: &mut impl std::io::Read, buf: &mut [u8]) -> Result<usize, String> {
     Ok(n)
 }
 
-/// Counts the bytes left in the stream, refusing a stream longer than any rays file.
+/// Counts the bytes left in the stream (up to 1 GiB: a longer tail is refused as such).
 fn trailing(r: &mut impl std::io::Read) -> Result<u64, String> {
-    let limit = MAX_RAYS as u64 * 32 + 1;
+    let limit = (1u64 << 30) + 1;
     let k = std::io::copy(&mut std::io::Read::take(r, limit), &mut std::io::sink())
         .map_err(|e| format!("cannot read: {e}"))?;
     if k == limit {
-        return Err(format!(
-            "the stream goes on past the data, beyond what {MAX_RAYS} rays can take"
-        ));
+        return Err("the stream goes on more than 1 GiB past the data its header states".into());
     }
     Ok(k)
 }
 
 /// The ray count of a rays file of `len` bytes with header `h`, after every check of
-/// [`read_rays`] (dtype, order, shape, limit, data length).
+/// [`read_rays`] (dtype, order, shape, data length).
 fn ray_count(h: &Header, len: u64) -> Result<usize, String> {
     let n = row_count(h)?;
     let data = len - h.data_offset as u64;
-    if data != n as u64 * 32 {
+    if data != n * 32 {
         return Err(data_length_error(h, data, n));
     }
-    Ok(n)
+    usize::try_from(n).map_err(|_| format!("{n} rays do not fit in this machine's memory"))
 }
 
-/// The ray count a header declares, after the checks that need no data: dtype, order,
-/// shape and limit.
-fn row_count(h: &Header) -> Result<usize, String> {
+/// The ray count a header declares, after the checks that need no data: dtype, order and
+/// shape (a count whose bytes overflow 64 bits is refused).
+fn row_count(h: &Header) -> Result<u64, String> {
     if h.descr != "<f4" {
         return Err(format!(
             "dtype is '{}', expected '<f4' (float32, little-endian)",
@@ -203,19 +321,22 @@ fn row_count(h: &Header) -> Result<usize, String> {
             h.shape
         ));
     }
-    let n = h.shape[0];
-    if n > MAX_RAYS {
-        return Err(format!("{n} rays exceed the limit of {MAX_RAYS}"));
+    let n = h.shape[0] as u64;
+    if n.checked_mul(32).is_none() {
+        return Err(format!("{n} rays are more bytes than a file can hold"));
     }
     Ok(n)
 }
 
-/// The error of a file whose data is `data` bytes where shape (n, 8) needs `32 n`.
-fn data_length_error(h: &Header, data: u64, n: usize) -> String {
+/// The error of a file whose data is `data` bytes where shape (n, 8) needs `32 n`: it
+/// names the byte where the data starts, and where it ends against where it should.
+fn data_length_error(h: &Header, data: u64, n: u64) -> String {
+    let start = h.data_offset as u64;
     format!(
-        "byte {}: {data} data bytes for shape ({n}, 8), expected {}",
-        h.data_offset,
-        n * 32
+        "byte {start}: {data} data bytes for shape ({n}, 8), expected {} (the data ends at byte {}, not {})",
+        n * 32,
+        start + data,
+        start + n * 32
     )
 }
 
@@ -276,19 +397,38 @@ pub fn write_rays(r: &RayBatch) -> Vec<u8> {
 
 /// Streams hits in the structured dtype into `w`.
 pub fn write_hits_to(w: &mut dyn std::io::Write, h: &HitBatch) -> std::io::Result<()> {
-    w.write_all(&header(HIT_DESCR, &format!("({},)", h.len())))?;
-    let mut buf = Vec::with_capacity(ROWS_PER_WRITE * 16);
+    w.write_all(&hits_header(h.len() as u64))?;
+    write_hit_rows(w, h, &mut Vec::new())
+}
+
+/// The header of a hits file of `n` rows.
+pub fn hits_header(n: u64) -> Vec<u8> {
+    header(HIT_DESCR, &format!("({n},)"))
+}
+
+/// The rows of `h` in the hits dtype (no header), encoded 4096 at a time
+/// into `buf` (reused by the caller from block to block).
+pub fn write_hit_rows(
+    w: &mut dyn std::io::Write,
+    h: &HitBatch,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<()> {
     for start in (0..h.len()).step_by(ROWS_PER_WRITE) {
-        buf.clear();
-        for i in start..(start + ROWS_PER_WRITE).min(h.len()) {
-            buf.extend_from_slice(&h.t[i].to_le_bytes());
-            buf.extend_from_slice(&h.u[i].to_le_bytes());
-            buf.extend_from_slice(&h.v[i].to_le_bytes());
-            buf.extend_from_slice(&h.prim[i].to_le_bytes());
-        }
-        w.write_all(&buf)?;
+        encode_hit_rows(h, start..(start + ROWS_PER_WRITE).min(h.len()), buf);
+        w.write_all(buf)?;
     }
     Ok(())
+}
+
+/// The rows `rows` of `h` in the hits dtype, into `buf` (resized to hold them).
+pub fn encode_hit_rows(h: &HitBatch, rows: std::ops::Range<usize>, buf: &mut Vec<u8>) {
+    buf.resize(rows.len() * 16, 0);
+    for (out, i) in buf.chunks_exact_mut(16).zip(rows) {
+        out[0..4].copy_from_slice(&h.t[i].to_le_bytes());
+        out[4..8].copy_from_slice(&h.u[i].to_le_bytes());
+        out[8..12].copy_from_slice(&h.v[i].to_le_bytes());
+        out[12..16].copy_from_slice(&h.prim[i].to_le_bytes());
+    }
 }
 
 /// Hits in the structured dtype, in memory.
@@ -331,10 +471,25 @@ pub fn read_hits(bytes: &[u8]) -> Result<HitBatch, String> {
 /// Streams occlusion answers as a `|u1` (N,) array into `w`: 1 where something lies in
 /// `[tnear, tfar]`, 0 otherwise (the `OCC.npy` of `trace --occluded`).
 pub fn write_occ_to(w: &mut dyn std::io::Write, occ: &[bool]) -> std::io::Result<()> {
-    w.write_all(&header("'|u1'", &format!("({},)", occ.len())))?;
+    w.write_all(&occ_header(occ.len() as u64))?;
+    write_occ_rows(w, occ, &mut Vec::new())
+}
+
+/// The header of an occlusion file of `n` rows.
+pub fn occ_header(n: u64) -> Vec<u8> {
+    header("'|u1'", &format!("({n},)"))
+}
+
+/// The rows of `occ` as `|u1` bytes (no header), through `buf`.
+pub fn write_occ_rows(
+    w: &mut dyn std::io::Write,
+    occ: &[bool],
+    buf: &mut Vec<u8>,
+) -> std::io::Result<()> {
     for chunk in occ.chunks(ROWS_PER_WRITE * 16) {
-        let bytes: Vec<u8> = chunk.iter().map(|&b| b as u8).collect();
-        w.write_all(&bytes)?;
+        buf.clear();
+        buf.extend(chunk.iter().map(|&b| b as u8));
+        w.write_all(buf)?;
     }
     Ok(())
 }
@@ -368,173 +523,5 @@ pub fn read_occ(bytes: &[u8]) -> Result<Vec<bool>, String> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::accel::Ray;
-    use glam::Vec3;
-
-    #[test]
-    fn occlusion_files_round_trip_and_are_numpy_u1() {
-        let occ = vec![true, false, false, true, true];
-        let mut b = Vec::new();
-        write_occ_to(&mut b, &occ).unwrap();
-        let h = parse_header(&b).unwrap();
-        assert_eq!(
-            (h.descr.as_str(), h.shape.as_slice()),
-            ("|u1", &[5usize][..])
-        );
-        assert_eq!(h.data_offset % 64, 0);
-        assert_eq!(&b[h.data_offset..], &[1, 0, 0, 1, 1]);
-        assert_eq!(read_occ(&b).unwrap(), occ);
-        let mut bad = b.clone();
-        *bad.last_mut().unwrap() = 7;
-        assert!(read_occ(&bad).unwrap_err().contains("not 0 or 1"));
-    }
-
-    #[test]
-    fn rays_round_trip_and_header_is_aligned() {
-        let r = RayBatch::from_rays(
-            &[Ray::new(
-                Vec3::new(1.0, 2.0, 3.0),
-                Vec3::new(-1.0, 0.5, 0.25),
-                0.0,
-                f32::INFINITY,
-            ); 3],
-        );
-        let b = write_rays(&r);
-        let h = parse_header(&b).unwrap();
-        assert_eq!(h.data_offset % 64, 0);
-        assert_eq!(h.shape, vec![3, 8]);
-        let back = read_rays(&b).unwrap();
-        assert_eq!(back.get(2), r.get(2));
-    }
-
-    #[test]
-    fn hits_round_trip() {
-        let mut h = HitBatch::misses(2);
-        h.t[1] = 2.5;
-        h.prim[1] = 7;
-        assert_eq!(read_hits(&write_hits(&h)).unwrap(), h);
-    }
-
-    #[test]
-    fn bad_files_are_errors_not_panics() {
-        assert!(read_rays(b"").is_err());
-        assert!(read_rays(b"\x93NUMPY\x01\x00\xff\xff").is_err());
-        let mut b = write_rays(&RayBatch::from_rays(&[Ray::new(
-            Vec3::ZERO,
-            Vec3::X,
-            0.0,
-            1.0,
-        )]));
-        b.pop();
-        assert!(read_rays(&b).unwrap_err().contains("data bytes"));
-        let h = header("'<f8'", "(1, 8)");
-        assert!(read_rays(&h).unwrap_err().contains("dtype"));
-        let h = header("'<f4'", "(1, 7)");
-        assert!(read_rays(&h).unwrap_err().contains("shape"));
-        // Found by the long fuzz run: a shape with ')' first used to panic on slicing.
-        let h = header("'<f4'", ")(4, 8");
-        assert!(read_rays(&h).unwrap_err().contains("shape is not a tuple"));
-    }
-
-    /// The streaming reader on a stream of these bytes that hands them out in pieces of
-    /// 1 to 7 bytes, as a pipe may.
-    fn streamed(b: &[u8]) -> Result<RayBatch, String> {
-        struct Pieces<'a>(&'a [u8], usize);
-        impl std::io::Read for Pieces<'_> {
-            fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-                self.1 = self.1 % 7 + 1;
-                let k = self.1.min(buf.len()).min(self.0.len());
-                buf[..k].copy_from_slice(&self.0[..k]);
-                self.0 = &self.0[k..];
-                Ok(k)
-            }
-        }
-        let pieces = read_rays_from(Pieces(b, 0));
-        let whole = read_rays_from(b);
-        assert_eq!(pieces.as_ref().err(), whole.as_ref().err());
-        if let (Ok(p), Ok(w)) = (&pieces, &whole) {
-            assert!(batch_eq(p, w));
-        }
-        pieces
-    }
-
-    /// Bit for bit, column by column.
-    fn batch_eq(a: &RayBatch, b: &RayBatch) -> bool {
-        let bits = |c: &Vec<f32>| c.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        a.columns()
-            .iter()
-            .zip(b.columns())
-            .all(|(x, y)| bits(x) == bits(y))
-    }
-
-    #[test]
-    fn streamed_rays_equal_the_in_memory_read_across_blocks() {
-        let mut r = crate::math::rng::SplitMix(9);
-        for n in [0, 1, BLOCK_ROWS - 1, BLOCK_ROWS, 2 * BLOCK_ROWS + 7] {
-            let rays: Vec<Ray> = (0..n)
-                .map(|_| {
-                    let mut v = || Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5;
-                    Ray::new(v(), v(), r.next_f32(), f32::INFINITY)
-                })
-                .collect();
-            let b = write_rays(&RayBatch::from_rays(&rays));
-            let (whole, stream) = (read_rays(&b).unwrap(), streamed(&b).unwrap());
-            assert!(batch_eq(&whole, &stream), "{n} rays");
-            assert_eq!(stream.len(), n);
-        }
-        // A version 2 header (4-byte length) reads the same.
-        let mut b = write_rays(&RayBatch::from_rays(&[Ray::new(
-            Vec3::ONE,
-            Vec3::X,
-            0.0,
-            2.0,
-        )]));
-        let (hlen, offset) = (
-            u16::from_le_bytes([b[8], b[9]]),
-            parse_header(&b).unwrap().data_offset,
-        );
-        b[6] = 2;
-        b.splice(8..10, (hlen as u32 - 2).to_le_bytes());
-        // Two of the header's padding spaces go, so the data still starts at `offset`.
-        assert_eq!(&b[offset - 1..offset + 2], b"  \n");
-        b.drain(offset - 1..offset + 1);
-        assert_eq!(parse_header(&b).unwrap().data_offset, offset);
-        assert!(batch_eq(&read_rays(&b).unwrap(), &streamed(&b).unwrap()));
-    }
-
-    /// Every prefix of a valid file and every malformed header: the streaming reader gives
-    /// exactly the in-memory reader's error.
-    #[test]
-    fn streamed_errors_are_the_in_memory_errors() {
-        let b = write_rays(&RayBatch::from_rays(
-            &[Ray::new(Vec3::ZERO, Vec3::X, 0.0, 1.0); 2],
-        ));
-        for cut in 0..b.len() {
-            assert_eq!(
-                read_rays(&b[..cut]).unwrap_err(),
-                streamed(&b[..cut]).unwrap_err(),
-                "file cut at byte {cut}"
-            );
-        }
-        // Bytes after the last row: counted, and the same error.
-        for extra in [1, 31, 32, 5000] {
-            let mut long = b.clone();
-            long.resize(b.len() + extra, 7);
-            let e = streamed(&long).unwrap_err();
-            assert_eq!(read_rays(&long).unwrap_err(), e);
-            assert!(e.contains(&format!("{} data bytes", 64 + extra)), "{e}");
-        }
-        for h in [
-            header("'<f8'", "(1, 8)"),
-            header("'<f4'", "(1, 7)"),
-            header("'<f4'", ")(4, 8"),
-            b"\x93NUMPY\x01\x00\xff\xff".to_vec(),
-            b"\x93NUMPY\x04\x00\x10\x00".to_vec(),
-            b"NUMPY".to_vec(),
-        ] {
-            assert_eq!(read_rays(&h).unwrap_err(), streamed(&h).unwrap_err());
-        }
-    }
-}
+#[path = "npy_tests.rs"]
+mod tests;

@@ -129,13 +129,12 @@ pub fn temp_beside(path: &Path) -> PathBuf {
 /// Errors name `path`.
 pub fn write_with(
     path: &Path,
-    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+    write: impl FnOnce(&mut (dyn Write + Send)) -> std::io::Result<()>,
 ) -> Result<(), String> {
     let fail = |e: std::io::Error| format!("{}: cannot write: {e}", path.display());
     match target(path) {
         Target::Stdout => {
-            let out = std::io::stdout();
-            let mut w = std::io::BufWriter::with_capacity(1 << 20, out.lock());
+            let mut w = std::io::BufWriter::with_capacity(1 << 20, std::io::stdout());
             write(&mut w).and_then(|()| w.flush()).map_err(fail)
         }
         Target::Direct(p) => {
@@ -154,7 +153,7 @@ pub fn write_with(
 fn replace(
     p: &Path,
     shown: &Path,
-    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+    write: impl FnOnce(&mut (dyn Write + Send)) -> std::io::Result<()>,
 ) -> Result<(), String> {
     let tmp = temp_beside(p);
     if let Ok(mut l) = LEDGER.lock() {

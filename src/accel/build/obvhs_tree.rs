@@ -101,7 +101,7 @@ fn ploc_tree<'b, T: Triangles + ?Sized>(
 
 /// Most triangles one obvhs build takes at a time: 2¹⁷. PLOC holds about 180 bytes per
 /// triangle while it runs (boxes, two node lists, Morton codes, the tree), so a larger
-/// input is first cut into parts of at most this many by binned SAH cuts ([`split_part`]),
+/// input is first cut into parts of at most this many by binned SAH cuts (`split_part`),
 /// each part built and collapsed on its own (two at once on two threads), and the parts
 /// joined under the cut nodes: at 262 k triangles two parts, at 1 M eight. The working
 /// set is then about 24 MB per part being built, not 180 bytes per triangle of the
