@@ -40,7 +40,8 @@ pub struct TraceArgs {
     /// The order rays are traced in (hits always come back in file order).
     #[arg(long, value_enum, default_value_t = Order::Given)]
     pub order: Order,
-    /// Worker threads of every phase: load, BVH build and trace (0: all cores).
+    /// Worker threads of every phase: load, BVH build and trace (0: all cores). The
+    /// stream's reader and writer run on a thread each beside them, mostly waiting on I/O.
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Trace every ray singly (the default picks, per 64 k-ray block of the native

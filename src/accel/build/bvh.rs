@@ -10,8 +10,9 @@ use super::blocks::TriangleSoa;
 use super::median::median_build;
 use super::nodes::{laid_out, node_of, EMPTY_BOX};
 pub use super::nodes::{Node, Nodes, MAX_DEPTH};
+use super::obvhs_tree::obvhs_tree;
 pub use super::obvhs_tree::MAX_PART;
-use super::obvhs_tree::{obvhs_tree, part_tree, PartBuffers};
+use super::parts::cut_build;
 pub use super::phases::BuildPhases;
 use super::phases::Phase;
 pub use super::quality::BuildQuality;
@@ -103,19 +104,7 @@ impl Bvh {
             });
         }
         let (nodes, mut order) = match quality.collapse_cost() {
-            Some(cost) => {
-                let mut buf = PartBuffers::for_parts(keep.len().min(max_part));
-                let (mut nodes, mut order) =
-                    (vec![Node::default()], Vec::with_capacity(keep.len()));
-                nodes[0] = part_tree(
-                    tris,
-                    &mut keep,
-                    (quality, cost, max_part),
-                    (&mut nodes, &mut order),
-                    (&mut phases, &mut buf),
-                );
-                (nodes, order)
-            }
+            Some(cost) => cut_build(tris, &mut keep, (quality, cost, max_part), &mut phases),
             None => {
                 let b = obvhs_tree(tris, &keep, quality, &mut phases);
                 let tc = Instant::now();

@@ -1,7 +1,8 @@
-//! BVH construction: obvhs' build into our BVH2 ([`bvh`]: [`obvhs_tree`], [`collapse`],
-//! [`nodes`], with [`median`] as the fallback), its leaves as 288-byte triangle blocks
+//! BVH construction: obvhs' build into our BVH2 ([`bvh`]: [`parts`] cut and built side
+//! by side, each by [`obvhs_tree`] and [`collapse`], laid out by [`nodes`], with
+//! [`median`] as the fallback), its leaves as 288-byte triangle blocks
 //! ([`blocks`]), and the SAH-optimal 8-wide collapse ([`wide`]); [`quality`] holds the
-//! presets, [`phases`] the timings and [`source`] where the triangles are read from.
+//! presets, [`phases`] the timings and memory and [`source`] where the triangles are read from.
 
 pub mod blocks;
 pub mod bvh;
@@ -9,6 +10,7 @@ pub mod collapse;
 pub mod median;
 pub mod nodes;
 pub mod obvhs_tree;
+pub mod parts;
 pub mod phases;
 pub mod quality;
 pub mod source;

@@ -9,8 +9,6 @@ use obvhs::{ploc::PlocBuilder, triangle::Triangle};
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
-use super::collapse::{append_part, collapse_leaves};
-use super::nodes::Node;
 use super::phases::{BuildPhases, Phase};
 use super::quality::BuildQuality;
 
@@ -46,7 +44,7 @@ pub(crate) fn obvhs_tree<T: Triangles + ?Sized>(
 /// What one part's obvhs build allocates, kept for the next part: the boxes, PLOC's node
 /// lists and Morton codes, the tree and the reinsertion optimiser's lists. A cut build
 /// faults these pages in once, for its first part, instead of once per part.
-pub(crate) struct PartBuffers {
+pub struct PartBuffers {
     boxes: Vec<Aabb>,
     ploc: PlocBuilder,
     tree: Bvh2,
@@ -68,7 +66,7 @@ impl PartBuffers {
 
 /// PLOC over the boxes of `keep`'s triangles, then reinsertion, into `buf.tree` (leaves of
 /// one triangle, primitive indices counting into `keep`).
-fn ploc_tree<'b, T: Triangles + ?Sized>(
+pub(crate) fn ploc_tree<'b, T: Triangles + ?Sized>(
     tris: &T,
     keep: &[u32],
     quality: BuildQuality,
@@ -108,49 +106,6 @@ fn ploc_tree<'b, T: Triangles + ?Sized>(
 /// input. `trace --threads 1`, peak resident (docs/PERFORMANCE.md, "Memory"): 262 k
 /// triangles 71 → 44 MB, 1 M 222 → 125 MB; SAH cost 41.22 → 41.14 and 44.83 → 45.32.
 pub const MAX_PART: usize = 1 << 17;
-
-/// The tree over `keep` (permuted in place) for a preset with a leaf collapse (`preset`:
-/// the quality, its [`BuildQuality::collapse_cost`] and the part size, [`MAX_PART`]):
-/// its root is returned, every other node appended to `out` (which holds the root slot
-/// 0 and whole sibling pairs) and its triangles to `order`, as [`collapse_leaves`] lays
-/// them out.
-pub(crate) fn part_tree<T: Triangles + ?Sized>(
-    tris: &T,
-    keep: &mut [u32],
-    preset: (BuildQuality, f32, usize),
-    (out, order): (&mut Vec<Node>, &mut Vec<u32>),
-    (phases, buf): (&mut BuildPhases, &mut PartBuffers),
-) -> Node {
-    let (quality, cost, max_part) = preset;
-    if keep.len() <= max_part {
-        let tree = ploc_tree(tris, keep, quality, phases, buf);
-        let tc = Instant::now();
-        let (nodes, part) = collapse_leaves(tree, keep, cost);
-        phases.add(Phase::LeafCollapse, tc.elapsed());
-        return append_part(out, order, &nodes, &part);
-    }
-    let ts = Instant::now();
-    let mid = split_part(tris, keep);
-    phases.add(Phase::Ploc, ts.elapsed());
-    let (left, right) = keep.split_at_mut(mid);
-    let pair = out.len();
-    out.extend([Node::default(); 2]);
-    let l = part_tree(
-        tris,
-        left,
-        preset,
-        (&mut *out, &mut *order),
-        (&mut *phases, &mut *buf),
-    );
-    let r = part_tree(tris, right, preset, (&mut *out, &mut *order), (phases, buf));
-    (out[pair], out[pair + 1]) = (l, r);
-    Node {
-        min: Vec3::from(l.min).min(Vec3::from(r.min)).to_array(),
-        max: Vec3::from(l.max).max(Vec3::from(r.max)).to_array(),
-        first: pair as u32,
-        count: 0,
-    }
-}
 
 /// Bins of [`split_part`] per axis.
 pub(crate) const BINS: usize = 32;

@@ -83,27 +83,31 @@ impl BuildPhases {
         self.peak_after[k] = self.peak_after[k].max(crate::pool::peak_resident_bytes());
     }
 
-    /// Folds in two halves of a cut build that ran as one `rayon::join` of `wall` time:
-    /// side by side on two threads, one after the other on one. The halves' phase times
+    /// Folds in the parts of a cut build that ran as one parallel loop of `wall` time:
+    /// side by side on several threads, one after another on one. The parts' phase times
     /// are scaled by one factor so that they sum to at most `wall` (each phase keeps its
-    /// share of the halves' work), and each phase keeps the higher peak.
-    pub fn join(&mut self, a: &BuildPhases, b: &BuildPhases, wall: Duration) {
-        let work = (a.total() + b.total()).as_secs_f64();
+    /// share of the parts' work), and each phase keeps the highest peak.
+    pub fn join(&mut self, parts: &[&BuildPhases], wall: Duration) {
+        let work: f64 = parts.iter().map(|p| p.total().as_secs_f64()).sum();
         let f = if work > 0.0 {
             (wall.as_secs_f64() / work).min(1.0)
         } else {
             0.0
         };
-        let part = |x: Duration, y: Duration| (x + y).mul_f64(f);
-        self.filter += part(a.filter, b.filter);
-        self.ploc += part(a.ploc, b.ploc);
-        self.reinsertion += part(a.reinsertion, b.reinsertion);
-        self.leaf_collapse += part(a.leaf_collapse, b.leaf_collapse);
-        self.layout += part(a.layout, b.layout);
-        self.blocks += part(a.blocks, b.blocks);
-        self.wide += part(a.wide, b.wide);
-        for k in 0..7 {
-            self.peak_after[k] = self.peak_after[k].max(a.peak_after[k]).max(b.peak_after[k]);
+        let sum = |get: fn(&BuildPhases) -> Duration| -> Duration {
+            parts.iter().map(|p| get(p)).sum::<Duration>().mul_f64(f)
+        };
+        self.filter += sum(|p| p.filter);
+        self.ploc += sum(|p| p.ploc);
+        self.reinsertion += sum(|p| p.reinsertion);
+        self.leaf_collapse += sum(|p| p.leaf_collapse);
+        self.layout += sum(|p| p.layout);
+        self.blocks += sum(|p| p.blocks);
+        self.wide += sum(|p| p.wide);
+        for p in parts {
+            for k in 0..7 {
+                self.peak_after[k] = self.peak_after[k].max(p.peak_after[k]);
+            }
         }
     }
 
