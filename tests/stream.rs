@@ -57,6 +57,29 @@ fn write_rays(dir: &Path, name: &str, r: &RayBatch) -> std::path::PathBuf {
     p
 }
 
+/// `packtrace trace SCENE --steps 12 --rays - -o OUT EXTRA…` with `feed` writing its
+/// standard input on a thread of its own (the pipe closes when it returns).
+fn trace_piped(
+    scene: &Path,
+    out: &str,
+    extra: &[&str],
+    feed: impl FnOnce(&mut std::process::ChildStdin) -> std::io::Result<()> + Send + 'static,
+) -> Output {
+    let mut child = bin()
+        .args(["trace", s(scene), "--steps", "12", "--rays", "-", "-o", out])
+        .args(extra)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let feeder = std::thread::spawn(move || feed(&mut stdin));
+    let o = child.wait_with_output().unwrap();
+    feeder.join().unwrap().unwrap();
+    o
+}
+
 fn trace_cli(scene: &Path, rays: &Path, out: &Path, extra: &[&str]) {
     let mut args = vec![
         "trace",
@@ -210,28 +233,10 @@ fn to_standard_output_the_blocks_already_written_stay_written() {
     for out in ["-", "h.npy"] {
         let target = dir.path().join(out);
         let o_arg = if out == "-" { "-" } else { s(&target) };
-        let mut child = bin()
-            .args([
-                "trace",
-                s(&path),
-                "--steps",
-                "12",
-                "--rays",
-                "-",
-                "-o",
-                o_arg,
-            ])
-            .args(["--threads", "2"])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut stdin = child.stdin.take().unwrap();
         let data = cut.clone();
-        let feeder = std::thread::spawn(move || stdin.write_all(&data));
-        let o = child.wait_with_output().unwrap();
-        feeder.join().unwrap().unwrap();
+        let o = trace_piped(&path, o_arg, &["--threads", "2"], move |w| {
+            w.write_all(&data)
+        });
         let e = stderr(&o);
         assert_eq!(o.status.code(), Some(2), "{e}");
         assert!(
@@ -330,25 +335,7 @@ fn sigterm_mid_stream_removes_the_temporary() {
 fn memory_does_not_grow_with_the_ray_count() {
     let (path, _) = teapot();
     let peak = |n: usize| -> f64 {
-        let mut child = bin()
-            .args([
-                "trace",
-                s(&path),
-                "--steps",
-                "12",
-                "--rays",
-                "-",
-                "-o",
-                "/dev/null",
-            ])
-            .args(["--json", "--threads", "2"])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut stdin = child.stdin.take().unwrap();
-        let feeder = std::thread::spawn(move || -> std::io::Result<()> {
+        let feed = move |stdin: &mut std::process::ChildStdin| -> std::io::Result<()> {
             stdin.write_all(&npy::header("'<f4'", &format!("({n}, 8)")))?;
             // Rays at the teapot from a ring around it, generated as they are sent.
             let mut rows = Vec::with_capacity(4096 * 32);
@@ -373,9 +360,8 @@ fn memory_does_not_grow_with_the_ray_count() {
                 stdin.write_all(&rows)?;
             }
             Ok(())
-        });
-        let o = child.wait_with_output().unwrap();
-        feeder.join().unwrap().unwrap();
+        };
+        let o = trace_piped(&path, "/dev/null", &["--json", "--threads", "2"], feed);
         assert!(o.status.success(), "{}", stderr(&o));
         let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
         assert_eq!(j["rays"], n);

@@ -94,14 +94,23 @@ def _occluded_chunk(
     return _scene(scene, steps, refine).occluded(rays, threads=_threads())
 
 
-def _run(client: Any, fn: Any, scene: SceneSource, rays: Any, chunk: int,
-         steps: Optional[int], refine: bool, dtype: Any) -> Any:
+def _checked(scene: SceneSource, chunk: int) -> SceneSource:
+    """The scene as the workers take it (a path made absolute), after the checks every
+    call makes before its first task: a chunk of at least one ray, a scene file that
+    exists."""
     if chunk < 1:
         raise ValueError(f"chunk must be at least 1 ray, not {chunk}")
-    if not isinstance(scene, tuple):
-        scene = os.path.abspath(os.fspath(scene))
-        if not os.path.exists(scene):
-            raise FileNotFoundError(2, "No such file or directory", scene)
+    if isinstance(scene, tuple):
+        return scene
+    path = os.path.abspath(os.fspath(scene))
+    if not os.path.exists(path):
+        raise FileNotFoundError(2, "No such file or directory", path)
+    return path
+
+
+def _run(client: Any, fn: Any, scene: SceneSource, rays: Any, chunk: int,
+         steps: Optional[int], refine: bool, dtype: Any) -> Any:
+    scene = _checked(scene, chunk)
     try:
         import dask.array as da
     except ImportError as e:  # pragma: no cover - the extra is missing
@@ -159,12 +168,7 @@ def trace_file(client: Any, scene: SceneSource, rays_path: Union[str, "os.PathLi
     process's `packtrace trace` output byte for byte. The output is written beside its
     target and renamed when every task is done (on a failure it is removed and the old
     file left). Returns the number of rays."""
-    if chunk < 1:
-        raise ValueError(f"chunk must be at least 1 ray, not {chunk}")
-    if not isinstance(scene, tuple):
-        scene = os.path.abspath(os.fspath(scene))
-        if not os.path.exists(scene):
-            raise FileNotFoundError(2, "No such file or directory", scene)
+    scene = _checked(scene, chunk)
     src = os.path.abspath(os.fspath(rays_path))
     dst = os.path.abspath(os.fspath(hits_path))
     rays = np.load(src, mmap_mode="r")  # FileNotFoundError, or ValueError for a bad file

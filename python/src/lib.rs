@@ -106,6 +106,16 @@ fn ray_batch(rays: &PyReadonlyArray2<f32>) -> PyResult<RayBatch> {
 }
 
 impl Scene {
+    /// The streaming options of `trace_file` and `_trace_rows`: hits refined where the
+    /// scene refines, as `_trace` does.
+    fn stream_options(&self, occluded: bool) -> packtrace::StreamOptions<'_> {
+        packtrace::StreamOptions {
+            occluded,
+            refine: self.scene.refines().then_some(&self.scene),
+            ..Default::default()
+        }
+    }
+
     fn from_scene(scene: packtrace::Scene) -> PyResult<Self> {
         let tracer = scene.tracer(Backend::Native).map_err(value_err)?;
         Ok(Self { scene, tracer })
@@ -241,11 +251,7 @@ impl Scene {
         threads: usize,
         occluded: bool,
     ) -> PyResult<(u64, u64, f64, f64, f64)> {
-        let o = packtrace::StreamOptions {
-            occluded,
-            refine: self.scene.refines().then_some(&self.scene),
-            ..Default::default()
-        };
+        let o = self.stream_options(occluded);
         let r = py
             .allow_threads(|| {
                 packtrace::with_threads(threads, || {
@@ -278,11 +284,7 @@ impl Scene {
         threads: usize,
         occluded: bool,
     ) -> PyResult<u64> {
-        let o = packtrace::StreamOptions {
-            occluded,
-            refine: self.scene.refines().then_some(&self.scene),
-            ..Default::default()
-        };
+        let o = self.stream_options(occluded);
         let r = py
             .allow_threads(|| {
                 packtrace::with_threads(threads, || {
