@@ -253,12 +253,36 @@ impl Frustum {
     /// lane may meet before `tfar` (the largest `tfar` of the lanes still active).
     #[inline(always)]
     pub(super) fn slab8(&self, n: &WideNode, tfar: f32) -> (f32x8, u32) {
+        let (lo, hi) = ([n.lo(0), n.lo(1), n.lo(2)], [n.hi(0), n.hi(1), n.hi(2)]);
+        let (tmin, hits) = self.boxes8(lo, hi, tfar);
+        (tmin, hits & n.filled())
+    }
+
+    /// The rows of the leaf block at row `first` (its `count` rows) whose boxes some lane
+    /// may meet before `tfar`: a row no lane can hit is dropped before the rows are tested
+    /// across the lanes. A row's box is the exact min and max of its corners, so the
+    /// bound's argument for boxes holds for it as for the leaf's box around them; the rows
+    /// it drops are rows the triangle test would miss for every lane, and the answers do
+    /// not change.
+    #[inline(always)]
+    pub(super) fn rows8(&self, tris: &TriangleSoa, first: usize, count: usize, tfar: f32) -> u32 {
+        let c = |k: usize| f32x8::new(*tris.column(first, k));
+        let lo = |a: usize| c(a).fast_min(c(3 + a)).fast_min(c(6 + a));
+        let hi = |a: usize| c(a).fast_max(c(3 + a)).fast_max(c(6 + a));
+        let (_, hits) = self.boxes8([lo(0), lo(1), lo(2)], [hi(0), hi(1), hi(2)], tfar);
+        hits & ((1u32 << count) - 1)
+    }
+
+    /// Entry-distance bounds of eight boxes `lo ..= hi`, and the bit set of those some
+    /// lane may meet before `tfar`.
+    #[inline(always)]
+    fn boxes8(&self, lo: [f32x8; 3], hi: [f32x8; 3], tfar: f32) -> (f32x8, u32) {
         let zero = f32x8::splat(0.0);
         let axis = |a: usize| {
             let (near, far) = if self.neg[a] {
-                (n.hi(a), n.lo(a))
+                (hi[a], lo[a])
             } else {
-                (n.lo(a), n.hi(a))
+                (lo[a], hi[a])
             };
             let da = near - self.o_near[a];
             let db = far - self.o_far[a];
@@ -272,7 +296,7 @@ impl Frustum {
         let tmin = ex.fast_max(ey).fast_max(ez.fast_max(self.tnear));
         let tmax = (xx.fast_min(xy).fast_min(xz) * f32x8::splat(ROBUST_SCALE))
             .fast_min(f32x8::splat(tfar));
-        (tmin, tmin.simd_le(tmax).to_bitmask() & n.filled())
+        (tmin, tmin.simd_le(tmax).to_bitmask())
     }
 }
 
@@ -306,9 +330,12 @@ pub fn intersect<S: Stats>(
         &mut tfar,
         stats,
         |first, count, active, tfar| {
-            h.t = *tfar;
-            nearest_leaf(bvh, p, first, count, active, &mut h);
-            *tfar = h.t;
+            let rows = f.rows8(&bvh.tris, first, count, f.far(p, *tfar));
+            if rows != 0 {
+                h.t = *tfar;
+                nearest_leaf(bvh, p, (first, rows), active, &mut h);
+                *tfar = h.t;
+            }
         },
     );
     h

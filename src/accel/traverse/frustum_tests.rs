@@ -138,6 +138,51 @@ fn bound_never_culls_a_box_a_lane_meets() {
     );
 }
 
+/// The rows a leaf's frustum keeps ([`Frustum::rows8`]) hold every row some lane of the
+/// packet hits (the single-ray leaf test, lane by lane, on every leaf of a soup), and
+/// tight packets drop rows: the culling is conservative and not empty.
+#[test]
+fn row_culling_keeps_every_row_a_lane_hits() {
+    use crate::accel::traverse::sheared::leaf8;
+    let tris = crate::accel::testing::soup(3000, 9, 8.0, 0.8);
+    let bvh = Bvh::build(&tris, BuildQuality::Medium).unwrap();
+    let leaves: Vec<(usize, usize)> = bvh
+        .nodes
+        .iter()
+        .filter(|n| n.is_leaf() && n.count > 0)
+        .map(|n| (n.first as usize, n.count as usize))
+        .collect();
+    let mut r = SplitMix(41);
+    let (mut hit_rows, mut dropped) = (0, 0);
+    for k in 0..400 {
+        let b = coherent_packet(&mut r, [0.0, 0.01, 0.5][k % 3]);
+        let p = Packet::load(&b, 0, LANES);
+        let f = Frustum::new(&p).expect("one octant");
+        let far = max_in(p.tfar, p.valid);
+        for &(first, count) in &leaves {
+            let kept = f.rows8(&bvh.tris, first, count, far);
+            let all = (1u32 << count) - 1;
+            let mut hit = 0;
+            for l in (0..LANES).filter(|&l| p.valid >> l & 1 == 1) {
+                let s = p.sheared_lane(l);
+                let (tn, tf) = (p.tnear.as_array()[l], p.tfar.as_array()[l]);
+                hit |= leaf8(&bvh.tris, first, &s, tn, tf, all).0;
+            }
+            assert_eq!(
+                hit & !kept,
+                0,
+                "packet {k}, leaf {first}: a hit row dropped"
+            );
+            hit_rows += hit.count_ones();
+            dropped += (all & !kept).count_ones();
+        }
+    }
+    assert!(
+        hit_rows > 200 && dropped > 10_000,
+        "{hit_rows} rows hit, {dropped} dropped"
+    );
+}
+
 /// A packet of shadow rays: origins within `spread` of a point, each aimed at one light
 /// (unnormalised `light − o` with tfar just short of 1, or unit directions with tfar
 /// just short of the distance), tnear 0 or a small offset, and now and then an invalid

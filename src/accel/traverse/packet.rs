@@ -261,7 +261,7 @@ pub fn intersect_hybrid<S: Stats>(
                 }
             };
             h.t = *tfar;
-            nearest_leaf(bvh, p, first, count, active, &mut h);
+            nearest_leaf(bvh, p, (first, (1u32 << count) - 1), active, &mut h);
             *tfar = h.t;
         },
     );
@@ -281,25 +281,25 @@ fn by_lanes(active: u32, count: usize) -> bool {
     active.count_ones() <= count as u32
 }
 
-/// Tests the `active` lanes against the leaf's rows `first .. first + count`, shortening
-/// `h` where they hit nearer: rows across the lanes, or lane by lane ([`by_lanes`]). Of
-/// equal distances the later row wins.
+/// Tests the `active` lanes against the leaf's rows `first + k` for the bits `k` of `rows`
+/// (all of the leaf's, or those its frustum does not rule out), shortening `h` where they
+/// hit nearer: rows across the lanes, or lane by lane ([`by_lanes`]). Of equal distances
+/// the later row wins.
 #[inline(always)]
 pub(super) fn nearest_leaf(
     bvh: &Bvh,
     p: &Packet,
-    first: usize,
-    count: usize,
+    (first, rows): (usize, u32),
     active: u32,
     h: &mut PacketHits,
 ) {
-    if by_lanes(active, count) {
+    if by_lanes(active, rows.count_ones() as usize) {
         let (mut ta, mut ua, mut va) = (h.t.to_array(), h.u.to_array(), h.v.to_array());
         let mut b = active;
         while b != 0 {
             let l = b.trailing_zeros() as usize;
             b &= b - 1;
-            if let Some((r, t, hu, hv)) = nearest_in_leaf(bvh, p, l, first, count, ta[l]) {
+            if let Some((r, t, hu, hv)) = nearest_in_leaf(bvh, p, l, (first, rows), ta[l]) {
                 (ta[l], ua[l], va[l], h.row[l]) = (t, hu, hv, r as i32);
             }
         }
@@ -307,7 +307,10 @@ pub(super) fn nearest_leaf(
         return;
     }
     let am = mask_from_bits(active);
-    for r in first..first + count {
+    let mut left = rows;
+    while left != 0 {
+        let r = first + left.trailing_zeros() as usize;
+        left &= left - 1;
         let tri = bvh.tris.splat_row(r);
         let x = intersect_lanes(&p.sheared, &tri, p.tnear, h.t, active);
         let m = x.mask & am;
@@ -325,21 +328,20 @@ pub(super) fn nearest_leaf(
     }
 }
 
-/// Lane `l`'s nearest hit among the leaf's rows `first .. first + count` within its
-/// `tfar`: (row, t, u, v). One 8-wide test of the single-ray kernel; of equal distances
-/// the later row wins, as when the rows are tested one after another across the lanes.
+/// Lane `l`'s nearest hit among the leaf's rows `first + k` for the bits `k` of `rows`
+/// within its `tfar`: (row, t, u, v). One 8-wide test of the single-ray kernel; of equal
+/// distances the later row wins, as when the rows are tested one after another across the
+/// lanes.
 #[inline(always)]
 fn nearest_in_leaf(
     bvh: &Bvh,
     p: &Packet,
     l: usize,
-    first: usize,
-    count: usize,
+    (first, rows): (usize, u32),
     tfar: f32,
 ) -> Option<(usize, f32, f32, f32)> {
     let r = Sheared1::from_lane(&p.sheared, l);
-    let live = (1u32 << count) - 1;
-    let (mut m, t, u, v) = leaf8(&bvh.tris, first, &r, p.tnear.as_array()[l], tfar, live);
+    let (mut m, t, u, v) = leaf8(&bvh.tris, first, &r, p.tnear.as_array()[l], tfar, rows);
     let mut best = None;
     let mut bt = tfar;
     while m != 0 {
