@@ -50,5 +50,5 @@ pub use pool::with_threads;
 pub use rays::RayKind;
 pub use render::{RenderOptions, RenderStats};
 pub use scene::{Limits, Scene};
-pub use stream::{trace_file, StreamOptions, StreamReport};
-pub use tracer::{read_rays, Backend, Order, Paths, TraceOptions, TraceReport, Tracer};
+pub use stream::{read_rays, trace_file, StreamOptions, StreamReport};
+pub use tracer::{Backend, Order, Paths, TraceOptions, TraceReport, Tracer};

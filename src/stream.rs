@@ -70,6 +70,21 @@ pub fn open_rays(p: &Path) -> Result<RayInput, Error> {
     Ok(reader)
 }
 
+/// Reads a RAYS file (`-`: standard input) block by block into the ray columns; errors name
+/// the file. A regular file is checked against its header's length before any of it is
+/// read.
+pub fn read_rays(p: &Path) -> Result<RayBatch, Error> {
+    use crate::io::npy;
+    if p.as_os_str() == "-" {
+        return npy::read_rays_from(std::io::stdin().lock())
+            .map_err(|e| Error::Input(format!("standard input: {e}")));
+    }
+    let reader = open_rays(p)?;
+    reader
+        .read_all()
+        .map_err(|e| Error::Input(format!("{}: {e}", p.display())))
+}
+
 /// The name of a ray input in messages.
 fn shown(p: &Path) -> String {
     if p.as_os_str() == "-" {

@@ -357,18 +357,3 @@ impl Scene {
         crate::render::render(self, tracer.intersector(), o)
     }
 }
-
-/// Reads a RAYS file (`-`: standard input) block by block into the ray columns; errors name
-/// the file. A regular file is checked against its header's length before any of it is
-/// read.
-pub fn read_rays(p: &Path) -> Result<RayBatch, Error> {
-    use crate::io::npy;
-    if p.as_os_str() == "-" {
-        return npy::read_rays_from(std::io::stdin().lock())
-            .map_err(|e| Error::Input(format!("standard input: {e}")));
-    }
-    let reader = crate::stream::open_rays(p)?;
-    reader
-        .read_all()
-        .map_err(|e| Error::Input(format!("{}: {e}", p.display())))
-}
