@@ -356,28 +356,30 @@ fn nearest_in_leaf(
     best
 }
 
-/// The lanes of `am` that a triangle of the leaf (rows `first .. first + count`) blocks.
-/// Rows are tested one at a time across the lanes, or lane by lane ([`by_lanes`]: the
-/// single-ray leaf kernel, same arithmetic, same watertightness).
+/// The lanes of `am` that a triangle of the leaf blocks, among its rows `first + k` for the
+/// bits `k` of `rows` (all of the leaf's, or those a bound does not rule out). Rows are
+/// tested one at a time across the lanes, or lane by lane ([`by_lanes`]: the single-ray
+/// leaf kernel, same arithmetic, same watertightness).
 #[inline(always)]
-pub(super) fn occlude_leaf(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
-    if by_lanes(am, count) {
-        occlude_by_lane(bvh, p, first, count, am)
+pub(super) fn occlude_leaf(bvh: &Bvh, p: &Packet, (first, rows): (usize, u32), am: u32) -> u32 {
+    if rows == 0 {
+        0
+    } else if by_lanes(am, rows.count_ones() as usize) {
+        occlude_by_lane(bvh, p, (first, rows), am)
     } else {
-        occlude_by_row(bvh, p, first, count, am)
+        occlude_by_row(bvh, p, (first, rows), am)
     }
 }
 
 #[inline(always)]
-fn occlude_by_lane(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
+fn occlude_by_lane(bvh: &Bvh, p: &Packet, (first, rows): (usize, u32), am: u32) -> u32 {
     let (tn, tf) = (p.tnear.as_array(), p.tfar.as_array());
-    let live = (1u32 << count) - 1;
     let (mut b, mut hit) = (am, 0u32);
     while b != 0 {
         let l = b.trailing_zeros() as usize;
         b &= b - 1;
         let r = Sheared1::from_lane(&p.sheared, l);
-        if leaf8(&bvh.tris, first, &r, tn[l], tf[l], live).0 != 0 {
+        if leaf8(&bvh.tris, first, &r, tn[l], tf[l], rows).0 != 0 {
             hit |= 1 << l;
         }
     }
@@ -385,12 +387,11 @@ fn occlude_by_lane(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -
 }
 
 #[inline(always)]
-fn occlude_by_row(bvh: &Bvh, p: &Packet, first: usize, count: usize, am: u32) -> u32 {
-    let (mut am, mut hit) = (am, 0u32);
-    for r in first..first + count {
-        if am == 0 {
-            break;
-        }
+fn occlude_by_row(bvh: &Bvh, p: &Packet, (first, rows): (usize, u32), am: u32) -> u32 {
+    let (mut am, mut hit, mut left) = (am, 0u32, rows);
+    while left != 0 && am != 0 {
+        let r = first + left.trailing_zeros() as usize;
+        left &= left - 1;
         let tri = bvh.tris.splat_row(r);
         let h = intersect_lanes(&p.sheared, &tri, p.tnear, p.tfar, am);
         let b = bits(h.mask) & am;
@@ -556,12 +557,13 @@ mod tests {
             }
             let p = Packet::load(&b, 0, LANES);
             for n in bvh.nodes.iter().filter(|n| n.is_leaf()) {
-                let (f, c) = (n.first as usize, n.count as usize);
+                let leaf = (n.first as usize, (1u32 << n.count) - 1);
+                let f = leaf.0;
                 let all = (1u32 << LANES) - 1;
-                let rows = occlude_by_row(&bvh, &p, f, c, all);
-                assert_eq!(occlude_by_lane(&bvh, &p, f, c, all), rows, "leaf {f}");
+                let rows = occlude_by_row(&bvh, &p, leaf, all);
+                assert_eq!(occlude_by_lane(&bvh, &p, leaf, all), rows, "leaf {f}");
                 assert_eq!(
-                    occlude_by_lane(&bvh, &p, f, c, 0b101),
+                    occlude_by_lane(&bvh, &p, leaf, 0b101),
                     rows & 0b101,
                     "leaf {f}"
                 );

@@ -6,6 +6,7 @@
 //! A packet with an interval bound ([`crate::accel::traverse::frustum::Frustum`]) first culls
 //! the eight children against it in one test.
 
+use crate::accel::build::blocks::TriangleSoa;
 use crate::accel::build::bvh::Bvh;
 use crate::accel::build::wide::WideNode;
 use crate::accel::stats::Stats;
@@ -41,9 +42,11 @@ pub fn occluded<S: Stats>(
     }
 }
 
-/// The children of a wide node that the walk tests lane by lane.
+/// The children of a wide node that the walk tests lane by lane, and the rows of a leaf
+/// it tests.
 trait Candidates {
     fn of(&self, n: &WideNode) -> u32;
+    fn rows(&self, tris: &TriangleSoa, first: usize, count: usize) -> u32;
 }
 
 /// Every filled slot.
@@ -54,6 +57,10 @@ impl Candidates for Filled {
     fn of(&self, n: &WideNode) -> u32 {
         n.filled()
     }
+    #[inline(always)]
+    fn rows(&self, _: &TriangleSoa, _: usize, count: usize) -> u32 {
+        (1u32 << count) - 1
+    }
 }
 
 /// The slots a bound meets before its far distance.
@@ -63,6 +70,11 @@ impl Candidates for Bounded<'_> {
     #[inline(always)]
     fn of(&self, n: &WideNode) -> u32 {
         self.0.slab8(n, self.1).1
+    }
+    /// The leaf's rows whose boxes the bound meets ([`Frustum::rows8`]).
+    #[inline(always)]
+    fn rows(&self, tris: &TriangleSoa, first: usize, count: usize) -> u32 {
+        self.0.rows8(tris, first, count, self.1)
     }
 }
 
@@ -103,7 +115,9 @@ fn walk<S: Stats>(
             }
             if n.count[s] > 0 {
                 stats.tris(n.count[s], m.count_ones());
-                let hit = occlude_leaf(bvh, p, n.child[s] as usize, n.count[s] as usize, m);
+                let first = n.child[s] as usize;
+                let rows = cull.rows(&bvh.tris, first, n.count[s] as usize);
+                let hit = occlude_leaf(bvh, p, (first, rows), m);
                 if hit != 0 {
                     blocked |= hit;
                     if blocked & p.valid == p.valid {
