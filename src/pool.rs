@@ -67,8 +67,18 @@ pub fn cpu_seconds() -> Option<f64> {
 /// its address space (`VmHWM` of `/proc/self/status`), or else `getrusage`'s
 /// `ru_maxrss`; 0 where neither is there. The high-water mark starts afresh at `exec`, where
 /// `ru_maxrss` keeps the parent's peak when it was started by fork (a 200 MB Python
-/// process makes every child's `ru_maxrss` at least 200 MB).
+/// process makes every child's `ru_maxrss` at least 200 MB). The kernel folds each
+/// thread's page counts into it now and then, so two reads can go down by a few hundred
+/// KB; the value returned is the highest read so far, so it never falls.
 pub fn peak_resident_bytes() -> u64 {
+    static HIGHEST: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let now = read_peak_resident();
+    HIGHEST
+        .fetch_max(now, std::sync::atomic::Ordering::Relaxed)
+        .max(now)
+}
+
+fn read_peak_resident() -> u64 {
     let hwm = std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {

@@ -116,7 +116,7 @@ fn build_phases_partition_the_build_time() {
     // The memory record: every phase that ran saw the peak, which never falls, and the
     // phases' rises add up to the build's whole rise of it.
     let m = &cut.phases;
-    assert!(m.peak_start > 0, "getrusage gives the peak on Linux");
+    assert!(m.peak_start > 0, "/proc gives the peak on Linux");
     for (k, &(name, _)) in m.seconds().iter().enumerate().take(6) {
         assert!(m.peak_after[k] >= m.peak_start, "{name}: {m:?}");
     }
