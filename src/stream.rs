@@ -214,10 +214,7 @@ impl Answers {
     fn write_rows(&self, w: &mut dyn Write, buf: &mut Vec<u8>) -> std::io::Result<()> {
         match self {
             Answers::Hits(h) => npy::encode_hit_rows(h, 0..h.len(), buf),
-            Answers::Occ(v) => {
-                buf.clear();
-                buf.extend(v.iter().map(|&b| b as u8));
-            }
+            Answers::Occ(v) => npy::encode_occ_rows(v, buf),
         }
         w.write_all(buf)
     }

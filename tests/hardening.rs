@@ -580,7 +580,6 @@ fn keys_of_another_object_type_and_conflicting_keys_are_errors() {
 #[test]
 fn a_short_or_long_ray_stream_is_bad_input() {
     use std::io::Write;
-    use std::process::Stdio;
     let dir = tempfile::tempdir().unwrap();
     let rays = std::fs::read(teapot_rays(dir.path(), "300")).unwrap();
     let teapot = scenes_dir().join("teapot.toml");
@@ -590,17 +589,10 @@ fn a_short_or_long_ray_stream_is_bad_input() {
     long.extend_from_slice(&[0u8; 9]);
     for (bytes, data) in [(short, 300 * 32 - 40), (long, 300 * 32 + 9)] {
         let out = dir.path().join("h.npy");
-        let mut child = bin()
-            .args(["trace", s(&teapot), "--rays", "-", "-o", s(&out)])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut stdin = child.stdin.take().unwrap();
-        let feeder = std::thread::spawn(move || stdin.write_all(&bytes));
-        let o = child.wait_with_output().unwrap();
-        feeder.join().unwrap().unwrap();
+        let o = run_fed(
+            &["trace", s(&teapot), "--rays", "-", "-o", s(&out)],
+            move |w| w.write_all(&bytes),
+        );
         let e = stderr(&o);
         assert_eq!(o.status.code(), Some(2), "{e}");
         assert!(

@@ -18,6 +18,11 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// How many entries the folder holds.
+fn entries(dir: &Path) -> usize {
+    std::fs::read_dir(dir).unwrap().count()
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -65,19 +70,9 @@ fn trace_piped(
     extra: &[&str],
     feed: impl FnOnce(&mut std::process::ChildStdin) -> std::io::Result<()> + Send + 'static,
 ) -> Output {
-    let mut child = bin()
-        .args(["trace", s(scene), "--steps", "12", "--rays", "-", "-o", out])
-        .args(extra)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdin = child.stdin.take().unwrap();
-    let feeder = std::thread::spawn(move || feed(&mut stdin));
-    let o = child.wait_with_output().unwrap();
-    feeder.join().unwrap().unwrap();
-    o
+    let mut args = vec!["trace", s(scene), "--steps", "12", "--rays", "-", "-o", out];
+    args.extend_from_slice(extra);
+    run_fed(&args, feed)
 }
 
 fn trace_cli(scene: &Path, rays: &Path, out: &Path, extra: &[&str]) {
@@ -253,11 +248,7 @@ fn to_standard_output_the_blocks_already_written_stay_written() {
             );
         } else {
             assert!(!target.exists(), "no partial file");
-            assert_eq!(
-                std::fs::read_dir(dir.path()).unwrap().count(),
-                0,
-                "no temporary"
-            );
+            assert_eq!(entries(dir.path()), 0, "no temporary");
         }
     }
 }
@@ -321,11 +312,7 @@ fn sigterm_mid_stream_removes_the_temporary() {
     drop(stdin);
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
     assert!(stderr(&o).contains("no output written"), "{}", stderr(&o));
-    assert_eq!(
-        std::fs::read_dir(dir.path()).unwrap().count(),
-        0,
-        "nothing left"
-    );
+    assert_eq!(entries(dir.path()), 0, "nothing left");
 }
 
 /// Peak memory does not grow with the ray count: 4 M rays (128 MB) piped through hold no

@@ -487,11 +487,16 @@ pub fn write_occ_rows(
     buf: &mut Vec<u8>,
 ) -> std::io::Result<()> {
     for chunk in occ.chunks(ROWS_PER_WRITE * 16) {
-        buf.clear();
-        buf.extend(chunk.iter().map(|&b| b as u8));
+        encode_occ_rows(chunk, buf);
         w.write_all(buf)?;
     }
     Ok(())
+}
+
+/// `occ` as `|u1` bytes, into `buf` (cleared first).
+pub fn encode_occ_rows(occ: &[bool], buf: &mut Vec<u8>) {
+    buf.clear();
+    buf.extend(occ.iter().map(|&b| b as u8));
 }
 
 /// Reads an occlusion file written by [`write_occ_to`].

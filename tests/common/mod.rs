@@ -34,6 +34,30 @@ pub fn run(args: &[&str]) -> Output {
     bin().args(args).output().expect("run packtrace")
 }
 
+/// Runs the binary with `args`, `feed` writing its standard input on a thread of its own
+/// (the pipe closes when it returns); its output captured.
+pub fn run_fed(
+    args: &[&str],
+    feed: impl FnOnce(&mut std::process::ChildStdin) -> std::io::Result<()> + Send + 'static,
+) -> Output {
+    use std::process::Stdio;
+    let mut child = bin()
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run packtrace");
+    let mut stdin = child.stdin.take().expect("a piped stdin");
+    let feeder = std::thread::spawn(move || feed(&mut stdin));
+    let o = child.wait_with_output().expect("wait for packtrace");
+    feeder
+        .join()
+        .expect("the feeder does not panic")
+        .expect("stdin is fed");
+    o
+}
+
 pub fn scenes_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes")
 }
