@@ -335,9 +335,23 @@ impl Scene {
     }
 
     /// Builds `backend` over the scene's triangles ([`Tracer::new`]), read from its mesh
-    /// in place ([`Tracer::from_indexed`]).
+    /// in place ([`Tracer::from_indexed`]). A scene with direct patches
+    /// ([`Scene::direct`]) gets the direct backend over them and its triangles, whichever
+    /// backend is asked for but Embree and the referee, which trace triangles only.
     pub fn tracer(&self, backend: Backend) -> Result<Tracer, Error> {
-        Tracer::from_indexed(&self.mesh.positions, &self.mesh.tris, backend)
+        if self.direct.is_empty() {
+            return Tracer::from_indexed(&self.mesh.positions, &self.mesh.tris, backend);
+        }
+        if backend != Backend::Native {
+            return Err(Error::Input(format!(
+                "the {} backend traces triangles only: drop --direct (or `direct = true`), or trace with the native backend",
+                if backend == Backend::Embree { "embree" } else { "exact" }
+            )));
+        }
+        let patches: Vec<_> = self.direct.iter().map(|d| d.patch).collect();
+        crate::accel::backends::direct::DirectIntersector::new(&patches, &self.triangles())
+            .map(|d| Tracer::Other(Box::new(d)))
+            .map_err(|e| Error::Input(e.to_string()))
     }
 
     /// Renders the scene through `tracer` (Whitted shading, sorted wavefronts), on

@@ -5,5 +5,6 @@
 
 pub mod agreement;
 pub mod boxes;
+pub mod direct;
 pub mod exact;
 pub mod referee;

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod check;
+pub mod check_direct;
 pub mod trace;
 
 pub use trace::{read_rays_file, TraceArgs};
@@ -129,6 +130,12 @@ pub struct LoadArgs {
     /// says (e.g. the teapot: 11 → 7.7 k, 45 → 130 k, 64 → 262 k, 125 → 1 M triangles).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
     pub steps: Option<u32>,
+    /// Trace every Bézier object's patches themselves instead of a tessellation (as
+    /// `direct = true` on each): exact silhouettes. A hit's prim is then its patch's index
+    /// (the objects' patches in file order; other objects' triangles after them) and its
+    /// (u, v) the patch parameters (README, "Direct patches").
+    #[arg(long)]
+    pub direct: bool,
 }
 
 impl LoadArgs {
@@ -137,6 +144,7 @@ impl LoadArgs {
             max_triangles: self.max_triangles,
             steps_override: self.steps,
             refine_all: false,
+            direct_all: self.direct,
             queries_only: false,
         }
     }

@@ -120,7 +120,7 @@ pub fn cmd_trace(mut a: TraceArgs) -> Result<()> {
     // then stream through in blocks (docs/PERFORMANCE.md, "Memory").
     let tb = Instant::now();
     scene.keep_only_for_queries_and_mesh();
-    let tracer = if scene.refines() {
+    let tracer = if scene.refines() || !scene.direct.is_empty() {
         scene.tracer(a.backend)?
     } else {
         crate::Tracer::from_mesh(std::mem::take(&mut scene.mesh), a.backend)?

@@ -6,6 +6,7 @@ pub mod mesh;
 pub mod orient;
 pub mod refine;
 pub mod shapes;
+pub mod subpatch;
 pub mod tessellate;
 
 pub use bezier::Patch;

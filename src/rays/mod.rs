@@ -3,6 +3,7 @@
 //! generation, uniform random rays, random rays that hit, and rays aimed exactly at shared
 //! edges and vertices.
 
+use crate::accel::backends::direct::DirectIntersector;
 use crate::accel::build::bvh::{BuildError, BuildQuality};
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode};
 use crate::math::optics::{reflect, refract};
@@ -115,7 +116,8 @@ pub fn make_rays(
             all
         }
         RayKind::Shadow | RayKind::Reflection | RayKind::Refraction => {
-            let accel = NativeIntersector::new(&scene.triangles(), BuildQuality::default())?;
+            let accel = scene_accel(scene)?;
+            let accel = accel.as_ref();
             let mut rays = primary(scene, size.0, size.1, 1);
             let k = match kind {
                 RayKind::Shadow => BounceKind::Shadow,
@@ -129,11 +131,27 @@ pub fn make_rays(
                 } else {
                     k
                 };
-                rays = bounce(scene, &accel, &rays, step);
+                rays = bounce(scene, accel, &rays, step);
             }
             rays
         }
     })
+}
+
+/// The scene's own tracer for the rays that need hits: the native BVH over its triangles,
+/// or with direct patches ([`Scene::direct`]) the direct backend over them and the rest.
+fn scene_accel(scene: &Scene) -> Result<Box<dyn Intersector + Send>, BuildError> {
+    if scene.direct.is_empty() {
+        return Ok(Box::new(NativeIntersector::new(
+            &scene.triangles(),
+            BuildQuality::default(),
+        )?));
+    }
+    let patches: Vec<_> = scene.direct.iter().map(|d| d.patch).collect();
+    Ok(Box::new(DirectIntersector::new(
+        &patches,
+        &scene.triangles(),
+    )?))
 }
 
 /// Secondary ray kinds made from a bounce.
@@ -251,11 +269,15 @@ pub fn random_hit(scene: &Scene, n: usize, seed: u64) -> Result<RayBatch, BuildE
         })
         .map(|i| i as u32)
         .collect();
-    let mut out = RayBatch::with_capacity(if live.is_empty() { 0 } else { n });
-    if live.is_empty() {
+    // Targets: each direct patch (a uniform point of its parameter square), then each live
+    // triangle; prims as the scene's tracer numbers them.
+    let base = scene.prim_base();
+    let targets = base + live.len();
+    let mut out = RayBatch::with_capacity(if targets == 0 { 0 } else { n });
+    if targets == 0 {
         return Ok(out);
     }
-    let accel = NativeIntersector::new(&tris, BuildQuality::default())?;
+    let accel = scene_accel(scene)?;
     let (lo, hi) = scene.bounds();
     let c = (lo + hi) * 0.5;
     let radius = (hi - lo).length().max(1e-6) * 0.75;
@@ -268,16 +290,24 @@ pub fn random_hit(scene: &Scene, n: usize, seed: u64) -> Result<RayBatch, BuildE
         let mut cand = RayBatch::with_capacity(batch);
         let mut target = Vec::with_capacity(batch);
         for _ in 0..batch {
-            let k = ((r.next_f64() * live.len() as f64) as usize).min(live.len() - 1);
-            let t = &tris[live[k] as usize];
+            let k = ((r.next_f64() * targets as f64) as usize).min(targets - 1);
             let (mut a, mut b) = (r.next_f32(), r.next_f32());
-            if a + b > 1.0 {
-                (a, b) = (1.0 - a, 1.0 - b);
-            }
-            let p = t[0] + (t[1] - t[0]) * a + (t[2] - t[0]) * b;
+            let (p, prim) = if k < base {
+                (scene.direct[k].patch.eval(a, b), k as i32)
+            } else {
+                let i = live[k - base] as usize;
+                let t = &tris[i];
+                if a + b > 1.0 {
+                    (a, b) = (1.0 - a, 1.0 - b);
+                }
+                (
+                    t[0] + (t[1] - t[0]) * a + (t[2] - t[0]) * b,
+                    (base + i) as i32,
+                )
+            };
             let o = c + uniform_dir(&mut r) * radius;
             cand.push(Ray::new(o, p - o, 0.0, f32::INFINITY));
-            target.push(live[k] as i32);
+            target.push(prim);
         }
         drawn += batch;
         if check {

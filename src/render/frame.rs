@@ -48,10 +48,18 @@ pub fn frames(
 ) -> Frames {
     // Gather: the three vertices of each hit's triangle, its barycentrics, its ray and its
     // three vertex normals.
+    let base = scene.prim_base();
+    let direct_mask = if base == 0 {
+        0
+    } else {
+        set_lanes(hit_mask).fold(0u32, |m, j| {
+            m | ((hits.prim[start + j] < base as i32) as u32) << j
+        })
+    };
     let mut g = [[0.0f32; LANES]; 23];
-    for j in set_lanes(hit_mask) {
+    for j in set_lanes(hit_mask & !direct_mask) {
         let i = start + j;
-        let tri = scene.mesh.tris[hits.prim[i] as usize];
+        let tri = scene.mesh.tris[hits.prim[i] as usize - base];
         for (k, &vi) in tri.iter().enumerate() {
             let (v, n) = (
                 scene.mesh.positions[vi as usize],
@@ -91,7 +99,7 @@ pub fn frames(
         entering.select(raw_ng.z, -raw_ng.z),
     );
     let d = dir.normalize_glam();
-    Frames {
+    let mut f = Frames {
         p,
         p_err,
         raw_ng,
@@ -101,6 +109,68 @@ pub fn frames(
         n_smooth,
         outside: offset_origin(p, ng, p_err),
         inside: offset_origin(p, -ng, p_err),
+    };
+    if direct_mask != 0 {
+        put_direct(&mut f, scene, rays, hits, start, direct_mask);
+    }
+    f
+}
+
+/// Lanes of direct patch hits: the scalar [`direct_frame`](super::direct::direct_frame)
+/// written into their lanes (the patch's f64 evaluation has no lanes form).
+fn put_direct(
+    f: &mut Frames,
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &HitBatch,
+    start: usize,
+    mask: u32,
+) {
+    use super::shade::offset_origin as scalar_offset;
+    let fields = [
+        &mut f.p,
+        &mut f.p_err,
+        &mut f.raw_ng,
+        &mut f.ng,
+        &mut f.d,
+        &mut f.n_smooth,
+        &mut f.outside,
+        &mut f.inside,
+    ];
+    let mut cols = fields.map(|v| [v.x.to_array(), v.y.to_array(), v.z.to_array()]);
+    for j in set_lanes(mask) {
+        let (ray, hit) = (rays.get(start + j), hits.get(start + j));
+        let d = scene.direct_of(hit.prim).expect("a direct prim");
+        let s = super::direct::direct_frame(d, &ray, &hit);
+        let vals = [
+            s.p,
+            s.p_err,
+            s.raw_ng,
+            s.ng,
+            ray.dir.normalize(),
+            s.n_smooth,
+            scalar_offset(s.p, s.ng, s.p_err),
+            scalar_offset(s.p, -s.ng, s.p_err),
+        ];
+        for (c, v) in cols.iter_mut().zip(vals) {
+            c[0][j] = v.x;
+            c[1][j] = v.y;
+            c[2][j] = v.z;
+        }
+        f.entering = (f.entering & !(1 << j)) | ((s.entering as u32) << j);
+    }
+    let out = [
+        &mut f.p,
+        &mut f.p_err,
+        &mut f.raw_ng,
+        &mut f.ng,
+        &mut f.d,
+        &mut f.n_smooth,
+        &mut f.outside,
+        &mut f.inside,
+    ];
+    for (v, c) in out.into_iter().zip(cols) {
+        *v = Vec3s::new(F32s::new(c[0]), F32s::new(c[1]), F32s::new(c[2]));
     }
 }
 

@@ -1,6 +1,7 @@
 //! Rendering: camera rays, sorted wavefronts, Whitted shading, solid textures, framebuffer.
 
 pub mod camera;
+pub mod direct;
 pub mod film;
 pub mod frame;
 pub mod noise;

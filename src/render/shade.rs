@@ -64,7 +64,10 @@ pub struct Frame {
 
 /// The geometric frame of a hit.
 pub fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
-    let tri = scene.mesh.tris[hit.prim as usize];
+    if let Some(d) = scene.direct_of(hit.prim) {
+        return super::direct::direct_frame(d, ray, hit);
+    }
+    let tri = scene.mesh.tris[scene.triangle_of(hit.prim).expect("a hit")];
     let [p0, p1, p2] = tri.map(|i| scene.mesh.positions[i as usize]);
     let w = 1.0 - hit.u - hit.v;
     let p = p0 * w + p1 * hit.u + p2 * hit.v;
@@ -92,8 +95,7 @@ pub fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
 /// material index and the surface colour (material colour or solid texture at the
 /// object-space point).
 pub fn shading(scene: &Scene, ray: &Ray, hit: &Hit, f: &Frame) -> (Vec3, usize, Vec3) {
-    let prim = hit.prim as usize;
-    let obj = &scene.objects[scene.tri_object[prim] as usize];
+    let obj = scene.object_of(hit.prim);
     // Refined hits (`refine`) shade with the exact normal at the point on the bicubic
     // surface, and texture there; rays still leave from the triangle's point, the surface
     // they are traced against. Patches with analytic normals shade with the patch's normal

@@ -14,6 +14,7 @@ fn keys_of(kind: Kind) -> &'static [&'static str] {
             "flatness",
             "max_steps",
             "refine",
+            "direct",
         ],
         Kind::Mesh => &["file"],
         Kind::Sphere => &["center", "radius", "rings", "segments"],

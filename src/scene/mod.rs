@@ -140,12 +140,66 @@ pub struct Scene {
     /// `tri_patch[prim]` = index into `patches`, or [`NO_PATCH`]; empty when `patches` is.
     /// The corner patch parameters are `mesh.uv` of the triangle's vertices.
     pub tri_patch: Vec<u32>,
+    /// Direct mode (`direct = true` or `--direct`): the patches rays meet themselves, in
+    /// scene order (each direct object's patches in file order, one object after
+    /// another). Prim `k < direct.len()` of a hit is `direct[k]` at patch parameters
+    /// `(u, v)`; prim `direct.len() + i` is the mesh's triangle `i`.
+    pub direct: Vec<DirectPatch>,
+}
+
+/// A patch traced directly.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DirectPatch {
+    /// World-space control points.
+    pub patch: Patch,
+    /// Index into `objects`.
+    pub object: u32,
+    /// `∂Q/∂u × ∂Q/∂v` points out of the object (else the normal is turned).
+    pub outward: bool,
 }
 
 /// A triangle that is not refined.
 pub const NO_PATCH: u32 = u32::MAX;
 
 impl Scene {
+    /// Appends a direct object's patches, each with its outward vote.
+    pub(crate) fn add_direct(&mut self, object: u32, patches: &[Patch], outward: Vec<bool>) {
+        self.direct
+            .extend(patches.iter().zip(outward).map(|(p, o)| DirectPatch {
+                patch: *p,
+                object,
+                outward: o,
+            }));
+    }
+
+    /// The first triangle prim: the number of direct patches (0 without direct mode).
+    #[inline]
+    pub fn prim_base(&self) -> usize {
+        self.direct.len()
+    }
+
+    /// The mesh triangle of a hit prim, `None` for a direct patch or a miss.
+    #[inline]
+    pub fn triangle_of(&self, prim: i32) -> Option<usize> {
+        usize::try_from(prim).ok()?.checked_sub(self.direct.len())
+    }
+
+    /// The direct patch of a hit prim, `None` for a triangle or a miss.
+    #[inline]
+    pub fn direct_of(&self, prim: i32) -> Option<&DirectPatch> {
+        self.direct.get(usize::try_from(prim).ok()?)
+    }
+
+    /// The object a hit prim belongs to.
+    #[inline]
+    pub fn object_of(&self, prim: i32) -> &Object {
+        let k = match self.direct_of(prim) {
+            Some(d) => d.object,
+            None => self.tri_object[self.triangle_of(prim).expect("a hit prim")],
+        };
+        &self.objects[k as usize]
+    }
+
     /// Appends the patch references of the next object's triangles (`tri_patch` indexes
     /// `patches`; [`NO_PATCH`] for unrefined triangles).
     pub(crate) fn add_patches(&mut self, patches: &[Patch], tri_patch: &[u32]) {
@@ -163,7 +217,7 @@ impl Scene {
     /// The patch of a hit's triangle and the hit's patch parameters, interpolated from the
     /// triangle's corners; `None` for triangles without patch data.
     pub fn patch_at(&self, hit: &Hit) -> Option<(&Patch, [f32; 2])> {
-        let prim = usize::try_from(hit.prim).ok()?;
+        let prim = self.triangle_of(hit.prim)?;
         let k = *self.tri_patch.get(prim)?;
         if k == NO_PATCH {
             return None;
@@ -181,7 +235,7 @@ impl Scene {
     /// is refined and Newton converges; `None` keeps the triangle hit.
     pub fn refine_hit(&self, ray: &Ray, hit: &Hit) -> Option<SurfaceHit> {
         let (patch, uv0) = self.patch_at(hit)?;
-        let prim = hit.prim as usize;
+        let prim = self.triangle_of(hit.prim)?;
         if !self.objects[self.tri_object[prim] as usize].refine {
             return None;
         }
@@ -255,11 +309,12 @@ impl Scene {
             .collect()
     }
 
-    /// Axis-aligned bounds of all vertices.
+    /// Axis-aligned bounds of all vertices and direct patches' control points.
     pub fn bounds(&self) -> (Vec3, Vec3) {
         self.mesh
             .positions
             .iter()
+            .chain(self.direct.iter().flat_map(|d| d.patch.p.iter()))
             .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(a, b), p| {
                 (a.min(*p), b.max(*p))
             })
@@ -297,6 +352,7 @@ impl Scene {
             tri_object: vec![0; n],
             patches: Vec::new(),
             tri_patch: Vec::new(),
+            direct: Vec::new(),
         };
         let (lo, hi) = s.bounds();
         if lo.is_finite() && hi.is_finite() {

@@ -249,6 +249,8 @@ pub(super) struct RawObject {
     pub(super) max_steps: Option<N<1, MAX_STEPS>>,
     /// Move hits onto the bicubic surface by Newton steps (bezier only).
     pub(super) refine: Option<bool>,
+    /// Trace the patches themselves, not a tessellation (bezier only).
+    pub(super) direct: Option<bool>,
     // sphere
     pub(super) center: Option<V3>,
     pub(super) radius: Option<Pos>,
@@ -269,6 +271,7 @@ impl RawObject {
             ("flatness", self.flatness.is_some()),
             ("max_steps", self.max_steps.is_some()),
             ("refine", self.refine.is_some()),
+            ("direct", self.direct.is_some()),
             ("center", self.center.is_some()),
             ("radius", self.radius.is_some()),
             ("rings", self.rings.is_some()),

@@ -25,6 +25,9 @@ pub struct Limits {
     /// Refine the hits of every Bézier object onto its bicubic surface (`--refine`), as if
     /// each said `refine = true`.
     pub refine_all: bool,
+    /// Trace every Bézier object's patches themselves (`--direct`), as if each said
+    /// `direct = true`.
+    pub direct_all: bool,
     /// The scene is loaded for ray queries only (`trace`): an OBJ mesh gets no shading
     /// normals. Averaging them welds the vertices through a hash table, about 60 bytes a
     /// vertex while it runs: at 262 k triangles a quarter of `trace`'s peak.
@@ -37,6 +40,7 @@ impl Default for Limits {
             max_triangles: 20_000_000,
             steps_override: None,
             refine_all: false,
+            direct_all: false,
             queries_only: false,
         }
     }
@@ -131,6 +135,7 @@ fn build(
         tri_object: Vec::new(),
         patches: Vec::new(),
         tri_patch: Vec::new(),
+        direct: Vec::new(),
     };
     for (k, o) in raw.objects.into_iter().enumerate() {
         let at = o.span().start;
@@ -158,6 +163,23 @@ fn build(
             .clone()
             .unwrap_or_else(|| format!("object {} ({:?})", k + 1, o.kind).to_lowercase());
         let mode = o.normals.unwrap_or_default();
+        let direct = o.kind == Kind::Bezier && (o.direct.unwrap_or(false) || limits.direct_all);
+        if direct {
+            let obj = scene.objects.len() as u32;
+            let (mesh, patches) =
+                object_mesh(&o, &xf, path, text, dir, &vote_limits(limits), at, 0)?;
+            if let Some((patches, tri_patch)) = patches {
+                scene.add_direct(obj, &patches, outward_votes(mesh, &patches, &tri_patch));
+            }
+            scene.objects.push(Object {
+                name,
+                material,
+                world_to_object: xf.inverse(),
+                flat: mode == NormalMode::Flat,
+                refine: false,
+            });
+            continue;
+        }
         let refine = o.refine.unwrap_or(false) || limits.refine_all;
         let (mut mesh, patches) = object_mesh(
             &o,
@@ -197,6 +219,42 @@ fn build(
         scene.mesh.uv = Vec::new();
     }
     Ok(scene)
+}
+
+/// The limits of a direct object's tessellation, made only for its orientation votes: a
+/// uniform grid of [`VOTE_STEPS`] steps per patch, whatever its own setting.
+fn vote_limits(limits: &Limits) -> Limits {
+    Limits {
+        steps_override: Some(VOTE_STEPS),
+        ..limits.clone()
+    }
+}
+
+/// Steps of the grid a direct object is oriented by (128 triangles a patch).
+const VOTE_STEPS: u32 = 8;
+
+/// Whether each patch's own normal `∂Q/∂u × ∂Q/∂v` points outward: the mesh is wound
+/// outward ([`super::orient`]), and each patch takes the side most of its triangles'
+/// normals agree with (weighted by area) at their centres.
+fn outward_votes(mut mesh: TriMesh, patches: &[Patch], tri_patch: &[u32]) -> Vec<bool> {
+    super::orient(&mut mesh);
+    let mut votes = vec![0.0f64; patches.len()];
+    for (i, &k) in tri_patch.iter().enumerate() {
+        if k == NO_PATCH {
+            continue;
+        }
+        let [a, b, c] = mesh.tris[i].map(|v| v as usize);
+        let (p0, p1, p2) = (mesh.positions[a], mesh.positions[b], mesh.positions[c]);
+        let n = (p1 - p0).cross(p2 - p0);
+        let uv = [mesh.uv[a], mesh.uv[b], mesh.uv[c]];
+        let (u, v) = (
+            (uv[0][0] + uv[1][0] + uv[2][0]) / 3.0,
+            (uv[0][1] + uv[1][1] + uv[2][1]) / 3.0,
+        );
+        let (du, dv) = patches[k as usize].derivs(u, v);
+        votes[k as usize] += n.dot(du.cross(dv).normalize_or_zero()) as f64;
+    }
+    votes.into_iter().map(|w| w >= 0.0).collect()
 }
 
 /// `T · Rz · Ry · Rx · S` from the object's translate, rotate (degrees) and scale.

@@ -4,6 +4,7 @@
 //! only FFI); [`isa`] names the instruction set each one runs.
 
 pub mod counting;
+pub mod direct;
 #[cfg(feature = "embree")]
 pub mod embree;
 #[cfg(feature = "embree")]

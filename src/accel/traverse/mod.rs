@@ -6,6 +6,7 @@
 
 pub mod frustum;
 pub mod packet;
+pub mod patch;
 pub mod prefetch;
 pub mod sheared;
 pub mod single;
