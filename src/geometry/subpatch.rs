@@ -12,6 +12,7 @@
 
 use super::bezier::Patch;
 use glam::DVec3;
+use wide::f64x4;
 
 /// Control points `c[4 i + j]`, `i` along `u`, `j` along `v`, in f64.
 pub type Grid = [DVec3; 16];
@@ -148,7 +149,29 @@ pub struct SubPatch {
     pub patch: u32,
     pub uv: [f64; 4],
     pub grid: Grid,
+    /// The same points in lanes, for Newton's evaluations.
+    pub lanes: GridLanes,
     pub cone: NormalCone,
+    /// The range of `cone.axis · P` over the control points, widened by 10⁻¹² of its
+    /// magnitude: the sub-patch lies in this slab (convex hull), thin where it is flat.
+    pub slab: [f64; 2],
+}
+
+impl SubPatch {
+    /// The span of ray parameters in which `o + t d` lies inside [`SubPatch::slab`], or
+    /// `None` if it lies outside everywhere.
+    #[inline]
+    pub fn slab_span(&self, o: DVec3, d: DVec3) -> Option<(f64, f64)> {
+        let (ao, ad) = (self.cone.axis.dot(o), self.cone.axis.dot(d));
+        let [lo, hi] = self.slab;
+        if ad == 0.0 {
+            return (lo..=hi)
+                .contains(&ao)
+                .then_some((f64::NEG_INFINITY, f64::INFINITY));
+        }
+        let (a, b) = ((lo - ao) / ad, (hi - ao) / ad);
+        Some((a.min(b), a.max(b)))
+    }
 }
 
 /// How finely [`subdivide`] cuts: until each sub-patch's normal cone is at most
@@ -176,11 +199,20 @@ fn cut(patch: u32, g: Grid, uv: [f64; 4], depth: u32, s: &Subdivision, out: &mut
     let (lo, hi) = hull_box(&g);
     let fine = cone.sin_half <= s.max_cone_sin && (hi - lo).max_element() <= s.max_extent;
     if fine || depth >= s.max_depth {
+        let (lo, hi) = g
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                let x = cone.axis.dot(*p);
+                (a.min(x), b.max(x))
+            });
+        let pad = 1e-12 * lo.abs().max(hi.abs()).max(f64::MIN_POSITIVE);
         out.push(SubPatch {
             patch,
             uv,
             grid: g,
+            lanes: GridLanes::of(&g),
             cone,
+            slab: [lo - pad, hi + pad],
         });
         return;
     }
@@ -196,6 +228,89 @@ fn cut(patch: u32, g: Grid, uv: [f64; 4], depth: u32, s: &Subdivision, out: &mut
     for (g, b) in q.into_iter().zip(boxes) {
         cut(patch, g, b, depth + 1, s, out);
     }
+}
+
+/// A grid's coordinates in f64 lanes, `rows[c][i]` = coordinate `c` of `P_i0 .. P_i3`:
+/// [`GridLanes::eval`] sums a row of the basis in one vector operation per term.
+#[derive(Clone, Copy, Debug)]
+pub struct GridLanes {
+    rows: [[f64x4; 4]; 3],
+}
+
+impl GridLanes {
+    pub fn of(g: &Grid) -> GridLanes {
+        let row = |c: usize, i: usize| {
+            f64x4::from([
+                g[4 * i][c],
+                g[4 * i + 1][c],
+                g[4 * i + 2][c],
+                g[4 * i + 3][c],
+            ])
+        };
+        GridLanes {
+            rows: [0, 1, 2].map(|c| [0, 1, 2, 3].map(|i| row(c, i))),
+        }
+    }
+
+    /// Whether the ray `o + t d` passes through the box of the control points seen along
+    /// it: the points projected on `e1` and `e2` (unit, perpendicular to `d`) span 0 on
+    /// both, to within `eps`. Where they do not, the convex hull, and so the grid's
+    /// surface, lies beside the ray.
+    #[inline]
+    pub fn spans_ray(&self, o: DVec3, e1: DVec3, e2: DVec3, eps: f64) -> bool {
+        let proj = |e: DVec3| {
+            let k = f64x4::splat(e.dot(o));
+            let (ex, ey, ez) = (f64x4::splat(e.x), f64x4::splat(e.y), f64x4::splat(e.z));
+            let r =
+                |i: usize| self.rows[0][i] * ex + self.rows[1][i] * ey + self.rows[2][i] * ez - k;
+            let (a, b, c, d) = (r(0), r(1), r(2), r(3));
+            let lo = a.min(b).min(c.min(d)).to_array();
+            let hi = a.max(b).max(c.max(d)).to_array();
+            let lo = lo[0].min(lo[1]).min(lo[2].min(lo[3]));
+            let hi = hi[0].max(hi[1]).max(hi[2].max(hi[3]));
+            lo <= eps && hi >= -eps
+        };
+        proj(e1) && proj(e2)
+    }
+
+    /// [`eval_grid`], the sums along `v` in lanes (its rounding differs in the last bits).
+    #[inline]
+    pub fn eval(&self, s: f64, t: f64) -> (DVec3, DVec3, DVec3) {
+        let (bs, dbs) = (basis(s), dbasis(s));
+        let (bt, dbt) = (f64x4::from(basis(t)), f64x4::from(dbasis(t)));
+        let (mut q, mut qs, mut qt) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+        for c in 0..3 {
+            let r = &self.rows[c];
+            let sum = |w: [f64; 4]| {
+                r[0] * f64x4::splat(w[0])
+                    + r[1] * f64x4::splat(w[1])
+                    + r[2] * f64x4::splat(w[2])
+                    + r[3] * f64x4::splat(w[3])
+            };
+            let (row, drow) = (sum(bs), sum(dbs));
+            q[c] = (row * bt).reduce_add();
+            qs[c] = (drow * bt).reduce_add();
+            qt[c] = (row * dbt).reduce_add();
+        }
+        (DVec3::from(q), DVec3::from(qs), DVec3::from(qt))
+    }
+}
+
+#[inline]
+fn basis(x: f64) -> [f64; 4] {
+    let y = 1.0 - x;
+    [y * y * y, 3.0 * x * y * y, 3.0 * x * x * y, x * x * x]
+}
+
+#[inline]
+fn dbasis(x: f64) -> [f64; 4] {
+    let y = 1.0 - x;
+    [
+        -3.0 * y * y,
+        3.0 * y * y - 6.0 * x * y,
+        6.0 * x * y - 3.0 * x * x,
+        3.0 * x * x,
+    ]
 }
 
 /// `Q(s, t)`, `∂Q/∂s` and `∂Q/∂t` of a grid, in f64 (basis-derivative form).
@@ -256,6 +371,12 @@ mod tests {
                 let (b, _, _) = eval_grid(&g, du + s * 0.5, dv + t * 0.5);
                 assert!((a - b).length() < 1e-12, "quarter {k} at {s},{t}");
             }
+        }
+        // The lanes evaluate the same polynomial.
+        let l = GridLanes::of(&g);
+        for (s, t) in [(0.0, 0.0), (0.3, 0.8), (1.0, 0.25)] {
+            let (a, b) = (eval_grid(&g, s, t), l.eval(s, t));
+            assert!((a.0 - b.0).length() + (a.1 - b.1).length() + (a.2 - b.2).length() < 1e-12);
         }
         // The f64 evaluation is the patch's.
         let (a, _, _) = eval_grid(&g, 0.3, 0.7);

@@ -11,8 +11,10 @@
 //! Prims: `0 .. P` are the patches in the order given (hit `u, v` are then the patch's
 //! parameters), `P + i` is triangle `i` (its barycentrics, as the native backend gives).
 
+use crate::accel::build::box4::{Box4Tree, Node4};
 use crate::accel::build::bvh::{BuildError, BuildQuality};
-use crate::accel::traverse::patch::{nearest_root, RayFrame, Search};
+use crate::accel::traverse::box4::{stack, walk, Stack, STACK};
+use crate::accel::traverse::patch::{nearest_root, one_sided_root, RayFrame, Search};
 use crate::accel::{
     Coherence, Hit, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode,
 };
@@ -20,7 +22,6 @@ use crate::geometry::subpatch::{hull_box, subdivide, SubPatch, Subdivision};
 use crate::geometry::Patch;
 use glam::Vec3;
 use obvhs::aabb::Aabb;
-use obvhs::bvh2::node::Bvh2Node;
 use obvhs::ploc::{PlocBuilder, PlocSearchDistance, SortPrecision};
 
 /// Subdivision of the direct mode's sub-patches: normal cones at most 25° wide (half-angle
@@ -35,17 +36,16 @@ pub fn subdivision(scene_extent: f64) -> Subdivision {
 
 /// Patches under a BVH of their sub-patches, and the other objects' triangles.
 pub struct DirectIntersector {
-    nodes: Vec<Bvh2Node>,
-    /// Leaf slot → sub-patch.
-    order: Vec<u32>,
+    /// The 4-wide tree over the sub-patches' boxes (its order: leaf slot → sub-patch).
+    tree: Box4Tree,
     subs: Vec<SubPatch>,
     patches: usize,
     tris: Option<NativeIntersector>,
     tri_count: usize,
+    /// Centre and largest extent of the sub-patches' boxes.
+    centre: glam::DVec3,
+    extent: f64,
 }
-
-/// Most nodes on a traversal stack (a BVH of a few thousand sub-patches is 20–30 deep).
-const STACK: usize = 128;
 
 impl DirectIntersector {
     /// Builds over `patches` and the triangles `tris` (may be empty).
@@ -60,8 +60,8 @@ impl DirectIntersector {
         let size = (extent.1 - extent.0).max_element().max(f32::MIN_POSITIVE) as f64;
         let subs = subdivide(patches, &subdivision(size));
         let boxes: Vec<Aabb> = subs.iter().map(|s| outward_box(&s.grid)).collect();
-        let (nodes, order) = if boxes.is_empty() {
-            (Vec::new(), Vec::new())
+        let tree = if boxes.is_empty() {
+            Box4Tree::default()
         } else {
             let bvh = PlocBuilder::new().build(
                 PlocSearchDistance::Medium,
@@ -70,10 +70,10 @@ impl DirectIntersector {
                 SortPrecision::U64,
                 1,
             );
-            (bvh.nodes, bvh.primitive_indices)
+            Box4Tree::from_bvh2(&bvh)
         };
-        let deep = depth(&nodes);
-        if deep >= STACK {
+        let deep = tree.depth();
+        if 3 * deep + 4 >= STACK {
             return Err(BuildError::TooDeep(deep));
         }
         let tris_accel = if tris.is_empty() {
@@ -82,12 +82,13 @@ impl DirectIntersector {
             Some(NativeIntersector::new(tris, BuildQuality::default())?)
         };
         Ok(DirectIntersector {
-            nodes,
-            order,
+            tree,
             subs,
             patches: patches.len(),
             tris: tris_accel,
             tri_count: tris.len(),
+            centre: ((extent.0 + extent.1) * 0.5).as_dvec3(),
+            extent: size,
         })
     }
 
@@ -104,8 +105,8 @@ impl DirectIntersector {
     /// Bytes of the structure: sub-patches, nodes, and the triangles' tracer.
     pub fn memory_bytes(&self) -> usize {
         self.subs.len() * std::mem::size_of::<SubPatch>()
-            + self.nodes.len() * std::mem::size_of::<Bvh2Node>()
-            + self.order.len() * 4
+            + self.tree.nodes.len() * std::mem::size_of::<Node4>()
+            + self.tree.order.len() * 4
             + self
                 .tris
                 .as_ref()
@@ -113,93 +114,53 @@ impl DirectIntersector {
     }
 
     /// The nearest patch root of `ray` in `[tnear, tfar]`, or any one if `any`.
-    fn patch_hit(&self, ray: &Ray, tfar: f32, any: bool) -> Option<Hit> {
-        if self.nodes.is_empty() || !ray.is_valid() || tfar < ray.tnear {
+    fn patch_hit(&self, ray: &Ray, tfar: f32, any: bool, stack: &mut Stack) -> Option<Hit> {
+        if self.tree.nodes.is_empty() || !ray.is_valid() || tfar < ray.tnear {
             return None;
         }
         let frame = RayFrame::new(ray.org, ray.dir);
+        let (o64, d64) = (ray.org.as_dvec3(), ray.dir.as_dvec3());
         let mut s = Search::new(ray.tnear, tfar, any);
-        let inv = ray.dir.recip();
         let mut best_sub = u32::MAX;
-        let mut stack = [0u32; STACK];
-        let mut top = 0;
-        let mut node = 0u32;
-        loop {
-            let n = &self.nodes[node as usize];
-            if n.prim_count > 0 {
-                for k in 0..n.prim_count {
-                    let sub = self.order[(n.first_index + k) as usize];
+        // The frame's rounding is relative to the distances from the origin: bounded by the
+        // scene's extent plus the origin's distance from it.
+        let scale = self.extent + (ray.org.as_dvec3() - self.centre).abs().max_element();
+        walk(
+            &self.tree,
+            stack,
+            ray.org,
+            ray.dir,
+            ray.tnear,
+            tfar,
+            |first, count, _| {
+                for k in first..first + count {
+                    let sub = self.tree.order[k as usize];
                     let sp = &self.subs[sub as usize];
+                    // The sub-patch's slab along its normal axis: thin, it culls most of what
+                    // its box lets through.
+                    match sp.slab_span(o64, d64) {
+                        Some((a, b)) if b >= s.tnear && a <= s.tmax => {}
+                        _ => continue,
+                    }
+                    if !frame.may_meet(&sp.lanes, scale) {
+                        continue;
+                    }
                     let before = s.found;
                     let one_sided = sp.cone.one_sided(frame.unit);
-                    nearest_root(&frame.grid(&sp.grid), one_sided, &frame, &mut s);
+                    if !(one_sided && one_sided_root(&sp.grid, &sp.lanes, o64, d64, &mut s)) {
+                        nearest_root(&frame.grid(&sp.grid), one_sided, &frame, &mut s);
+                    }
                     if s.found != before {
                         best_sub = sub;
                         if any {
-                            break;
+                            return None;
                         }
                     }
                 }
-                if any && s.found.is_some() {
-                    break;
-                }
-            } else {
-                let (a, b) = (n.first_index, n.first_index + 1);
-                let ta = slab(
-                    &self.nodes[a as usize],
-                    ray.org,
-                    inv,
-                    ray.tnear,
-                    s.tmax as f32,
-                );
-                let tb = slab(
-                    &self.nodes[b as usize],
-                    ray.org,
-                    inv,
-                    ray.tnear,
-                    s.tmax as f32,
-                );
-                match (ta, tb) {
-                    (Some(x), Some(y)) => {
-                        let (near, far) = if x <= y { (a, b) } else { (b, a) };
-                        if top < STACK {
-                            stack[top] = far;
-                            top += 1;
-                        }
-                        node = near;
-                        continue;
-                    }
-                    (Some(_), None) => {
-                        node = a;
-                        continue;
-                    }
-                    (None, Some(_)) => {
-                        node = b;
-                        continue;
-                    }
-                    (None, None) => {}
-                }
-            }
-            // Pop the next node whose box still meets the open span.
-            loop {
-                if top == 0 {
-                    return self.hit_of(best_sub, &s, tfar);
-                }
-                top -= 1;
-                node = stack[top];
-                if slab(
-                    &self.nodes[node as usize],
-                    ray.org,
-                    inv,
-                    ray.tnear,
-                    s.tmax as f32,
-                )
-                .is_some()
-                {
-                    break;
-                }
-            }
-        }
+                // Rounded up, so that a box entered exactly at the nearest root is still walked.
+                Some((s.tmax as f32).next_up().min(tfar))
+            },
+        );
         self.hit_of(best_sub, &s, tfar)
     }
 
@@ -216,7 +177,7 @@ impl DirectIntersector {
     }
 
     /// The nearer of the triangles' hit and the patches'.
-    fn nearest(&self, ray: &Ray) -> Hit {
+    fn nearest(&self, ray: &Ray, stack: &mut Stack) -> Hit {
         let mut h = match &self.tris {
             Some(t) => {
                 let mut h = t.intersect1(ray);
@@ -228,7 +189,7 @@ impl DirectIntersector {
             None => Hit::MISS,
         };
         let tfar = if h.is_hit() { h.t } else { ray.tfar };
-        if let Some(p) = self.patch_hit(ray, tfar, false) {
+        if let Some(p) = self.patch_hit(ray, tfar, false, stack) {
             if !h.is_hit() || p.t < h.t {
                 h = p;
             }
@@ -237,23 +198,15 @@ impl DirectIntersector {
     }
 }
 
-/// Levels of a BVH2 (0 for none): the traversal stack must hold one node a level.
-fn depth(nodes: &[Bvh2Node]) -> usize {
-    let mut deepest = 0;
-    let mut todo = if nodes.is_empty() {
-        vec![]
-    } else {
-        vec![(0u32, 1usize)]
-    };
-    while let Some((n, d)) = todo.pop() {
-        deepest = deepest.max(d);
-        let node = &nodes[n as usize];
-        if node.prim_count == 0 {
-            todo.push((node.first_index, d + 1));
-            todo.push((node.first_index + 1, d + 1));
+impl DirectIntersector {
+    fn occludes(&self, ray: &Ray, stack: &mut Stack) -> bool {
+        if let Some(t) = &self.tris {
+            if t.occluded1(ray) {
+                return true;
+            }
         }
+        self.patch_hit(ray, ray.tfar, true, stack).is_some()
     }
-    deepest
 }
 
 /// A sub-patch's control-point box in f32, rounded outward.
@@ -267,22 +220,6 @@ fn outward_box(g: &crate::geometry::subpatch::Grid) -> Aabb {
     )
 }
 
-/// The entry t of the ray into a node's box within `[tnear, tmax]`, if it meets it: the
-/// slab test with the far distance scaled by `1 + 2γ₃` (Ize, "Robust BVH Ray Traversal",
-/// JCGT 2013), so rounding never loses a box the ray grazes.
-#[inline]
-fn slab(n: &Bvh2Node, o: Vec3, inv: Vec3, tnear: f32, tmax: f32) -> Option<f32> {
-    let lo = (n.min - o) * inv;
-    let hi = (n.max - o) * inv;
-    let (a, b) = (lo.min(hi), lo.max(hi));
-    let t0 = a.max_element().max(tnear);
-    let t1 = b.min_element() * (1.0 + 2.0 * GAMMA3);
-    (t0 <= t1.min(tmax)).then_some(t0)
-}
-
-/// `γ₃ = 3ε / (1 − 3ε)`, ε = 2⁻²⁴.
-const GAMMA3: f32 = 3.0 * (f32::EPSILON * 0.5) / (1.0 - 3.0 * (f32::EPSILON * 0.5));
-
 impl Intersector for DirectIntersector {
     fn name(&self) -> &'static str {
         "direct"
@@ -291,24 +228,21 @@ impl Intersector for DirectIntersector {
         self.tri_count
     }
     fn intersect1(&self, ray: &Ray) -> Hit {
-        self.nearest(ray)
+        self.nearest(ray, &mut stack())
     }
     fn occluded1(&self, ray: &Ray) -> bool {
-        if let Some(t) = &self.tris {
-            if t.occluded1(ray) {
-                return true;
-            }
-        }
-        self.patch_hit(ray, ray.tfar, true).is_some()
+        self.occludes(ray, &mut stack())
     }
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, _: TraceMode, _: Coherence) {
         hits.reset(rays.len());
+        let mut st = stack();
         for i in 0..rays.len() {
-            hits.set(i, self.nearest(&rays.get(i)));
+            hits.set(i, self.nearest(&rays.get(i), &mut st));
         }
     }
     fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, _: TraceMode, _: Coherence) {
+        let mut st = stack();
         out.clear();
-        out.extend((0..rays.len()).map(|i| self.occluded1(&rays.get(i))));
+        out.extend((0..rays.len()).map(|i| self.occludes(&rays.get(i), &mut st)));
     }
 }

@@ -4,6 +4,7 @@
 //! ([`triangle`]), the sheared one-ray set-up and leaf test ([`sheared`]), the prefetches
 //! ([`prefetch`]) and the stacks ([`stack`]).
 
+pub mod box4;
 pub mod frustum;
 pub mod packet;
 pub mod patch;

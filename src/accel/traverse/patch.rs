@@ -17,7 +17,7 @@
 //!   root. Two roots that straddle a silhouette a hair apart are told apart this way,
 //!   where a tessellation answers by its chords.
 
-use crate::geometry::subpatch::{differences, eval_grid, hull_box, quarters, Grid};
+use crate::geometry::subpatch::{differences, eval_grid, hull_box, quarters, Grid, GridLanes};
 use glam::{DVec3, Vec3};
 
 /// Newton steps at most on one piece (one-sided pieces settle in 3–5 from the centre).
@@ -41,6 +41,15 @@ pub struct RayFrame {
     pub unit: DVec3,
     /// `|d|`, to turn z (a ray parameter) into a distance.
     len: f64,
+}
+
+impl RayFrame {
+    /// Whether the sub-patch `lanes` may meet the ray: its control points' box, seen along
+    /// the ray, holds the ray (to within `1e-13` of `scale`, the frame's rounding).
+    #[inline]
+    pub fn may_meet(&self, lanes: &GridLanes, scale: f64) -> bool {
+        lanes.spans_ray(self.o, self.e1, self.e2, scale * 1e-13)
+    }
 }
 
 impl RayFrame {
@@ -120,6 +129,105 @@ pub fn nearest_root(c: &Grid, one_sided: bool, frame: &RayFrame, s: &mut Search)
     });
     let eps = scale * 1e-13 + f64::MIN_POSITIVE;
     solve(c, [0.0, 1.0, 0.0, 1.0], 0, one_sided, eps, s);
+}
+
+/// The fast path of a sub-patch the ray sees no silhouette in (its normal cone says so):
+/// Newton's method on `Q(s, t) = o + z d` in world space (3 × 3, Cramer's rule), from the
+/// ray's hit on the plane of the corner triangle it meets (two iterations settle it on most
+/// rays), no frame and no hull. One-sided, the sub-patch holds one root at most; settling
+/// outside it twice (from the plane's start, then from the sub-patch's point nearest
+/// where it settled) says it has none. Returns whether it decided: `false` leaves the
+/// sub-patch to [`nearest_root`].
+pub fn one_sided_root(g: &Grid, lanes: &GridLanes, o: DVec3, d: DVec3, s: &mut Search) -> bool {
+    let scale = [g[0], g[3], g[12], g[15], o]
+        .iter()
+        .fold(0.0f64, |m, p| m.max(p.abs().max_element()));
+    let tol = scale * 1e-12 + f64::MIN_POSITIVE;
+    let start = planar_start(g, o, d);
+    let whole = [0.0, 1.0, 0.0, 1.0];
+    match newton3(lanes, o, d, start, tol) {
+        Some((st, z)) if inside(st) => accept(z, st, whole, s),
+        Some(((u, v), z)) => {
+            match newton3(lanes, o, d, (u.clamp(0.0, 1.0), v.clamp(0.0, 1.0), z), tol) {
+                Some((st, z)) if inside(st) => accept(z, st, whole, s),
+                Some(_) => {}
+                None => return false,
+            }
+        }
+        None => return false,
+    }
+    true
+}
+
+/// `(s, t, z)` where the ray meets the plane of the corner triangle `P00 P30 P33` (s, t as
+/// its barycentrics give them) if it meets that triangle, else of `P00 P33 P03`; the
+/// centre if neither plane faces the ray.
+fn planar_start(g: &Grid, o: DVec3, d: DVec3) -> (f64, f64, f64) {
+    let (p00, p30, p33, p03) = (g[0], g[12], g[15], g[3]);
+    let first = moller(p00, p30, p33, o, d);
+    if let Some((b1, b2, z)) = first {
+        if b1 >= 0.0 && b2 >= 0.0 && b1 + b2 <= 1.0 {
+            return (b1 + b2, b2, z);
+        }
+    }
+    match (moller(p00, p33, p03, o, d), first) {
+        (Some((b1, b2, z)), _) => (b1, b1 + b2, z),
+        (None, Some((b1, b2, z))) => (b1 + b2, b2, z),
+        (None, None) => (0.5, 0.5, d.dot(g[5] - o) / d.length_squared()),
+    }
+}
+
+/// The ray's plane barycentrics `(b1, b2)` and parameter against the triangle `a b c`,
+/// unclamped (Möller and Trumbore), `None` for a plane parallel to the ray.
+fn moller(a: DVec3, b: DVec3, c: DVec3, o: DVec3, d: DVec3) -> Option<(f64, f64, f64)> {
+    let (e1, e2) = (b - a, c - a);
+    let pv = d.cross(e2);
+    let det = e1.dot(pv);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let tv = o - a;
+    let qv = tv.cross(e1);
+    Some((tv.dot(pv) / det, d.dot(qv) / det, e2.dot(qv) / det))
+}
+
+/// Newton's method on `G = Q(s, t) − (o + z d) = 0` from `(s, t, z)`: the converged
+/// `(s, t)` and `z`, or `None` if it did not settle within [`NEWTON_STEPS`] or ran off.
+fn newton3(
+    g: &GridLanes,
+    o: DVec3,
+    d: DVec3,
+    (mut u, mut v, mut z): (f64, f64, f64),
+    tol: f64,
+) -> Option<((f64, f64), f64)> {
+    let nd = -d;
+    for _ in 0..NEWTON_STEPS {
+        let (q, qs, qt) = g.eval(u, v);
+        let r = o + d * z - q;
+        if r.length_squared() <= tol * tol {
+            return Some(((u, v), z));
+        }
+        // [qs qt −d] (Δs Δt Δz)ᵀ = −G by Cramer's rule.
+        let c = qt.cross(nd);
+        let det = qs.dot(c);
+        if det == 0.0 || !det.is_finite() {
+            return None;
+        }
+        let (du, dv) = (r.dot(c) / det, qs.dot(r.cross(nd)) / det);
+        let dz = qs.dot(qt.cross(r)) / det;
+        u += du;
+        v += dv;
+        z += dz;
+        if !(-2.0..=3.0).contains(&u) || !(-2.0..=3.0).contains(&v) || !z.is_finite() {
+            return None;
+        }
+        // A step this small, in a quadratically converging iteration, leaves an error of
+        // its square: below f64's rounding of the point. Settled without one more look.
+        if (qs * du).length() + (qt * dv).length() + (d * dz).length() <= tol {
+            return Some(((u, v), z));
+        }
+    }
+    None
 }
 
 fn solve(c: &Grid, bx: [f64; 4], depth: u32, one_sided: bool, eps: f64, s: &mut Search) {
