@@ -55,17 +55,21 @@ class Scene:
         steps: Optional[int] = None,
         refine: bool = False,
         threads: int = 0,
+        direct: bool = False,
     ) -> Scene:
         """Loads a .toml scene or an .obj mesh and builds its BVH.
 
         steps: tessellate every Bézier object on a uniform steps × steps grid per patch
         (the command line's --steps); refine: move hits on Bézier objects onto the bicubic
         surface (--refine: trace gives the refined t, render the exact normal); threads:
-        the load and the BVH build run on this many threads (0: all cores).
+        the load and the BVH build run on this many threads (0: all cores); direct: trace
+        every Bézier object's patches themselves (--direct): a hit's prim is then its
+        patch's index and (u, v) the patch parameters, other objects' triangles after
+        the patches.
 
         Raises FileNotFoundError / PermissionError for a file that cannot be read (the
         scene or one it names), SceneError for one that does not parse."""
-        return cls(_native.Scene.load(os.fspath(path), steps, refine, threads))
+        return cls(_native.Scene.load(os.fspath(path), steps, refine, threads, direct))
 
     @classmethod
     def from_mesh(cls, vertices: npt.ArrayLike, faces: npt.ArrayLike, threads: int = 0) -> Scene:

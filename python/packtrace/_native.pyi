@@ -20,7 +20,11 @@ class SceneError(ValueError):
 class Scene:
     @staticmethod
     def load(
-        path: str, steps: Optional[int] = None, refine: bool = False, threads: int = 0
+        path: str,
+        steps: Optional[int] = None,
+        refine: bool = False,
+        threads: int = 0,
+        direct: bool = False,
     ) -> Scene: ...
     @staticmethod
     def from_mesh(

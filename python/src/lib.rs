@@ -125,15 +125,17 @@ impl Scene {
 #[pymethods]
 impl Scene {
     /// Loads a scene file (.toml) or a mesh (.obj) and builds its BVH on `threads` threads
-    /// (0: all cores); `steps` and `refine` are the command line's `--steps` and `--refine`.
+    /// (0: all cores); `steps`, `refine` and `direct` are the command line's `--steps`,
+    /// `--refine` and `--direct`.
     #[staticmethod]
-    #[pyo3(signature = (path, steps=None, refine=false, threads=0))]
+    #[pyo3(signature = (path, steps=None, refine=false, threads=0, direct=false))]
     fn load(
         py: Python<'_>,
         path: &str,
         steps: Option<u32>,
         refine: bool,
         threads: usize,
+        direct: bool,
     ) -> PyResult<Self> {
         if steps.is_some_and(|n| !(1..=1024).contains(&n)) {
             return Err(value_err("steps must be in 1..=1024"));
@@ -141,6 +143,7 @@ impl Scene {
         let limits = Limits {
             steps_override: steps,
             refine_all: refine,
+            direct_all: direct,
             ..Default::default()
         };
         let scene = py.allow_threads(|| {

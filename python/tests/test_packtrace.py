@@ -160,6 +160,28 @@ def test_load_takes_steps_and_refine():
         packtrace.Scene.load(TEAPOT, steps=0)
 
 
+def test_load_direct_meets_the_patches_as_the_command_line_does(tmp_path):
+    s = packtrace.Scene.load(TEAPOT, direct=True)
+    rays = camera_rays()
+    hits = s.trace(rays)
+    # The teapot's 32 patches are prims 0..31, the floor's two triangles 32 and 33.
+    assert s.triangles == 2
+    on_patch = (hits["prim"] >= 0) & (hits["prim"] < 32)
+    assert on_patch.sum() > 1000, "the rays reach the teapot's patches"
+    assert set(np.unique(hits["prim"][hits["prim"] >= 32])) <= {32, 33}
+    uv = np.stack([hits["u"][on_patch], hits["v"][on_patch]])
+    assert ((uv >= 0) & (uv <= 1)).all(), "(u, v) are patch parameters"
+    exe = ROOT / "target" / "release" / "packtrace"
+    if not exe.exists():
+        pytest.skip("no release binary to compare with (cargo build --release)")
+    np.save(tmp_path / "r.npy", rays)
+    subprocess.run([str(exe), "trace", str(TEAPOT), "--direct", "--rays", str(tmp_path / "r.npy"),
+                    "-o", str(tmp_path / "h.npy"), "-q"], check=True)
+    cli = np.load(tmp_path / "h.npy")
+    for k in ("t", "u", "v", "prim"):
+        assert np.array_equal(cli[k], hits[k]), k
+
+
 def test_missing_and_unreadable_files_are_os_errors(tmp_path):
     missing = tmp_path / "missing.toml"
     with pytest.raises(FileNotFoundError) as e:

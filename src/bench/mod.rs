@@ -11,6 +11,7 @@
 //! rays (the wavefront's sort timed) and of single rays and packets on the same sorted rays
 //! Embree's sorted rows get (sorted outside the timing for both).
 
+pub mod direct;
 pub mod jobs;
 pub mod plot;
 pub mod report;

@@ -159,6 +159,55 @@ fn load(path: Option<&Path>, load: &LoadArgs) -> Result<(String, crate::scene::S
     Ok(("teapot alone (built in)".to_string(), scene?))
 }
 
+/// `bench --direct`: the direct backend against the tessellation (`--steps` or the
+/// scene's own) on each scene, one thread ([`bench::direct`]).
+fn run_direct(a: &BenchArgs, cfg: &Config) -> Result<(), CliError> {
+    let paths: Vec<Option<&Path>> = if a.scenes.is_empty() {
+        vec![None]
+    } else {
+        a.scenes.iter().map(|p| Some(p.as_path())).collect()
+    };
+    let tess_args = LoadArgs {
+        direct: false,
+        ..a.load.clone()
+    };
+    let mut out = Vec::new();
+    for p in paths {
+        let (name, tess) = load(p, &tess_args)?;
+        let (_, direct) = load(p, &a.load)?;
+        if direct.direct.is_empty() {
+            return Err(CliError::input(format!(
+                "{name}: bench --direct needs Bézier objects, and this scene has none"
+            )));
+        }
+        let b = bench::direct::bench_direct(&tess, &direct, cfg).map_err(CliError::input)?;
+        out.push((name, b));
+    }
+    if a.json {
+        let scenes: Vec<_> = out
+            .iter()
+            .map(|(n, b)| serde_json::json!({ "scene": n, "direct": b }))
+            .collect();
+        println!(
+            "{}",
+            serde_json::json!({ "version": version(), "cpu": bench::cpu_name(),
+                "lanes": crate::math::lanes::LANES, "reps": cfg.reps, "scenes": scenes })
+        );
+    } else {
+        println!(
+            "packtrace bench --direct {} — {}, median of {} samples",
+            env!("CARGO_PKG_VERSION"),
+            bench::cpu_name(),
+            cfg.reps
+        );
+        for (n, b) in &out {
+            println!("{n}:");
+            print!("{}", bench::direct::table(b));
+        }
+    }
+    Ok(())
+}
+
 /// The backends this build has.
 fn default_backends() -> Vec<Backend> {
     if cfg!(feature = "embree") {
@@ -453,6 +502,9 @@ pub fn run(a: BenchArgs) -> Result<(), CliError> {
         return run_kernel(&a, k, &cfg);
     }
     cfg.files = ray_files(&a)?;
+    if a.load.direct {
+        return run_direct(&a, &cfg);
+    }
     let progress_on = !a.quiet && !a.json && std::io::stderr().is_terminal();
     let paths: Vec<Option<&Path>> = if a.scenes.is_empty() {
         vec![None]

@@ -11,20 +11,26 @@
 //!   normal cone, [`crate::geometry::subpatch::NormalCone`], or from the 144 products of
 //!   its derivative differences) maps one-to-one onto the plane; Newton's method from its
 //!   centre (2 × 2, quadratic) finds its root, or leaves its domain where it has none;
-//! - otherwise (a silhouette runs through it, or Newton did not settle) it is cut into
-//!   quarters by de Casteljau and each is tried, nearest box first, until the pieces are
+//! - otherwise (a silhouette runs through it, or Newton did not settle) it is cut in
+//!   halves by de Casteljau and each is tried, nearest box first, until the pieces are
 //!   one-sided or smaller than the f64 rounding of the frame, whose centre is then the
-//!   root. Two roots that straddle a silhouette a hair apart are told apart this way,
+//!   root (halved along the direction it spans more of, so that the wedges at a pole do
+//!   not multiply). Two roots that straddle a silhouette a hair apart are told apart this way,
 //!   where a tessellation answers by its chords.
 
-use crate::geometry::subpatch::{differences, eval_grid, hull_box, quarters, Grid, GridLanes};
+use crate::geometry::subpatch::{
+    differences, eval_grid, hull_box, split_u, split_v, Grid, GridLanes,
+};
 use glam::{DVec3, Vec3};
 
 /// Newton steps at most on one piece (one-sided pieces settle in 3–5 from the centre).
 const NEWTON_STEPS: usize = 12;
-/// Quarterings at most below a sub-patch: 2⁻⁴⁰ of its size is below f64's rounding of
-/// the frame (the tiny-piece test ends the descent first).
-const MAX_DEPTH: u32 = 40;
+/// Halvings at most below a sub-patch: 2⁻⁴⁰ of its size in each direction is below f64's
+/// rounding of the frame (the tiny-piece test ends the descent first).
+const MAX_DEPTH: u32 = 80;
+/// Pieces one ray may try in its search, whatever happens (a bound on the work of a ray
+/// that grazes along a seam; rays of the tests stay below 400).
+const PIECE_BUDGET: u32 = 20_000;
 /// How far outside its piece's `[0, 1]²` a converged root may lie and still count
 /// (rounding at the seams between pieces and patches: both sides then answer).
 const SLACK: f64 = 1e-9;
@@ -267,20 +273,28 @@ fn solve(c: &Grid, bx: [f64; 4], depth: u32, one_sided: bool, eps: f64, s: &mut 
             None => {}
         }
     }
-    let kids = quarters(c);
+    // Halve along the direction the piece spans more of, seen along the ray: a piece at
+    // a collapsed edge (a pole) is a wedge, narrow across its angle, and quartering it
+    // would double at every level the wedges that hold a ray through the pole.
+    let span = |a: usize, b: usize| {
+        let d = c[b] - c[a];
+        d.x.abs().max(d.y.abs())
+    };
+    let along_u = (0..4).map(|j| span(j, 12 + j)).fold(0.0, f64::max);
+    let along_v = (0..4).map(|i| span(4 * i, 4 * i + 3)).fold(0.0, f64::max);
     let [u0, u1, v0, v1] = bx;
-    let (um, vm) = ((u0 + u1) * 0.5, (v0 + v1) * 0.5);
-    let boxes = [
-        [u0, um, v0, vm],
-        [u0, um, vm, v1],
-        [um, u1, v0, vm],
-        [um, u1, vm, v1],
-    ];
-    let mut near = [0usize, 1, 2, 3];
+    let (kids, boxes) = if along_u >= along_v {
+        let m = (u0 + u1) * 0.5;
+        (split_u(c), [[u0, m, v0, v1], [m, u1, v0, v1]])
+    } else {
+        let m = (v0 + v1) * 0.5;
+        (split_v(c), [[u0, u1, v0, m], [u0, u1, m, v1]])
+    };
+    let kids = [kids.0, kids.1];
     let zmin = kids.map(|k| k.iter().fold(f64::INFINITY, |m, p| m.min(p.z)));
-    near.sort_by(|&a, &b| zmin[a].total_cmp(&zmin[b]));
-    for k in near {
-        if zmin[k] > s.tmax || s.done() {
+    let order = if zmin[0] <= zmin[1] { [0, 1] } else { [1, 0] };
+    for k in order {
+        if zmin[k] > s.tmax || s.done() || s.pieces > PIECE_BUDGET {
             break;
         }
         solve(&kids[k], boxes[k], depth + 1, one_sided, eps, s);
