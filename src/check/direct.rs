@@ -4,14 +4,14 @@
 //! exact surface a hair either side of it, the test a tessellation's chords fail.
 //!
 //! The referee: each tracer's answer is polished by Newton's method in f64 on its patch
-//! ([`crate::geometry::refine::refine`], from the direct hit's patch parameters, or from
+//! ([`crate::geometry::refine::refine_to`], to f64's rounding, from the direct hit's patch parameters, or from
 //! the patch parameters interpolated at the triangle hit). An answer that converges to a
 //! point of the surface inside its patch is a root; the nearest root of the two is the
 //! answer, and each tracer is right when it names that root (its point within
 //! [`AGREE`] of the scene's size of it) or, when neither converges, when it misses.
 
 use crate::accel::{Hit, HitBatch, Intersector, Ray, RayBatch};
-use crate::geometry::refine::refine;
+use crate::geometry::refine::refine_to;
 use crate::geometry::subpatch::{eval_grid, grid};
 use crate::math::rng::SplitMix;
 use crate::scene::{DirectPatch, Scene};
@@ -20,6 +20,11 @@ use glam::DVec3;
 /// Two answers name the same point when their points along the ray lie within this
 /// fraction of the scene's size (a 256-step tessellation, refined, is within 10⁻⁶).
 pub const AGREE: f64 = 1e-5;
+
+/// The referee's Newton converges to `|G|` at most this fraction of the largest
+/// coordinate: f64 rounding, not f32's, so that a grazing ray passing a hair beside the
+/// surface is not taken for one that meets it.
+pub const REFEREE_TOL: f64 = 1e-13;
 
 /// A silhouette pair's offset from the surface, as a fraction of the scene's size.
 pub const PAIR_GAP: f64 = 5e-7;
@@ -162,12 +167,14 @@ fn p999_max(v: &mut [f64]) -> (f64, f64) {
 fn referee(r: &Ray, direct: &Scene, a: &Hit, tess: &Scene, b: &Hit, size: f64) -> Option<f64> {
     let span = (r.tnear, r.tfar);
     let reach = (1e-3 * size) as f32;
+    let polish = |p: &crate::geometry::Patch, uv: [f32; 2], t: f32| {
+        refine_to(p, uv, (r.org, r.dir, t), span, reach, REFEREE_TOL)
+    };
     let from_direct = direct
         .direct_of(a.prim)
-        .and_then(|d| refine(&d.patch, [a.u, a.v], r.org, r.dir, a.t, span, reach));
+        .and_then(|d| polish(&d.patch, [a.u, a.v], a.t));
     let from_tess = if b.is_hit() {
-        tess.patch_at(b)
-            .and_then(|(p, uv)| refine(p, uv, r.org, r.dir, b.t, span, reach))
+        tess.patch_at(b).and_then(|(p, uv)| polish(p, uv, b.t))
     } else {
         None
     };

@@ -1,7 +1,7 @@
 //! `packtrace check --direct`: direct patches against a fine tessellation of the same
 //! scene, refined, every disagreement judged by the f64 Newton referee
-//! ([`crate::check::direct`]), and the silhouette pairs; exit 1 where the direct tracer is
-//! wrong.
+//! ([`crate::check::direct`]), and the silhouette pairs (their rays judged the same way);
+//! exit 1 where the direct tracer is wrong against the referee.
 
 use super::check::CheckArgs;
 use super::{CliError, RayKind};
@@ -59,9 +59,9 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         print_set("silhouette", &c);
     }
     let ((dr, n), (tr, _)) = (pairs_right(&hd, reach), pairs_right(&ht, reach));
+    // The pairs' rate is information (a pair's point may sit where another part of the
+    // object passes within its window); the referee's verdicts on their rays decide.
     let frac = |r: usize| r as f64 / n.max(1) as f64;
-    let short = frac(dr) < 0.999;
-    failed |= short;
     if a.json {
         println!(
             "{}",

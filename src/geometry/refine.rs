@@ -67,8 +67,22 @@ pub fn refine(
     org: Vec3,
     dir: Vec3,
     t0: f32,
+    span: (f32, f32),
+    reach: f32,
+) -> Option<SurfaceHit> {
+    refine_to(patch, uv0, (org, dir, t0), span, reach, 1e-9)
+}
+
+/// [`refine`] converged to `|G| ≤ rel` of the largest coordinate involved (`refine`: 10⁻⁹,
+/// a few f32 ulps; the direct mode's referee asks 10⁻¹³, where a ray that passes a hair
+/// beside a surface it grazes must not count as meeting it).
+pub fn refine_to(
+    patch: &Patch,
+    uv0: [f32; 2],
+    (org, dir, t0): (Vec3, Vec3, f32),
     (tnear, tfar): (f32, f32),
     reach: f32,
+    rel: f64,
 ) -> Option<SurfaceHit> {
     let p = patch.p.map(|c| c.as_dvec3());
     let (o, d) = (org.as_dvec3(), dir.as_dvec3());
@@ -78,8 +92,8 @@ pub fn refine(
     let scale = p.iter().fold(start.abs().max_element(), |m, c| {
         m.max(c.abs().max_element())
     });
-    let tol = scale * 1e-9;
-    for _ in 0..MAX_ITER {
+    let tol = scale * rel;
+    for _ in 0..MAX_ITER + (rel < 1e-9) as usize * 8 {
         let (q, qu, qv) = eval64(&p, u, v);
         let g = q - (o + d * t);
         if g.length() <= tol {

@@ -29,8 +29,8 @@ const NEWTON_STEPS: usize = 12;
 /// rounding of the frame (the tiny-piece test ends the descent first).
 const MAX_DEPTH: u32 = 80;
 /// Pieces one ray may try in its search, whatever happens (a bound on the work of a ray
-/// that grazes along a seam; rays of the tests stay below 400).
-const PIECE_BUDGET: u32 = 20_000;
+/// that grazes a surface along its length).
+const PIECE_BUDGET: u32 = 100_000;
 /// How far outside its piece's `[0, 1]²` a converged root may lie and still count
 /// (rounding at the seams between pieces and patches: both sides then answer).
 const SLACK: f64 = 1e-9;
@@ -134,7 +134,7 @@ pub fn nearest_root(c: &Grid, one_sided: bool, frame: &RayFrame, s: &mut Search)
         m.max(p.x.abs()).max(p.y.abs()).max((p.z * frame.len).abs())
     });
     let eps = scale * 1e-13 + f64::MIN_POSITIVE;
-    solve(c, [0.0, 1.0, 0.0, 1.0], 0, one_sided, eps, s);
+    solve(c, [0.0, 1.0, 0.0, 1.0], 0, one_sided, (eps, frame.len), s);
 }
 
 /// The fast path of a sub-patch the ray sees no silhouette in (its normal cone says so):
@@ -236,27 +236,40 @@ fn newton3(
     None
 }
 
-fn solve(c: &Grid, bx: [f64; 4], depth: u32, one_sided: bool, eps: f64, s: &mut Search) {
+fn solve(
+    c: &Grid,
+    bx: [f64; 4],
+    depth: u32,
+    one_sided: bool,
+    (eps, len): (f64, f64),
+    s: &mut Search,
+) {
     s.pieces += 1;
     let (lo, hi) = hull_box(c);
     if lo.x > eps || hi.x < -eps || lo.y > eps || hi.y < -eps || lo.z > s.tmax || hi.z < s.tnear {
         return;
     }
-    let ext = (hi.x - lo.x).max(hi.y - lo.y);
-    if ext <= 4.0 * eps || depth >= MAX_DEPTH {
-        // Subdivision has converged on the root: the piece's centre.
-        let (q, _, _) = eval_grid(c, 0.5, 0.5);
-        accept(q.z, (0.5, 0.5), bx, s);
+    if beside(c, eps) {
         return;
     }
-    let one_sided = one_sided || no_silhouette(c);
-    if one_sided {
-        // One-sided and narrow, the piece maps one-to-one onto the plane: the root Newton
-        // settles on is its only one, inside it or not.
-        // One-sided, the piece holds one root at most. Newton from its centre may still
-        // cross a silhouette just outside it and settle on the root beyond; started again
-        // from the piece's point nearest that root, it stays on the piece's side. Settling
-        // outside twice says the piece has none.
+    let ext = (hi.x - lo.x).max(hi.y - lo.y);
+    if ext <= 4.0 * eps || depth >= MAX_DEPTH {
+        // Subdivision has converged on the root: the piece's centre (at the depth limit,
+        // only if it is within a millionth of the scene of the ray).
+        if ext <= 4.0 * eps || ext <= 1e7 * eps {
+            let (q, _, _) = eval_grid(c, 0.5, 0.5);
+            accept(q.z, (0.5, 0.5), bx, s);
+        }
+        return;
+    }
+    // One-sided, the piece holds one root at most. Newton from its centre may still
+    // cross a silhouette just outside it and settle on the root beyond; started again from
+    // the piece's point nearest that root, it stays on the piece's side. Where the normal
+    // cone says so (a margin from grazing), settling outside twice says the piece has none;
+    // where only the products of its differences do (a silhouette may run just outside),
+    // the piece is halved instead (a shadow ray of `teapot.toml` lost its root 6·10⁻⁷
+    // away that way: both starts led to the root beyond).
+    if one_sided || no_silhouette(c) {
         match newton(c, (0.5, 0.5), eps) {
             Some((st, z)) if inside(st) => {
                 accept(z, st, bx, s);
@@ -267,18 +280,19 @@ fn solve(c: &Grid, bx: [f64; 4], depth: u32, one_sided: bool, eps: f64, s: &mut 
                     accept(z, st, bx, s);
                     return;
                 }
-                Some(_) => return,
-                None => {}
+                Some(_) if one_sided => return,
+                _ => {}
             },
             None => {}
         }
     }
-    // Halve along the direction the piece spans more of, seen along the ray: a piece at
+    // Halve along the direction the piece spans more of, depth along the ray included (a
+    // strip along a ridge the ray runs over is cut along it, not only across): a piece at
     // a collapsed edge (a pole) is a wedge, narrow across its angle, and quartering it
     // would double at every level the wedges that hold a ray through the pole.
     let span = |a: usize, b: usize| {
         let d = c[b] - c[a];
-        d.x.abs().max(d.y.abs())
+        d.x.abs().max(d.y.abs()).max((d.z * len).abs())
     };
     let along_u = (0..4).map(|j| span(j, 12 + j)).fold(0.0, f64::max);
     let along_v = (0..4).map(|i| span(4 * i, 4 * i + 3)).fold(0.0, f64::max);
@@ -297,8 +311,29 @@ fn solve(c: &Grid, bx: [f64; 4], depth: u32, one_sided: bool, eps: f64, s: &mut 
         if zmin[k] > s.tmax || s.done() || s.pieces > PIECE_BUDGET {
             break;
         }
-        solve(&kids[k], boxes[k], depth + 1, one_sided, eps, s);
+        solve(&kids[k], boxes[k], depth + 1, one_sided, (eps, len), s);
     }
+}
+
+/// Whether the piece's control points all lie on one side of the ray, across the line
+/// through it perpendicular to the piece's normal seen along the ray (the normal of its
+/// diagonals, projected on the plane): the box test's axes are the frame's, and a piece
+/// the ray grazes along a near-ruling (the teapot's body, nearly a cylinder) keeps the ray
+/// inside its box long after this line has it out (Bézier clipping's fat line, one step).
+fn beside(c: &Grid, eps: f64) -> bool {
+    let n = (c[15] - c[0]).cross(c[12] - c[3]);
+    let len = (n.x * n.x + n.y * n.y).sqrt();
+    if !(len > 0.0) {
+        return false;
+    }
+    let (mx, my) = (n.x / len, n.y / len);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in c {
+        let d = mx * p.x + my * p.y;
+        lo = lo.min(d);
+        hi = hi.max(d);
+    }
+    lo > eps || hi < -eps
 }
 
 #[inline]
