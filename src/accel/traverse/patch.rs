@@ -323,7 +323,7 @@ fn solve(
 fn beside(c: &Grid, eps: f64) -> bool {
     let n = (c[15] - c[0]).cross(c[12] - c[3]);
     let len = (n.x * n.x + n.y * n.y).sqrt();
-    if !(len > 0.0) {
+    if len.is_nan() || len <= 0.0 {
         return false;
     }
     let (mx, my) = (n.x / len, n.y / len);
