@@ -461,6 +461,11 @@ fn cmd_render(a: RenderArgs) -> Result<()> {
 
 fn cmd_export(a: ExportArgs) -> Result<()> {
     check_output_dir(&a.output)?;
+    if a.load.direct {
+        return Err(CliError::input(
+            "export writes the triangles that render and trace use, and --direct has none for the Bézier objects: drop --direct (or give --steps)",
+        ));
+    }
     let scene = load_scene(&a.scene, &a.load)?;
     write_atomic(
         &a.output,

@@ -14,7 +14,7 @@
 use crate::accel::build::box4::{Box4Tree, Node4};
 use crate::accel::build::bvh::{BuildError, BuildQuality};
 use crate::accel::traverse::box4::{stack, walk, Stack, STACK};
-use crate::accel::traverse::patch::{nearest_root, one_sided_root, RayFrame, Search};
+use crate::accel::traverse::patch::{hinted_root, nearest_root, one_sided_root, RayFrame, Search};
 use crate::accel::{
     Coherence, Hit, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode,
 };
@@ -114,7 +114,16 @@ impl DirectIntersector {
     }
 
     /// The nearest patch root of `ray` in `[tnear, tfar]`, or any one if `any`.
-    fn patch_hit(&self, ray: &Ray, tfar: f32, any: bool, stack: &mut Stack) -> Option<Hit> {
+    /// `hint`: the sub-patch and local parameters the previous ray of the stream met,
+    /// tried first (a root there bounds the walk from the start), and updated.
+    fn patch_hit(
+        &self,
+        ray: &Ray,
+        tfar: f32,
+        any: bool,
+        stack: &mut Stack,
+        hint: &mut Option<(u32, f64, f64)>,
+    ) -> Option<Hit> {
         if self.tree.nodes.is_empty() || !ray.is_valid() || tfar < ray.tnear {
             return None;
         }
@@ -122,6 +131,24 @@ impl DirectIntersector {
         let (o64, d64) = (ray.org.as_dvec3(), ray.dir.as_dvec3());
         let mut s = Search::new(ray.tnear, tfar, any);
         let mut best_sub = u32::MAX;
+        // The hinted sub-patch's root, found first, bounds the walk: boxes beyond it are
+        // culled. The walk still finds that root itself, from its own start, so that the
+        // answer's bits do not depend on the ray before; the hinted one stands only if the
+        // walk found none (a Newton that settled from one start and not the other).
+        let mut hinted = None;
+        if let Some((sub, hs, ht)) = *hint {
+            let sp = &self.subs[sub as usize];
+            if sp.cone.one_sided(frame.unit) {
+                if let Some(r) = hinted_root(&sp.lanes, o64, d64, (hs, ht), &s) {
+                    if any {
+                        s.found = Some(r);
+                        return self.hit_of(sub, &s, tfar);
+                    }
+                    s.tmax = (r.z * (1.0 + 1e-9)).min(tfar as f64);
+                    hinted = Some((sub, r));
+                }
+            }
+        }
         // The frame's rounding is relative to the distances from the origin: bounded by the
         // scene's extent plus the origin's distance from it.
         let scale = self.extent + (ray.org.as_dvec3() - self.centre).abs().max_element();
@@ -131,7 +158,7 @@ impl DirectIntersector {
             ray.org,
             ray.dir,
             ray.tnear,
-            tfar,
+            (s.tmax as f32).next_up().min(tfar),
             |first, count, _| {
                 for k in first..first + count {
                     let sub = self.tree.order[k as usize];
@@ -161,6 +188,13 @@ impl DirectIntersector {
                 Some((s.tmax as f32).next_up().min(tfar))
             },
         );
+        if let (None, Some((sub, r))) = (s.found, hinted) {
+            s.found = Some(r);
+            best_sub = sub;
+        }
+        if let Some(r) = s.found {
+            *hint = Some((best_sub, r.s, r.t));
+        }
         self.hit_of(best_sub, &s, tfar)
     }
 
@@ -177,7 +211,7 @@ impl DirectIntersector {
     }
 
     /// The nearer of the triangles' hit and the patches'.
-    fn nearest(&self, ray: &Ray, stack: &mut Stack) -> Hit {
+    fn nearest(&self, ray: &Ray, stack: &mut Stack, hint: &mut Option<(u32, f64, f64)>) -> Hit {
         let mut h = match &self.tris {
             Some(t) => {
                 let mut h = t.intersect1(ray);
@@ -189,7 +223,7 @@ impl DirectIntersector {
             None => Hit::MISS,
         };
         let tfar = if h.is_hit() { h.t } else { ray.tfar };
-        if let Some(p) = self.patch_hit(ray, tfar, false, stack) {
+        if let Some(p) = self.patch_hit(ray, tfar, false, stack, hint) {
             if !h.is_hit() || p.t < h.t {
                 h = p;
             }
@@ -199,13 +233,13 @@ impl DirectIntersector {
 }
 
 impl DirectIntersector {
-    fn occludes(&self, ray: &Ray, stack: &mut Stack) -> bool {
+    fn occludes(&self, ray: &Ray, stack: &mut Stack, hint: &mut Option<(u32, f64, f64)>) -> bool {
         if let Some(t) = &self.tris {
             if t.occluded1(ray) {
                 return true;
             }
         }
-        self.patch_hit(ray, ray.tfar, true, stack).is_some()
+        self.patch_hit(ray, ray.tfar, true, stack, hint).is_some()
     }
 }
 
@@ -228,21 +262,27 @@ impl Intersector for DirectIntersector {
         self.tri_count
     }
     fn intersect1(&self, ray: &Ray) -> Hit {
-        self.nearest(ray, &mut stack())
+        self.nearest(ray, &mut stack(), &mut None)
     }
     fn occluded1(&self, ray: &Ray) -> bool {
-        self.occludes(ray, &mut stack())
+        self.occludes(ray, &mut stack(), &mut None)
     }
+    /// Ray by ray. Nearest hits take no hint: the walk meets the near sub-patch first
+    /// anyway, and the hinted Newton's cost was not won back (camera rays 3.32 → 2.62
+    /// Mrays/s with it).
     fn intersect(&self, rays: &RayBatch, hits: &mut HitBatch, _: TraceMode, _: Coherence) {
         hits.reset(rays.len());
         let mut st = stack();
         for i in 0..rays.len() {
-            hits.set(i, self.nearest(&rays.get(i), &mut st));
+            hits.set(i, self.nearest(&rays.get(i), &mut st, &mut None));
         }
     }
+    /// Ray by ray, each trying first the sub-patch the previous occluded ray met (shadow
+    /// rays of neighbouring pixels cross the same one): a root there ends the search
+    /// (shadow rays 1.81 → 2.50 Mrays/s).
     fn occluded(&self, rays: &RayBatch, out: &mut Vec<bool>, _: TraceMode, _: Coherence) {
-        let mut st = stack();
+        let (mut st, mut hint) = (stack(), None);
         out.clear();
-        out.extend((0..rays.len()).map(|i| self.occludes(&rays.get(i), &mut st)));
+        out.extend((0..rays.len()).map(|i| self.occludes(&rays.get(i), &mut st, &mut hint)));
     }
 }

@@ -137,6 +137,30 @@ pub fn nearest_root(c: &Grid, one_sided: bool, frame: &RayFrame, s: &mut Search)
     solve(c, [0.0, 1.0, 0.0, 1.0], 0, one_sided, (eps, frame.len), s);
 }
 
+/// The root of a one-sided sub-patch by Newton from a hint: the parameters `(s, t)` where
+/// the previous ray of a stream met it (camera rays of neighbouring pixels meet the same
+/// sub-patch a little apart; Newton settles in two steps from there), inside it and in
+/// `s`'s span; `None` says nothing either way.
+pub fn hinted_root(
+    lanes: &GridLanes,
+    o: DVec3,
+    d: DVec3,
+    (hs, ht): (f64, f64),
+    s: &Search,
+) -> Option<Root> {
+    let (q, _, _) = lanes.eval(hs, ht);
+    let z = d.dot(q - o) / d.length_squared();
+    let tol = q.abs().max_element().max(o.abs().max_element()) * 1e-12 + f64::MIN_POSITIVE;
+    match newton3(lanes, o, d, (hs, ht, z), tol) {
+        Some(((u, v), z)) if inside((u, v)) && z >= s.tnear && z <= s.tmax => Some(Root {
+            z,
+            s: u.clamp(0.0, 1.0),
+            t: v.clamp(0.0, 1.0),
+        }),
+        _ => None,
+    }
+}
+
 /// The fast path of a sub-patch the ray sees no silhouette in (its normal cone says so):
 /// Newton's method on `Q(s, t) = o + z d` in world space (3 × 3, Cramer's rule), from the
 /// ray's hit on the plane of the corner triangle it meets (two iterations settle it on most
