@@ -138,10 +138,12 @@ impl Patch {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn wavy() -> Patch {
+    /// A patch over `[0, 3] × [0, 3.6]` with uneven heights (the sub-patch tests take it
+    /// too).
+    pub(crate) fn wavy() -> Patch {
         let mut p = [Vec3::ZERO; 16];
         for i in 0..4 {
             for j in 0..4 {

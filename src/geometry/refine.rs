@@ -161,19 +161,24 @@ fn accept(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    /// A dome: a bicubic patch over [0,3]² with heights that curve it in both directions.
-    fn dome() -> Patch {
+    /// A dome: a bicubic patch over `at + [0,3]²` with heights that curve it in both
+    /// directions (the root finder's tests take it too).
+    pub(crate) fn dome_at(at: Vec3) -> Patch {
         let mut p = [Vec3::ZERO; 16];
         for i in 0..4 {
             for j in 0..4 {
                 let h = [0.0, 0.9, 0.9, 0.0][i] + [0.0, 0.6, 0.6, 0.0][j];
-                p[4 * i + j] = Vec3::new(i as f32, h, j as f32) + Vec3::new(10.0, -3.0, 7.0);
+                p[4 * i + j] = Vec3::new(i as f32, h, j as f32) + at;
             }
         }
         Patch { p }
+    }
+
+    fn dome() -> Patch {
+        dome_at(Vec3::new(10.0, -3.0, 7.0))
     }
 
     #[test]

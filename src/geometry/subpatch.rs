@@ -345,18 +345,7 @@ pub fn eval_grid(c: &Grid, s: f64, t: f64) -> (DVec3, DVec3, DVec3) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::Vec3;
-
-    fn wavy() -> Patch {
-        let mut p = [Vec3::ZERO; 16];
-        for i in 0..4 {
-            for j in 0..4 {
-                let h = ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.6;
-                p[4 * i + j] = Vec3::new(i as f32, h, j as f32 * 1.2);
-            }
-        }
-        Patch { p }
-    }
+    use crate::geometry::bezier::tests::wavy;
 
     /// A quarter evaluated at `(s, t)` is the patch at the mapped parameters.
     #[test]

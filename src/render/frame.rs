@@ -127,17 +127,7 @@ fn put_direct(
     mask: u32,
 ) {
     use super::shade::offset_origin as scalar_offset;
-    let fields = [
-        &mut f.p,
-        &mut f.p_err,
-        &mut f.raw_ng,
-        &mut f.ng,
-        &mut f.d,
-        &mut f.n_smooth,
-        &mut f.outside,
-        &mut f.inside,
-    ];
-    let mut cols = fields.map(|v| [v.x.to_array(), v.y.to_array(), v.z.to_array()]);
+    let mut cols = vectors(f).map(|v| [v.x.to_array(), v.y.to_array(), v.z.to_array()]);
     for j in set_lanes(mask) {
         let (ray, hit) = (rays.get(start + j), hits.get(start + j));
         let d = scene.direct_of(hit.prim).expect("a direct prim");
@@ -159,7 +149,14 @@ fn put_direct(
         }
         f.entering = (f.entering & !(1 << j)) | ((s.entering as u32) << j);
     }
-    let out = [
+    for (v, c) in vectors(f).into_iter().zip(cols) {
+        *v = Vec3s::new(F32s::new(c[0]), F32s::new(c[1]), F32s::new(c[2]));
+    }
+}
+
+/// The vector fields of a block's frames, in the order [`put_direct`] fills them.
+fn vectors(f: &mut Frames) -> [&mut Vec3s; 8] {
+    [
         &mut f.p,
         &mut f.p_err,
         &mut f.raw_ng,
@@ -168,10 +165,7 @@ fn put_direct(
         &mut f.n_smooth,
         &mut f.outside,
         &mut f.inside,
-    ];
-    for (v, c) in out.into_iter().zip(cols) {
-        *v = Vec3s::new(F32s::new(c[0]), F32s::new(c[1]), F32s::new(c[2]));
-    }
+    ]
 }
 
 /// glam's `Vec3::dot`, unfused ([`Vec3s::dot_glam`]).

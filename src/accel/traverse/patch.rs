@@ -427,14 +427,7 @@ mod tests {
 
     /// A dome over `[0, 3]²`, curved both ways.
     fn dome() -> Patch {
-        let mut p = [Vec3::ZERO; 16];
-        for i in 0..4 {
-            for j in 0..4 {
-                let h = [0.0, 0.9, 0.9, 0.0][i] + [0.0, 0.6, 0.6, 0.0][j];
-                p[4 * i + j] = Vec3::new(i as f32, h, j as f32);
-            }
-        }
-        Patch { p }
+        crate::geometry::refine::tests::dome_at(Vec3::ZERO)
     }
 
     fn root(p: &Patch, o: Vec3, d: Vec3) -> Option<Root> {
