@@ -62,17 +62,8 @@ pub enum EmbreeFlags {
     Default,
 }
 
-/// `check`: with `--direct` against a tessellation ([`super::check_direct`]), otherwise
-/// native against Embree.
-pub fn run(a: CheckArgs) -> Result<(), CliError> {
-    if a.load.direct {
-        return super::check_direct::run(a);
-    }
-    run_embree(a)
-}
-
 #[cfg(not(feature = "embree"))]
-fn run_embree(_a: CheckArgs) -> Result<(), CliError> {
+pub fn run(_a: CheckArgs) -> Result<(), CliError> {
     Err(CliError::input("`check` needs the Embree backend: build with `--features embree` after scripts/setup-embree"))
 }
 
@@ -93,7 +84,7 @@ fn write_dump(w: &mut dyn std::io::Write, rows: &[[u32; 6]]) -> std::io::Result<
 }
 
 #[cfg(feature = "embree")]
-fn run_embree(a: CheckArgs) -> Result<(), CliError> {
+pub fn run(a: CheckArgs) -> Result<(), CliError> {
     use crate::accel::backends::embree::{EmbreeIntersector, SceneFlags};
     use crate::accel::{
         build::bvh::BuildQuality, Coherence, HitBatch, Intersector, NativeIntersector, TraceMode,

@@ -283,6 +283,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Export(a) => cmd_export(a),
         Command::Trace(a) => crate::with_threads(a.threads, || trace::cmd_trace(a)),
         Command::Rays(a) => cmd_rays(a),
+        // `--direct`: the direct patches against a tessellation; else native against Embree.
+        Command::Check(a) if a.load.direct => check_direct::run(a),
         Command::Check(a) => check::run(a),
         Command::Bench(a) => bench::run(a),
     }

@@ -116,7 +116,7 @@ pub fn frames(
     f
 }
 
-/// Lanes of direct patch hits: the scalar [`direct_frame`](super::direct::direct_frame)
+/// Lanes of direct patch hits: the scalar [`direct_frame`](super::shade::direct_frame)
 /// written into their lanes (the patch's f64 evaluation has no lanes form).
 fn put_direct(
     f: &mut Frames,
@@ -131,7 +131,7 @@ fn put_direct(
     for j in set_lanes(mask) {
         let (ray, hit) = (rays.get(start + j), hits.get(start + j));
         let d = scene.direct_of(hit.prim).expect("a direct prim");
-        let s = super::direct::direct_frame(d, &ray, &hit);
+        let s = super::shade::direct_frame(d, &ray, &hit);
         let vals = [
             s.p,
             s.p_err,

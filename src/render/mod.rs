@@ -1,7 +1,6 @@
 //! Rendering: camera rays, sorted wavefronts, Whitted shading, solid textures, framebuffer.
 
 pub mod camera;
-pub mod direct;
 pub mod film;
 pub mod frame;
 pub mod noise;
