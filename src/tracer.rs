@@ -348,8 +348,7 @@ impl Scene {
                 if backend == Backend::Embree { "embree" } else { "exact" }
             )));
         }
-        let patches: Vec<_> = self.direct.iter().map(|d| d.patch).collect();
-        crate::accel::backends::direct::DirectIntersector::new(&patches, &self.triangles())
+        self.direct_intersector()
             .map(|d| Tracer::Other(Box::new(d)))
             .map_err(|e| Error::Input(e.to_string()))
     }

@@ -4,7 +4,6 @@
 
 use super::report::Spread;
 use super::{ray_set, BenchError, Config};
-use crate::accel::backends::direct::DirectIntersector;
 use crate::accel::{HitBatch, RayBatch};
 use crate::rays::RayKind;
 use crate::scene::Scene;
@@ -46,26 +45,25 @@ pub fn bench_direct(tess: &Scene, direct: &Scene, cfg: &Config) -> Result<Direct
 
 fn run(tess: &Scene, direct: &Scene, cfg: &Config) -> Result<DirectBench, BenchError> {
     let input = |e: crate::Error| BenchError::Input(e.to_string());
-    let patches: Vec<_> = direct.direct.iter().map(|d| d.patch).collect();
-    let tris = direct.triangles();
+    let build = || {
+        direct
+            .direct_intersector()
+            .map_err(|e| BenchError::Input(e.to_string()))
+    };
     let (mut tb, mut db) = (Vec::new(), Vec::new());
     for _ in 0..cfg.reps.max(1) {
         let t0 = Instant::now();
         drop(tess.tracer(crate::Backend::Native).map_err(input)?);
         tb.push(t0.elapsed().as_secs_f64());
         let t0 = Instant::now();
-        drop(
-            DirectIntersector::new(&patches, &tris)
-                .map_err(|e| BenchError::Input(e.to_string()))?,
-        );
+        drop(build()?);
         db.push(t0.elapsed().as_secs_f64());
     }
     let tt = tess.tracer(crate::Backend::Native).map_err(input)?;
     let tess_bytes = tt
         .native()
         .map_or(0, |n| n.memory().iter().map(|m| m.1).sum());
-    let d =
-        DirectIntersector::new(&patches, &tris).map_err(|e| BenchError::Input(e.to_string()))?;
+    let d = build()?;
     let (direct_bytes, sub_patches) = (d.memory_bytes(), d.sub_patch_count());
     let dt = Tracer::Other(Box::new(d));
     let mut sets: Vec<(String, RayBatch, bool)> = Vec::new();
@@ -119,7 +117,7 @@ fn run(tess: &Scene, direct: &Scene, cfg: &Config) -> Result<DirectBench, BenchE
     }
     Ok(DirectBench {
         triangles: tess.mesh.tris.len(),
-        patches: patches.len(),
+        patches: direct.direct.len(),
         sub_patches,
         tessellation_build: Spread::of(&tb).median,
         direct_build: Spread::of(&db).median,

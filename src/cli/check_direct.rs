@@ -40,7 +40,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     let mut records = Vec::new();
     let mut failed = false;
     for (name, rays) in &sets {
-        let (hd, ht) = trace_both(rays, (&direct, &td), (&tess, &tt));
+        let (hd, ht) = trace_both(rays, &td, (&tess, &tt));
         let c = compare_direct(rays, &direct, &hd, &tess, &ht);
         let wrong = c.direct_wrong > 0;
         failed |= wrong;
@@ -52,7 +52,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     // Silhouette pairs: rays a hair either side of the exact surface.
     let size = scene_size(&direct);
     let (pairs, reach) = silhouette_pairs(&direct.direct, size, a.count / 2, 1, td.intersector());
-    let (hd, ht) = trace_both(&pairs, (&direct, &td), (&tess, &tt));
+    let (hd, ht) = trace_both(&pairs, &td, (&tess, &tt));
     let c = compare_direct(&pairs, &direct, &hd, &tess, &ht);
     failed |= c.direct_wrong > 0;
     if !a.json && (!a.quiet || c.direct_wrong > 0) {
@@ -102,14 +102,13 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
 /// Hits of both tracers, the tessellation's refined onto its patches.
 fn trace_both(
     rays: &RayBatch,
-    (direct, td): (&Scene, &Tracer),
+    td: &Tracer,
     (tess, tt): (&Scene, &Tracer),
 ) -> (crate::accel::HitBatch, crate::accel::HitBatch) {
     let o = TraceOptions::default();
     let hd = td.trace(rays, &o);
     let mut ht = tt.trace(rays, &o);
     tess.refine_hits(rays, &mut ht);
-    let _ = direct;
     (hd, ht)
 }
 

@@ -3,7 +3,6 @@
 //! generation, uniform random rays, random rays that hit, and rays aimed exactly at shared
 //! edges and vertices.
 
-use crate::accel::backends::direct::DirectIntersector;
 use crate::accel::build::bvh::{BuildError, BuildQuality};
 use crate::accel::{Coherence, HitBatch, Intersector, NativeIntersector, Ray, RayBatch, TraceMode};
 use crate::math::optics::{reflect, refract};
@@ -147,11 +146,7 @@ fn scene_accel(scene: &Scene) -> Result<Box<dyn Intersector + Send>, BuildError>
             BuildQuality::default(),
         )?));
     }
-    let patches: Vec<_> = scene.direct.iter().map(|d| d.patch).collect();
-    Ok(Box::new(DirectIntersector::new(
-        &patches,
-        &scene.triangles(),
-    )?))
+    Ok(Box::new(scene.direct_intersector()?))
 }
 
 /// Secondary ray kinds made from a bounce.

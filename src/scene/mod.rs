@@ -7,7 +7,9 @@ mod keys;
 mod raw;
 mod toml_scene;
 
+use crate::accel::backends::direct::DirectIntersector;
 use crate::accel::backends::native::NativeIntersector;
+use crate::accel::build::bvh::BuildError;
 use crate::accel::build::bvh::BuildQuality;
 use crate::accel::{Hit, HitBatch, Intersector, Ray, RayBatch};
 use crate::geometry::orient::{orient_outward, Orientation};
@@ -278,6 +280,14 @@ impl Scene {
         if !self.refines() {
             self.tri_object = Vec::new();
         }
+    }
+
+    /// The direct backend over the scene's direct patches and its triangles (prims:
+    /// patches first, [`Scene::direct`]); what [`Scene::tracer`](crate::Scene::tracer)
+    /// builds for a scene that has direct patches.
+    pub fn direct_intersector(&self) -> Result<DirectIntersector, BuildError> {
+        let patches: Vec<Patch> = self.direct.iter().map(|d| d.patch).collect();
+        DirectIntersector::new(&patches, &self.triangles())
     }
 
     /// Whether any object refines its hits.
