@@ -119,12 +119,17 @@ impl Bvh {
             }
         };
         let tl = Instant::now();
-        let (nodes, leaves, depth) = match laid_out(&nodes) {
+        let laid = laid_out(&nodes);
+        // What the blocks phase does not read is freed before it: the peak of a build is
+        // there, with the blocks (262 k triangles: the tree before layout 2.8 MB, `keep`
+        // 1 MB; docs/PERFORMANCE.md, "Huge pages").
+        drop(nodes);
+        let (nodes, leaves, depth) = match laid {
             Ok(laid) => laid,
             Err(_) => {
                 // PLOC chains coincident primitives; a median split bounds the depth by
                 // log2 n.
-                order = keep.clone();
+                order = keep;
                 let median = median_build(tris, &mut order);
                 laid_out(&median).map_err(BuildError::TooDeep)?
             }
@@ -132,8 +137,8 @@ impl Bvh {
         phases.add(Phase::Layout, tl.elapsed());
         let tb = Instant::now();
         let leaves: Vec<&[u32]> = leaves
-            .iter()
-            .map(|&(first, count)| &order[first as usize..(first + count) as usize])
+            .into_iter()
+            .map(|(first, count)| &order[first as usize..(first + count) as usize])
             .collect();
         let soa = TriangleSoa::from_leaves(tris, &leaves);
         phases.add(Phase::Blocks, tb.elapsed());

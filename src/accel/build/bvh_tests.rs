@@ -131,6 +131,50 @@ fn build_phases_partition_the_build_time() {
 
 /// Our one-pass leaf collapse gives the tree obvhs' own collapser gives: the same
 /// leaves (as sets of triangles) and the same number of inner nodes.
+/// PLOC from leaves written straight from the triangles ([`ploc`]) builds obvhs' own tree
+/// from a slice of boxes (`build_with_bvh`), node for node, at every search distance.
+#[test]
+fn direct_leaves_give_obvhs_ploc_tree() {
+    use crate::accel::build::obvhs_tree::{ploc, PartBuffers};
+    use obvhs::{aabb::Aabb, bvh2::Bvh2, ploc::PlocBuilder, ploc::PlocSearchDistance};
+    let tris = soup(5_000);
+    // A part's triangles: a subset, out of order.
+    let keep: Vec<u32> = (0..tris.len() as u32).rev().step_by(2).collect();
+    let boxes: Vec<Aabb> = keep
+        .iter()
+        .map(|&i| Aabb::from_points(&tris[i as usize].map(Vec3A::from)))
+        .collect();
+    let mut buf = PartBuffers::for_parts(keep.len());
+    for d in [1, 2, 6, 14, 24, 32] {
+        let p = obvhs::BvhBuildParams {
+            ploc_search_distance: PlocSearchDistance::from(d),
+            ..BuildQuality::Fast.params()
+        };
+        ploc(&tris, &keep, &p, &mut buf);
+        let mut theirs = Bvh2::default();
+        PlocBuilder::new().build_with_bvh(
+            &mut theirs,
+            p.ploc_search_distance,
+            &boxes,
+            (0..keep.len() as u32).collect(),
+            p.sort_precision,
+            p.search_depth_threshold,
+        );
+        assert!(theirs.nodes.len() == 2 * keep.len() - 1, "distance {d}");
+        let fields = |b: &Bvh2| -> Vec<(Aabb, u32, u32)> {
+            b.nodes
+                .iter()
+                .map(|n| (*n.aabb(), n.prim_count, n.first_index))
+                .collect()
+        };
+        assert_eq!(fields(&buf.tree), fields(&theirs), "distance {d}");
+        assert_eq!(
+            buf.tree.primitive_indices, theirs.primitive_indices,
+            "distance {d}"
+        );
+    }
+}
+
 #[test]
 fn leaf_collapse_matches_obvhs() {
     let tris = soup(20_000);

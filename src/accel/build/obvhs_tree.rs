@@ -4,8 +4,11 @@
 use super::source::Triangles;
 use glam::{Vec3, Vec3A};
 use obvhs::aabb::Aabb;
+use obvhs::bvh2::node::Bvh2Node;
 use obvhs::bvh2::{builder::build_bvh2_from_tris, reinsertion::ReinsertionOptimizer, Bvh2};
-use obvhs::{ploc::PlocBuilder, triangle::Triangle};
+use obvhs::ploc::{PlocBuilder, PlocSearchDistance as Psd};
+use obvhs::triangle::Triangle;
+use obvhs::BvhBuildParams;
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
@@ -41,13 +44,12 @@ pub(crate) fn obvhs_tree<T: Triangles + ?Sized>(
     buf.tree
 }
 
-/// What one part's obvhs build allocates, kept for the next part: the boxes, PLOC's node
-/// lists and Morton codes, the tree and the reinsertion optimiser's lists. A cut build
-/// faults these pages in once, for its first part, instead of once per part.
+/// What one part's obvhs build allocates, kept for the next part: PLOC's node lists and
+/// Morton codes, the tree and the reinsertion optimiser's lists. A cut build faults these
+/// pages in once, for its first part, instead of once per part.
 pub struct PartBuffers {
-    boxes: Vec<Aabb>,
     ploc: PlocBuilder,
-    tree: Bvh2,
+    pub(crate) tree: Bvh2,
     reinsertion: ReinsertionOptimizer,
 }
 
@@ -56,7 +58,6 @@ impl PartBuffers {
     /// faulted in as PLOC first writes them, not all up front).
     pub(crate) fn for_parts(n: usize) -> Self {
         PartBuffers {
-            boxes: Vec::with_capacity(n),
             ploc: PlocBuilder::with_capacity(n),
             tree: Bvh2::zeroed(n),
             reinsertion: ReinsertionOptimizer::default(),
@@ -75,26 +76,60 @@ pub(crate) fn ploc_tree<'b, T: Triangles + ?Sized>(
 ) -> &'b Bvh2 {
     let start = Instant::now();
     let p = quality.params();
-    // Boxes, not triangles: PLOC reads nothing else, and they take 32 bytes, not 48.
-    buf.boxes.clear();
-    buf.boxes.par_extend(
-        keep.par_iter()
-            .map(|&i| Aabb::from_points(&tris.tri(i as usize).map(Vec3A::from))),
-    );
-    buf.ploc.build_with_bvh(
-        &mut buf.tree,
-        p.ploc_search_distance,
-        &buf.boxes,
-        (0..keep.len() as u32).collect(),
-        p.sort_precision,
-        p.search_depth_threshold,
-    );
+    ploc(tris, keep, &p, buf);
     phases.add(Phase::Ploc, start.elapsed());
     let tr = Instant::now();
     buf.reinsertion
         .run(&mut buf.tree, p.reinsertion_batch_ratio, None);
     phases.add(Phase::Reinsertion, tr.elapsed());
     &buf.tree
+}
+
+/// PLOC over the boxes of `keep`'s triangles into `buf.tree`, as `p` sets it: obvhs'
+/// `build_with_bvh`, with the leaves from [`leaves_into`] (the test
+/// `direct_leaves_give_obvhs_ploc_tree` holds the two to the same tree at every search
+/// distance).
+pub(crate) fn ploc<T: Triangles + ?Sized>(
+    tris: &T,
+    keep: &[u32],
+    p: &BvhBuildParams,
+    buf: &mut PartBuffers,
+) {
+    let total = leaves_into(tris, keep, buf);
+    if keep.is_empty() {
+        return;
+    }
+    let (ploc, tree) = (&mut buf.ploc, &mut buf.tree);
+    let (sort, depth) = (p.sort_precision, p.search_depth_threshold);
+    match p.ploc_search_distance {
+        Psd::Minimum => ploc.build_ploc_from_leaves::<1, false>(tree, total, sort, depth),
+        Psd::VeryLow => ploc.build_ploc_from_leaves::<2, false>(tree, total, sort, depth),
+        Psd::Low => ploc.build_ploc_from_leaves::<6, false>(tree, total, sort, depth),
+        Psd::Medium => ploc.build_ploc_from_leaves::<14, false>(tree, total, sort, depth),
+        Psd::High => ploc.build_ploc_from_leaves::<24, false>(tree, total, sort, depth),
+        Psd::VeryHigh => ploc.build_ploc_from_leaves::<32, false>(tree, total, sort, depth),
+    }
+}
+
+/// PLOC's leaves written straight into its node list, one per triangle of `keep` (its box,
+/// primitive index `i` into `keep`), and the tree reset for `keep.len()` primitives: what
+/// obvhs' `build_with_bvh` does from a slice of boxes, without the slice (32 bytes a
+/// triangle of the part while PLOC runs: 4 MB of a 2¹⁷-triangle part). Returns the boxes'
+/// union. The nodes and the union are those obvhs computes (min and max are exact in any
+/// order), so the tree is the same.
+fn leaves_into<T: Triangles + ?Sized>(tris: &T, keep: &[u32], buf: &mut PartBuffers) -> Aabb {
+    buf.tree
+        .reset_for_reuse(keep.len(), Some((0..keep.len() as u32).collect()));
+    let nodes = &mut buf.ploc.current_nodes;
+    nodes.clear();
+    nodes.par_extend(keep.par_iter().enumerate().map(|(i, &t)| {
+        let aabb = Aabb::from_points(&tris.tri(t as usize).map(Vec3A::from));
+        Bvh2Node::new(aabb, 1, i as u32)
+    }));
+    nodes
+        .par_iter()
+        .map(|n| *n.aabb())
+        .reduce(Aabb::empty, |a, b| a.union(&b))
 }
 
 /// Most triangles one obvhs build takes at a time: 2¹⁷. PLOC holds about 180 bytes per
