@@ -142,6 +142,9 @@ fn leaves_into<T: Triangles + ?Sized>(tris: &T, keep: &[u32], buf: &mut PartBuff
 /// triangles 71 → 44 MB, 1 M 222 → 125 MB; SAH cost 41.22 → 41.14 and 44.83 → 45.32.
 pub const MAX_PART: usize = 1 << 17;
 
+/// Triangles per task of [`split_part`]'s two passes.
+const PASS_CHUNK: usize = 1 << 14;
+
 /// Bins of [`split_part`] per axis.
 pub(crate) const BINS: usize = 32;
 
@@ -155,27 +158,45 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32]) -> u
         let t = tris.tri(i as usize);
         (t[0] + t[1] + t[2]) / 3.0
     };
+    // Both passes in chunks on the pool's threads: counts, mins and maxes are exact in any
+    // order, so the cut does not depend on the thread count.
+    let none = || (Vec3::INFINITY, Vec3::NEG_INFINITY);
     let (lo, hi) = keep
-        .iter()
-        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
-            let c = centroid(i);
-            (lo.min(c), hi.max(c))
-        });
+        .par_chunks(PASS_CHUNK)
+        .map(|part| {
+            part.iter().fold(none(), |(lo, hi), &i| {
+                let c = centroid(i);
+                (lo.min(c), hi.max(c))
+            })
+        })
+        .reduce(none, |a, b| (a.0.min(b.0), a.1.max(b.1)));
     let scale = Vec3::splat(BINS as f32) / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
     let bin_of =
         |c: Vec3, axis: usize| (((c[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1);
     let bin = |i: u32, axis: usize| bin_of(centroid(i), axis);
     // Per axis and bin: triangle count and box (each triangle read once).
-    let mut bins = [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
-    for &i in keep.iter() {
-        let t = &tris.tri(i as usize);
-        let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
-        let c = (t[0] + t[1] + t[2]) / 3.0;
-        for (axis, bins) in bins.iter_mut().enumerate() {
-            let b = &mut bins[bin_of(c, axis)];
-            *b = (b.0 + 1, b.1.min(tlo), b.2.max(thi));
-        }
-    }
+    let empty = || [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
+    let bins = keep
+        .par_chunks(PASS_CHUNK)
+        .map(|part| {
+            let mut bins = empty();
+            for &i in part {
+                let t = &tris.tri(i as usize);
+                let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+                let c = (t[0] + t[1] + t[2]) / 3.0;
+                for (axis, bins) in bins.iter_mut().enumerate() {
+                    let b = &mut bins[bin_of(c, axis)];
+                    *b = (b.0 + 1, b.1.min(tlo), b.2.max(thi));
+                }
+            }
+            bins
+        })
+        .reduce(empty, |mut a, b| {
+            for (a, b) in a.iter_mut().flatten().zip(b.iter().flatten()) {
+                *a = (a.0 + b.0, a.1.min(b.1), a.2.max(b.2));
+            }
+            a
+        });
     let area = |lo: Vec3, hi: Vec3| {
         let d = (hi - lo).max(Vec3::ZERO);
         d.x * d.y + d.y * d.z + d.z * d.x

@@ -85,10 +85,12 @@ fn cut<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32], base: usize, max_part:
     }
     let mid = split_part(tris, keep);
     let (left, right) = keep.split_at_mut(mid);
-    Cut::Split(
-        Box::new(cut(tris, left, base, max_part)),
-        Box::new(cut(tris, right, base + mid, max_part)),
-    )
+    // The two halves are cut side by side: each cut reads its own half alone.
+    let (l, r) = rayon::join(
+        || cut(tris, left, base, max_part),
+        || cut(tris, right, base + mid, max_part),
+    );
+    Cut::Split(Box::new(l), Box::new(r))
 }
 
 /// The parts' ranges, left to right.
