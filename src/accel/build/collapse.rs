@@ -53,8 +53,11 @@ pub(crate) fn collapse_cut(b: &Bvh2, keep: &[u32], cost: f32, depth: u32) -> (Ve
         .collect();
     // The walk above the cut, which meets the cut's subtrees in the order `cut_roots`
     // listed them and appends each one's nodes and triangles whole.
+    let nodes = parts.iter().map(|p| p.0.len()).sum::<usize>() + 2 * parts.len();
     let mut parts = parts.into_iter();
-    let (mut out, mut order) = (vec![Node::default()], Vec::with_capacity(keep.len()));
+    let mut out = Vec::with_capacity(nodes);
+    out.push(Node::default());
+    let mut order = Vec::with_capacity(keep.len());
     let mut done: Vec<Node> = Vec::new();
     let mut stack = vec![(0u32, false, 0u32)];
     while let Some((i, children_done, d)) = stack.pop() {
@@ -101,7 +104,10 @@ pub(crate) fn collapse_subtree(
     root: u32,
     rows: usize,
 ) -> (Vec<Node>, Vec<u32>) {
-    let mut out = vec![Node::default()]; // slot 0: the root, written last
+    // Slot 0: the root, written last. A collapsed tree of `rows` triangles has at most
+    // 2·rows + 1 nodes: sized once, its pages are faulted in once (no doubling copies).
+    let mut out = Vec::with_capacity(2 * rows + 2);
+    out.push(Node::default());
     let mut order = Vec::with_capacity(rows);
     // Finished subtrees, each as its root node (a leaf, or an inner node whose pair is in
     // `out`); (obvhs node, children done) still to walk.

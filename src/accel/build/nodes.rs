@@ -75,7 +75,7 @@ pub(crate) type LaidOut = (Nodes, Vec<(u32, u32)>, usize);
 pub(crate) fn laid_out(nodes: &[Node]) -> Result<LaidOut, usize> {
     let mut pairs = Vec::with_capacity(nodes.len() / 2 + 1);
     pairs.push(NodePair([nodes[0], EMPTY_BOX]));
-    let mut leaves = Vec::new();
+    let mut leaves = Vec::with_capacity(nodes.len() / 2 + 1);
     let mut depth = 0;
     // A lone root (a leaf, or the empty tree's empty box) has no child pair to follow.
     let lone_root = nodes.len() == 1;

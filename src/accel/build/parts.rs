@@ -70,7 +70,10 @@ pub(crate) fn cut_build<T: Triangles + ?Sized>(
     drop(spare);
     let parts: Vec<&BuildPhases> = built.iter().map(|b| &b.2).collect();
     phases.join(&parts, tj.elapsed());
-    let mut out = vec![Node::default()];
+    // Every part's nodes and a pair per cut, sized once (no doubling copies).
+    let nodes = built.iter().map(|b| b.0.len()).sum::<usize>() + 2 * built.len();
+    let mut out = Vec::with_capacity(nodes);
+    out.push(Node::default());
     let mut order = Vec::with_capacity(keep.len());
     let mut parts = built.into_iter();
     out[0] = lay_out(&cuts, &mut parts, (&mut out, &mut order));

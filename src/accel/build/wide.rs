@@ -221,7 +221,9 @@ pub fn collapse_mapped(bvh: &Bvh) -> (Vec<WideNode>, Vec<u32>) {
     let plan = Plan::new(nodes);
     let mut wide_of = vec![EMPTY; nodes.len()];
     wide_of[0] = 0;
-    let mut out = vec![WideNode::empty()];
+    // At most one wide node per inner BVH2 node, sized once (no doubling copies).
+    let mut out = Vec::with_capacity(nodes.len() / 2 + 1);
+    out.push(WideNode::empty());
     let mut work = vec![(0usize, 0usize)]; // (wide index, bvh2 node)
     while let Some((wi, ni)) = work.pop() {
         let (kids, len) = plan.children(nodes, ni);
