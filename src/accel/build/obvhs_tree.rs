@@ -153,47 +153,52 @@ pub(crate) const BINS: usize = 32;
 /// per axis, so that a large triangle (a floor under the teapot) is cut off by itself
 /// rather than dragging a half of the mesh into a box its size. Deterministic: ties go to
 /// the lower axis and bin; with all centroids in one bin, the index median.
-pub(crate) fn split_part<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32]) -> usize {
-    let centroid = |i: u32| {
-        let t = tris.tri(i as usize);
-        (t[0] + t[1] + t[2]) / 3.0
-    };
+pub(crate) fn split_part<T: Triangles + ?Sized>(
+    tris: &T,
+    keep: &mut [u32],
+    bin_bytes: &mut [[u8; 3]],
+    bounds: Option<Bounds>,
+) -> (usize, Option<(Bounds, Bounds)>) {
+    debug_assert_eq!(keep.len(), bin_bytes.len());
     // Both passes in chunks on the pool's threads: counts, mins and maxes are exact in any
     // order, so the cut does not depend on the thread count.
     let none = || (Vec3::INFINITY, Vec3::NEG_INFINITY);
-    let (lo, hi) = keep
-        .par_chunks(PASS_CHUNK)
-        .map(|part| {
-            part.iter().fold(none(), |(lo, hi), &i| {
-                let c = centroid(i);
-                (lo.min(c), hi.max(c))
+    let (lo, hi) = bounds.unwrap_or_else(|| {
+        keep.par_chunks(PASS_CHUNK)
+            .map(|part| {
+                part.iter().fold(none(), |(lo, hi), &i| {
+                    let c = centroid(tris, i);
+                    (lo.min(c), hi.max(c))
+                })
             })
-        })
-        .reduce(none, |a, b| (a.0.min(b.0), a.1.max(b.1)));
+            .reduce(none, |a, b| (a.0.min(b.0), a.1.max(b.1)))
+    });
     let scale = Vec3::splat(BINS as f32) / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
     let bin_of =
         |c: Vec3, axis: usize| (((c[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1);
-    let bin = |i: u32, axis: usize| bin_of(centroid(i), axis);
-    // Per axis and bin: triangle count and box (each triangle read once).
-    let empty = || [[(0usize, Vec3::INFINITY, Vec3::NEG_INFINITY); BINS]; 3];
+    // Per axis and bin: triangle count, box and centroid bounds (each triangle read once);
+    // each triangle's bins kept in `bin_bytes` for the partition below.
+    let empty = || [[Bin::EMPTY; BINS]; 3];
     let bins = keep
         .par_chunks(PASS_CHUNK)
-        .map(|part| {
+        .zip(bin_bytes.par_chunks_mut(PASS_CHUNK))
+        .map(|(part, bytes)| {
             let mut bins = empty();
-            for &i in part {
+            for (&i, byte) in part.iter().zip(bytes) {
                 let t = &tris.tri(i as usize);
                 let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
-                let c = (t[0] + t[1] + t[2]) / 3.0;
+                let c = (t[0] + t[1] + t[2]) / 3.0; // centroid(tris, i)
                 for (axis, bins) in bins.iter_mut().enumerate() {
-                    let b = &mut bins[bin_of(c, axis)];
-                    *b = (b.0 + 1, b.1.min(tlo), b.2.max(thi));
+                    let k = bin_of(c, axis);
+                    byte[axis] = k as u8;
+                    bins[k].add(tlo, thi, c);
                 }
             }
             bins
         })
         .reduce(empty, |mut a, b| {
             for (a, b) in a.iter_mut().flatten().zip(b.iter().flatten()) {
-                *a = (a.0 + b.0, a.1.min(b.1), a.2.max(b.2));
+                a.merge(b);
             }
             a
         });
@@ -207,15 +212,15 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32]) -> u
         let mut right = [(0usize, 0.0f32); BINS];
         let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
         for k in (1..BINS).rev() {
-            (n, blo, bhi) = (n + bins[k].0, blo.min(bins[k].1), bhi.max(bins[k].2));
+            (n, blo, bhi) = (n + bins[k].n, blo.min(bins[k].lo), bhi.max(bins[k].hi));
             right[k] = (n, area(blo, bhi));
         }
         let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
         for k in 1..BINS {
             (n, blo, bhi) = (
-                n + bins[k - 1].0,
-                blo.min(bins[k - 1].1),
-                bhi.max(bins[k - 1].2),
+                n + bins[k - 1].n,
+                blo.min(bins[k - 1].lo),
+                bhi.max(bins[k - 1].hi),
             );
             let (nr, ar) = right[k];
             if n > 0 && nr > 0 {
@@ -228,16 +233,66 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32]) -> u
     }
     if best.0.is_finite() {
         let (axis, cut) = (best.1, best.2);
+        // Position j still holds its own triangle when the loop reaches it (the swaps
+        // touch only positions up to j), so its bin byte is the one written above.
         let mut mid = 0;
         for j in 0..keep.len() {
-            if bin(keep[j], axis) < cut {
+            if usize::from(bin_bytes[j][axis]) < cut {
                 keep.swap(mid, j);
                 mid += 1;
             }
         }
-        return mid;
+        // The halves' centroid bounds: the bins on either side of the cut along its axis.
+        let side = |bins: &[Bin]| {
+            bins.iter()
+                .fold(none(), |b, x| (b.0.min(x.clo), b.1.max(x.chi)))
+        };
+        let halves = (side(&bins[axis][..cut]), side(&bins[axis][cut..]));
+        return (mid, Some(halves));
     }
     let mid = keep.len() / 2;
     keep.select_nth_unstable(mid);
-    mid
+    (mid, None)
+}
+
+/// The centroid of triangle `i`, as [`split_part`] bins it.
+fn centroid<T: Triangles + ?Sized>(tris: &T, i: u32) -> Vec3 {
+    let t = tris.tri(i as usize);
+    (t[0] + t[1] + t[2]) / 3.0
+}
+
+/// Lowest and highest centroid of a part.
+pub(crate) type Bounds = (Vec3, Vec3);
+
+/// One bin of [`split_part`]: triangles, their box, their centroids' bounds.
+#[derive(Clone, Copy)]
+struct Bin {
+    n: usize,
+    lo: Vec3,
+    hi: Vec3,
+    clo: Vec3,
+    chi: Vec3,
+}
+
+impl Bin {
+    const EMPTY: Bin = Bin {
+        n: 0,
+        lo: Vec3::INFINITY,
+        hi: Vec3::NEG_INFINITY,
+        clo: Vec3::INFINITY,
+        chi: Vec3::NEG_INFINITY,
+    };
+
+    #[inline(always)]
+    fn add(&mut self, lo: Vec3, hi: Vec3, c: Vec3) {
+        self.n += 1;
+        (self.lo, self.hi) = (self.lo.min(lo), self.hi.max(hi));
+        (self.clo, self.chi) = (self.clo.min(c), self.chi.max(c));
+    }
+
+    fn merge(&mut self, o: &Bin) {
+        self.n += o.n;
+        (self.lo, self.hi) = (self.lo.min(o.lo), self.hi.max(o.hi));
+        (self.clo, self.chi) = (self.clo.min(o.clo), self.chi.max(o.chi));
+    }
 }

@@ -9,7 +9,7 @@
 
 use super::collapse::{append_part, collapse_leaves};
 use super::nodes::Node;
-use super::obvhs_tree::{ploc_tree, split_part, PartBuffers};
+use super::obvhs_tree::{ploc_tree, split_part, Bounds, PartBuffers};
 use super::phases::{BuildPhases, Phase};
 use super::quality::BuildQuality;
 use super::source::Triangles;
@@ -86,12 +86,30 @@ fn cut<T: Triangles + ?Sized>(tris: &T, keep: &mut [u32], base: usize, max_part:
     if keep.len() <= max_part {
         return Cut::Part(base..base + keep.len());
     }
-    let mid = split_part(tris, keep);
+    let mut bin_bytes = vec![[0u8; 3]; keep.len()];
+    cut_with(tris, (keep, &mut bin_bytes), None, base, max_part)
+}
+
+/// [`cut`] of a part whose centroid bounds are known (from its parent's bins) or not;
+/// `bin_bytes` is [`split_part`]'s scratch, as long as `keep`.
+fn cut_with<T: Triangles + ?Sized>(
+    tris: &T,
+    (keep, bin_bytes): (&mut [u32], &mut [[u8; 3]]),
+    bounds: Option<Bounds>,
+    base: usize,
+    max_part: usize,
+) -> Cut {
+    if keep.len() <= max_part {
+        return Cut::Part(base..base + keep.len());
+    }
+    let (mid, halves) = split_part(tris, keep, bin_bytes, bounds);
     let (left, right) = keep.split_at_mut(mid);
+    let (bl, br) = bin_bytes.split_at_mut(mid);
+    let (hl, hr) = halves.map_or((None, None), |(l, r)| (Some(l), Some(r)));
     // The two halves are cut side by side: each cut reads its own half alone.
     let (l, r) = rayon::join(
-        || cut(tris, left, base, max_part),
-        || cut(tris, right, base + mid, max_part),
+        || cut_with(tris, (left, bl), hl, base, max_part),
+        || cut_with(tris, (right, br), hr, base + mid, max_part),
     );
     Cut::Split(Box::new(l), Box::new(r))
 }
