@@ -186,12 +186,13 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
             let mut bins = empty();
             for (&i, byte) in part.iter().zip(bytes) {
                 let t = &tris.tri(i as usize);
-                let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
                 let c = (t[0] + t[1] + t[2]) / 3.0; // centroid(tris, i)
+                let t = t.map(Vec3A::from);
+                let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
                 for (axis, bins) in bins.iter_mut().enumerate() {
                     let k = bin_of(c, axis);
                     byte[axis] = k as u8;
-                    bins[k].add(tlo, thi, c);
+                    bins[k].add(tlo, thi, c.into());
                 }
             }
             bins
@@ -202,20 +203,20 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
             }
             a
         });
-    let area = |lo: Vec3, hi: Vec3| {
-        let d = (hi - lo).max(Vec3::ZERO);
+    let area = |lo: Vec3A, hi: Vec3A| {
+        let d = (hi - lo).max(Vec3A::ZERO);
         d.x * d.y + d.y * d.z + d.z * d.x
     };
     let mut best = (f32::INFINITY, 0usize, 0usize); // (cost, axis, first bin of the right)
     for (axis, bins) in bins.iter().enumerate() {
         // Right-hand sweep first, then the left one meets it at every cut.
         let mut right = [(0usize, 0.0f32); BINS];
-        let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
+        let (mut n, mut blo, mut bhi) = (0, Vec3A::INFINITY, Vec3A::NEG_INFINITY);
         for k in (1..BINS).rev() {
             (n, blo, bhi) = (n + bins[k].n, blo.min(bins[k].lo), bhi.max(bins[k].hi));
             right[k] = (n, area(blo, bhi));
         }
-        let (mut n, mut blo, mut bhi) = (0, Vec3::INFINITY, Vec3::NEG_INFINITY);
+        let (mut n, mut blo, mut bhi) = (0, Vec3A::INFINITY, Vec3A::NEG_INFINITY);
         for k in 1..BINS {
             (n, blo, bhi) = (
                 n + bins[k - 1].n,
@@ -244,8 +245,11 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
         }
         // The halves' centroid bounds: the bins on either side of the cut along its axis.
         let side = |bins: &[Bin]| {
-            bins.iter()
-                .fold(none(), |b, x| (b.0.min(x.clo), b.1.max(x.chi)))
+            let none = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
+            let (lo, hi) = bins
+                .iter()
+                .fold(none, |b, x| (b.0.min(x.clo), b.1.max(x.chi)));
+            (Vec3::from(lo), Vec3::from(hi))
         };
         let halves = (side(&bins[axis][..cut]), side(&bins[axis][cut..]));
         return (mid, Some(halves));
@@ -264,27 +268,30 @@ fn centroid<T: Triangles + ?Sized>(tris: &T, i: u32) -> Vec3 {
 /// Lowest and highest centroid of a part.
 pub(crate) type Bounds = (Vec3, Vec3);
 
-/// One bin of [`split_part`]: triangles, their box, their centroids' bounds.
+/// One bin of [`split_part`]: triangles, their box, their centroids' bounds. In SIMD
+/// lanes (`Vec3A`: one `minps`/`maxps` a bound; the triangles are finite, so the lanes'
+/// min and max are those of `f32`, up to the sign of a zero, which no difference or
+/// area below sees): the cuts of 1 M triangles 751 M -> 678 M instructions.
 #[derive(Clone, Copy)]
 struct Bin {
     n: usize,
-    lo: Vec3,
-    hi: Vec3,
-    clo: Vec3,
-    chi: Vec3,
+    lo: Vec3A,
+    hi: Vec3A,
+    clo: Vec3A,
+    chi: Vec3A,
 }
 
 impl Bin {
     const EMPTY: Bin = Bin {
         n: 0,
-        lo: Vec3::INFINITY,
-        hi: Vec3::NEG_INFINITY,
-        clo: Vec3::INFINITY,
-        chi: Vec3::NEG_INFINITY,
+        lo: Vec3A::INFINITY,
+        hi: Vec3A::NEG_INFINITY,
+        clo: Vec3A::INFINITY,
+        chi: Vec3A::NEG_INFINITY,
     };
 
     #[inline(always)]
-    fn add(&mut self, lo: Vec3, hi: Vec3, c: Vec3) {
+    fn add(&mut self, lo: Vec3A, hi: Vec3A, c: Vec3A) {
         self.n += 1;
         (self.lo, self.hi) = (self.lo.min(lo), self.hi.max(hi));
         (self.clo, self.chi) = (self.clo.min(c), self.chi.max(c));
