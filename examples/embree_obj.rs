@@ -1,6 +1,6 @@
 //! Embree as its own authors would hold an OBJ: the yardstick of `trace`'s memory.
 //!
-//! `cargo run --release --features embree --example embree_obj -- MESH.obj RAYS.npy`
+//! `cargo run --release --features embree --example embree_obj -- MESH.obj RAYS.npy [MAX_ISA]`
 //!
 //! A minimal program over Embree's C API: the OBJ's `v` and `f` lines read line by line
 //! into one vertex and one index array (polygons as fans, as `trace` reads them), handed to
@@ -16,9 +16,14 @@ use std::io::BufRead;
 
 fn main() -> Result<(), String> {
     let args: Vec<String> = std::env::args().collect();
-    let [_, obj, rays] = &args[..] else {
-        return Err("usage: embree_obj MESH.obj RAYS.npy".into());
+    let (obj, rays, isa) = match &args[..] {
+        [_, obj, rays] => (obj, rays, None),
+        [_, obj, rays, isa] => (obj, rays, Some(isa)),
+        _ => return Err("usage: embree_obj MESH.obj RAYS.npy [MAX_ISA]".into()),
     };
+    // Embree's device config: `max_isa=avx2` holds it to AVX2 on an AVX-512 machine.
+    let config = std::ffi::CString::new(isa.map_or(String::new(), |i| format!("max_isa={i}")))
+        .map_err(|e| e.to_string())?;
     let t0 = std::time::Instant::now();
     let f = std::fs::File::open(obj).map_err(|e| format!("{obj}: {e}"))?;
     let (mut v, mut idx): (Vec<f32>, Vec<u32>) = (Vec::new(), Vec::new());
@@ -52,9 +57,10 @@ fn main() -> Result<(), String> {
     let (nv, nt) = ((v.len() - 1) / 3, idx.len() / 3);
     // SAFETY: the handles are created here and used while alive; the shared buffers (`v`,
     // `idx`) outlive the scene, which is released before them at the end of main; the
-    // counts given are those of the buffers.
+    // counts given are those of the buffers; `config` is a NUL-terminated string that
+    // outlives the call that reads it.
     let (device, scene, build) = unsafe {
-        let device = sys::rtcNewDevice(std::ptr::null());
+        let device = sys::rtcNewDevice(config.as_ptr());
         if device.is_null() {
             return Err("rtcNewDevice failed".into());
         }
@@ -143,7 +149,7 @@ fn main() -> Result<(), String> {
     }
     let n_hit = hits.iter().filter(|h| h.3 >= 0).count();
     println!(
-        "{obj}: {nt} triangles, {nv} vertices; {} rays, {n_hit} hits; load {:.2} s, build {:.2} s, trace {:.2} s",
+        "{obj}: {nt} triangles, {nv} vertices; {} rays, {n_hit} hits; load {:.3} s, build {:.3} s, trace {:.3} s",
         r.len(),
         load.as_secs_f64(),
         build.as_secs_f64(),
