@@ -11,6 +11,7 @@ use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
+use wide::f32x4;
 
 use super::phases::{BuildPhases, Phase};
 use super::quality::BuildQuality;
@@ -174,8 +175,18 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
             .reduce(none, |a, b| (a.0.min(b.0), a.1.max(b.1)))
     });
     let scale = Vec3::splat(BINS as f32) / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
-    let bin_of =
-        |c: Vec3, axis: usize| (((c[axis] - lo[axis]) * scale[axis]) as usize).min(BINS - 1);
+    // A centroid's bin on each axis: `((c - lo) * scale) as usize`, at most `BINS - 1`,
+    // the three axes in one f32x4 (the same IEEE operations lane by lane; `max` first
+    // sends a NaN, from an axis whose centroids all coincide, to bin 0 as the cast does).
+    let (lo4, scale4) = (
+        f32x4::new([lo.x, lo.y, lo.z, 0.0]),
+        f32x4::from(scale.extend(0.0).to_array()),
+    );
+    let last = f32x4::splat((BINS - 1) as f32);
+    let bins_of = |c: Vec3| -> [i32; 4] {
+        let v = (f32x4::new([c.x, c.y, c.z, 0.0]) - lo4) * scale4;
+        v.max(f32x4::ZERO).min(last).trunc_int().to_array()
+    };
     // Per axis and bin: triangle count, box and centroid bounds (each triangle read once);
     // each triangle's bins kept in `bin_bytes` for the partition below.
     let empty = || [[Bin::EMPTY; BINS]; 3];
@@ -189,8 +200,9 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
                 let c = (t[0] + t[1] + t[2]) / 3.0; // centroid(tris, i)
                 let t = t.map(Vec3A::from);
                 let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+                let k = bins_of(c);
                 for (axis, bins) in bins.iter_mut().enumerate() {
-                    let k = bin_of(c, axis);
+                    let k = k[axis] as usize;
                     byte[axis] = k as u8;
                     bins[k].add(tlo, thi, c.into());
                 }
