@@ -125,7 +125,10 @@ impl Bvh {
         // 1 MB; docs/PERFORMANCE.md, "Huge pages").
         drop(nodes);
         let (nodes, leaves, depth) = match laid {
-            Ok(laid) => laid,
+            Ok(laid) => {
+                drop(keep);
+                laid
+            }
             Err(_) => {
                 // PLOC chains coincident primitives; a median split bounds the depth by
                 // log2 n.
