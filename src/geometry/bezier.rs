@@ -2,25 +2,35 @@
 //! Bernstein basis `B_i(t) = C(3,i) tⁱ (1−t)³⁻ⁱ`.
 
 use glam::Vec3;
+use num_traits::Float;
 
-/// The cubic Bernstein basis `[B0, B1, B2, B3]` at `t`. Exact at `t = 0` and `t = 1`
-/// (the basis is then a unit vector), so patch corners equal their corner control points.
+/// The cubic Bernstein basis `[B0, B1, B2, B3]` at `t`, in f32 (the tessellation) or f64
+/// (the direct patches' root finder): the same operations in the same order for either.
+/// Exact at `t = 0` and `t = 1` (the basis is then a unit vector), so patch corners equal
+/// their corner control points.
 #[inline]
-pub fn bernstein(t: f32) -> [f32; 4] {
-    let s = 1.0 - t;
-    [s * s * s, 3.0 * t * s * s, 3.0 * t * t * s, t * t * t]
+pub fn bernstein<T: Float>(t: T) -> [T; 4] {
+    let (s, three) = (T::one() - t, num::<T>(3.0));
+    [s * s * s, three * t * s * s, three * t * t * s, t * t * t]
 }
 
-/// Derivatives of the cubic Bernstein basis at `t`.
+/// Derivatives of the cubic Bernstein basis at `t` (f32 or f64, as [`bernstein`]).
 #[inline]
-pub fn bernstein_deriv(t: f32) -> [f32; 4] {
-    let s = 1.0 - t;
+pub fn bernstein_deriv<T: Float>(t: T) -> [T; 4] {
+    let s = T::one() - t;
+    let (three, six) = (num::<T>(3.0), num::<T>(6.0));
     [
-        -3.0 * s * s,
-        3.0 * s * s - 6.0 * t * s,
-        6.0 * t * s - 3.0 * t * t,
-        3.0 * t * t,
+        -three * s * s,
+        three * s * s - six * t * s,
+        six * t * s - three * t * t,
+        three * t * t,
     ]
+}
+
+/// A small integer constant as `T` (exact in f32 and f64).
+#[inline(always)]
+fn num<T: Float>(x: f64) -> T {
+    T::from(x).expect("a small integer is a float")
 }
 
 /// The quadratic Bernstein basis `[B0, B1, B2]` at `t` (of the derivative's control points).

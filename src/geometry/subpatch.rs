@@ -10,7 +10,7 @@
 //! cone that is narrow says the sub-patch turns little; a ray direction `d` with
 //! `|d̂ · axis| > sin(half-angle)` sees no silhouette in it (`d · N` keeps one sign).
 
-use super::bezier::Patch;
+use super::bezier::{bernstein, bernstein_deriv, Patch};
 use glam::DVec3;
 use wide::f64x4;
 
@@ -276,8 +276,8 @@ impl GridLanes {
     /// [`eval_grid`], the sums along `v` in lanes (its rounding differs in the last bits).
     #[inline]
     pub fn eval(&self, s: f64, t: f64) -> (DVec3, DVec3, DVec3) {
-        let (bs, dbs) = (basis(s), dbasis(s));
-        let (bt, dbt) = (f64x4::from(basis(t)), f64x4::from(dbasis(t)));
+        let (bs, dbs) = (bernstein(s), bernstein_deriv(s));
+        let (bt, dbt) = (f64x4::from(bernstein(t)), f64x4::from(bernstein_deriv(t)));
         let (mut q, mut qs, mut qt) = ([0.0; 3], [0.0; 3], [0.0; 3]);
         for c in 0..3 {
             let r = &self.rows[c];
@@ -296,40 +296,11 @@ impl GridLanes {
     }
 }
 
-#[inline]
-fn basis(x: f64) -> [f64; 4] {
-    let y = 1.0 - x;
-    [y * y * y, 3.0 * x * y * y, 3.0 * x * x * y, x * x * x]
-}
-
-#[inline]
-fn dbasis(x: f64) -> [f64; 4] {
-    let y = 1.0 - x;
-    [
-        -3.0 * y * y,
-        3.0 * y * y - 6.0 * x * y,
-        6.0 * x * y - 3.0 * x * x,
-        3.0 * x * x,
-    ]
-}
-
 /// `Q(s, t)`, `∂Q/∂s` and `∂Q/∂t` of a grid, in f64 (basis-derivative form).
 #[inline]
 pub fn eval_grid(c: &Grid, s: f64, t: f64) -> (DVec3, DVec3, DVec3) {
-    let b = |x: f64| {
-        let y = 1.0 - x;
-        [y * y * y, 3.0 * x * y * y, 3.0 * x * x * y, x * x * x]
-    };
-    let db = |x: f64| {
-        let y = 1.0 - x;
-        [
-            -3.0 * y * y,
-            3.0 * y * y - 6.0 * x * y,
-            6.0 * x * y - 3.0 * x * x,
-            3.0 * x * x,
-        ]
-    };
-    let (bs, dbs, bt, dbt) = (b(s), db(s), b(t), db(t));
+    let (bs, dbs) = (bernstein(s), bernstein_deriv(s));
+    let (bt, dbt) = (bernstein(t), bernstein_deriv(t));
     let (mut q, mut qs, mut qt) = (DVec3::ZERO, DVec3::ZERO, DVec3::ZERO);
     for i in 0..4 {
         let r = 4 * i;
