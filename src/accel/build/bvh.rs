@@ -121,8 +121,8 @@ impl Bvh {
         let tl = Instant::now();
         let laid = laid_out(&nodes);
         // What the blocks phase does not read is freed before it: the peak of a build is
-        // there, with the blocks (262 k triangles: the tree before layout 2.8 MB, `keep`
-        // 1 MB; docs/PERFORMANCE.md, "Huge pages").
+        // there, with the blocks (1 M triangles: the tree before layout 11 MB, `keep`
+        // 4 MB; docs/PERFORMANCE.md, sixteenth session, "Memory at every size").
         drop(nodes);
         let (nodes, leaves, depth) = match laid {
             Ok(laid) => {

@@ -129,8 +129,6 @@ fn build_phases_partition_the_build_time() {
     assert_eq!(m.memory_json()["growth_mb"].as_object().unwrap().len(), 7);
 }
 
-/// Our one-pass leaf collapse gives the tree obvhs' own collapser gives: the same
-/// leaves (as sets of triangles) and the same number of inner nodes.
 /// PLOC from leaves written straight from the triangles ([`ploc`]) builds obvhs' own tree
 /// from a slice of boxes (`build_with_bvh`), node for node, at every search distance.
 #[test]
@@ -175,6 +173,8 @@ fn direct_leaves_give_obvhs_ploc_tree() {
     }
 }
 
+/// Our one-pass leaf collapse gives the tree obvhs' own collapser gives: the same
+/// leaves (as sets of triangles) and the same number of inner nodes.
 #[test]
 fn leaf_collapse_matches_obvhs() {
     let tris = soup(20_000);

@@ -133,8 +133,8 @@ fn leaves_into<T: Triangles + ?Sized>(tris: &T, keep: &[u32], buf: &mut PartBuff
         .reduce(Aabb::empty, |a, b| a.union(&b))
 }
 
-/// Most triangles one obvhs build takes at a time: 2¹⁷. PLOC holds about 180 bytes per
-/// triangle while it runs (boxes, two node lists, Morton codes, the tree), so a larger
+/// Most triangles one obvhs build takes at a time: 2¹⁷. PLOC holds about 150 bytes per
+/// triangle while it runs (two node lists, Morton codes, the tree), so a larger
 /// input is first cut into parts of at most this many by binned SAH cuts (`split_part`),
 /// each part built and collapsed on its own (two at once on two threads), and the parts
 /// joined under the cut nodes: at 262 k triangles two parts, at 1 M eight. The working
@@ -197,7 +197,7 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
             let mut bins = empty();
             for (&i, byte) in part.iter().zip(bytes) {
                 let t = &tris.tri(i as usize);
-                let c = (t[0] + t[1] + t[2]) / 3.0; // centroid(tris, i)
+                let c = centroid_of(t);
                 let t = t.map(Vec3A::from);
                 let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
                 let k = bins_of(c);
@@ -273,7 +273,11 @@ pub(crate) fn split_part<T: Triangles + ?Sized>(
 
 /// The centroid of triangle `i`, as [`split_part`] bins it.
 fn centroid<T: Triangles + ?Sized>(tris: &T, i: u32) -> Vec3 {
-    let t = tris.tri(i as usize);
+    centroid_of(&tris.tri(i as usize))
+}
+
+#[inline(always)]
+fn centroid_of(t: &[Vec3; 3]) -> Vec3 {
     (t[0] + t[1] + t[2]) / 3.0
 }
 
